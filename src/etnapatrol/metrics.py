@@ -1,0 +1,122 @@
+"""Figures of merit of a patrol episode (thesis 4.3, eqs. 4.5 to 4.7; SPEC §3), and beyond.
+
+For each cell with visit times t_0 < t_1 < ... < t_(n-1) in an episode of T moves:
+
+* waits tau_0 = t_0 - 0 (from the episode start) and tau_k = t_k - t_(k-1); mu = mean wait
+  (eq. 4.6). The waits telescope, so mu = t_(n-1) / n.
+* kappa = sum of R_abs0 over visited cells / sum of R_abs0 (eq. 4.5); homogeneous: m / N.
+* T_mean = (1/m) sum over visited cells of mu * R_abs0 / max(R_abs0); T_eff = T_mean / kappa (eq. 4.7).
+
+Beyond the thesis: unweighted ``coverage`` (m / N), ``avg_idleness`` (the mean over cells and
+moves 1..T of the moves since the cell was last visited, counting from the episode start),
+``worst_idleness`` (the longest wait of any cell, the open wait up to the end included),
+``illegal_moves`` and ``full_coverage_step`` (the move at which every cell had been visited, or -1).
+Cells outside the area and transit cells count in no metric.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+METRIC_NAMES = ("kappa", "t_mean", "t_eff", "coverage", "avg_idleness", "worst_idleness",
+                "illegal_moves", "full_coverage_step")
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """The metrics of one episode; see the module docstring for the definitions."""
+
+    kappa: float
+    t_mean: float
+    t_eff: float
+    coverage: float
+    avg_idleness: float
+    worst_idleness: float
+    illegal_moves: int
+    full_coverage_step: int
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def _weights(interest0: np.ndarray, metric_mask: np.ndarray) -> tuple[np.ndarray, float]:
+    top = float(interest0[metric_mask].max()) if metric_mask.any() else 0.0
+    weight = np.where(metric_mask, interest0 / top if top > 0 else 0.0, 0.0)
+    return weight, float(interest0[metric_mask].sum())
+
+
+def metrics_from_log(log: Mapping[str, np.ndarray], interest0: np.ndarray,
+                     metric_mask: np.ndarray) -> list[EpisodeMetrics]:
+    """Metrics of a batch of episodes from their visit logs (``PatrolDynamics.visit_log()``).
+
+    ``log`` holds ``visits``, ``last_visit``, ``max_gap`` (B, H, W), ``elapsed``, ``illegal_moves``,
+    ``idle_closed`` (the idleness summed over the closed waits) and ``full_coverage_step`` (B,).
+    """
+    interest0 = np.asarray(interest0, dtype=np.float64)
+    metric_mask = np.asarray(metric_mask, dtype=bool)
+    weight, total = _weights(interest0, metric_mask)
+    n_metric = int(metric_mask.sum())
+    visits, last = log["visits"], log["last_visit"]
+    elapsed = np.asarray(log["elapsed"])
+    visited = (visits > 0) & metric_mask
+    m = visited.sum(axis=(1, 2))
+    kappa = (interest0 * visited).sum(axis=(1, 2)) / total if total > 0 else np.zeros(len(m))
+    mu = np.divide(last, visits, out=np.zeros(visits.shape), where=visited)
+    t_mean = np.divide((mu * weight).sum(axis=(1, 2)), m, out=np.zeros(len(m)), where=m > 0)
+    t_eff = np.divide(t_mean, kappa, out=np.full(len(m), np.inf), where=kappa > 0)
+    open_wait = np.where(metric_mask, elapsed[:, None, None] - last, 0)
+    idle_open = (open_wait * (open_wait + 1) / 2.0).sum(axis=(1, 2))
+    steps = np.maximum(elapsed, 1) * max(n_metric, 1)
+    avg_idle = np.where(elapsed > 0, (log["idle_closed"] + idle_open) / steps, 0.0)
+    worst = np.where(metric_mask, np.maximum(log["max_gap"], open_wait), 0).max(axis=(1, 2))
+    return [
+        EpisodeMetrics(kappa=float(kappa[b]), t_mean=float(t_mean[b]), t_eff=float(t_eff[b]),
+                       coverage=float(m[b] / n_metric) if n_metric else 0.0,
+                       avg_idleness=float(avg_idle[b]), worst_idleness=float(worst[b]),
+                       illegal_moves=int(log["illegal_moves"][b]),
+                       full_coverage_step=int(log["full_coverage_step"][b]))
+        for b in range(len(m))
+    ]
+
+
+def metrics_from_visit_times(visit_times: Mapping[tuple[int, int], Sequence[int]], interest0: np.ndarray,
+                             metric_mask: np.ndarray, elapsed: int, illegal_moves: int = 0) -> EpisodeMetrics:
+    """Reference implementation, straight from the definitions: ``visit_times[(row, col)]`` lists
+    the steps at which a cell was visited (0 for the start cell) in an episode of ``elapsed`` moves.
+
+    Slow and obvious on purpose: the tests hold the batched :func:`metrics_from_log` to it.
+    """
+    interest0 = np.asarray(interest0, dtype=np.float64)
+    metric_mask = np.asarray(metric_mask, dtype=bool)
+    weight, total = _weights(interest0, metric_mask)
+    cells = [tuple(c) for c in np.argwhere(metric_mask)]
+    visited = [c for c in cells if visit_times.get(c)]
+    kappa = sum(interest0[c] for c in visited) / total if total > 0 else 0.0
+    mu_weighted = 0.0
+    for c in visited:
+        times = sorted(visit_times[c])
+        waits = [times[0] - 0] + [b - a for a, b in zip(times, times[1:])]
+        mu_weighted += float(np.mean(waits)) * weight[c]
+    t_mean = mu_weighted / len(visited) if visited else 0.0
+    idle_sum, worst = 0, 0
+    for c in cells:
+        times = set(visit_times.get(c, ()))
+        last = 0
+        for t in range(1, elapsed + 1):
+            if t in times:
+                worst = max(worst, t - last)
+                last = t
+            idle_sum += t - last
+        worst = max(worst, elapsed - last)
+    full = -1
+    first_visits = [min(visit_times[c]) for c in visited]
+    if len(visited) == len(cells) and cells:
+        full = max(first_visits)
+    return EpisodeMetrics(
+        kappa=float(kappa), t_mean=float(t_mean), t_eff=float(t_mean / kappa) if kappa > 0 else float("inf"),
+        coverage=len(visited) / len(cells) if cells else 0.0,
+        avg_idleness=idle_sum / (elapsed * len(cells)) if elapsed and cells else 0.0,
+        worst_idleness=float(worst), illegal_moves=int(illegal_moves), full_coverage_step=int(full))
