@@ -1,0 +1,62 @@
+"""The ``etnapatrol`` command. Each command group lives in ``cli/<group>.py`` and exposes
+``register(subparsers)``; a handler returns an exit code. User errors (a bad map, parameter or
+file) print one clear message on stderr and exit with status 2, never a traceback."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Command groups, in the order ``etnapatrol --help`` lists them.
+GROUPS = ("maps", "baselines", "play", "train", "reproduce")
+
+
+class UserError(Exception):
+    """An error in what the user asked for; its message says what is wrong and how to fix it."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="etnapatrol",
+        description="Deep reinforcement learning of UAV patrolling over rescue areas (Mount Etna, Swiss Alps).")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for group in GROUPS:
+        try:
+            module = importlib.import_module(f"etnapatrol.cli.{group}")
+        except ModuleNotFoundError as exc:  # a group under construction must not break the others
+            if exc.name != f"etnapatrol.cli.{group}":
+                raise
+            continue
+        module.register(subparsers)
+    return parser
+
+
+def _version() -> str:
+    from etnapatrol import __version__
+
+    return __version__
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "handler", None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    from etnapatrol.maps import MapError
+
+    try:
+        return int(args.handler(args) or 0)
+    except (UserError, MapError, ValueError, TypeError, FileNotFoundError) as exc:
+        # Library boundaries raise these with messages written for the user.
+        print(f"etnapatrol {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"etnapatrol {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
