@@ -172,6 +172,33 @@ def _log_visit(cells_i, env_i, env_f, b, c, t, rabs0, weight, metric, n_metric):
     cells_i[b, _LAST_VISIT, c] = t
 
 
+@njit(cache=True, inline="always")
+def _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p):
+    """Reward of the legal move pos -> target at step t: the gradient of R = S * R_abs
+    (eqs. 4.3, 4.4), taken before this step's updates, scaled and clipped to [r_min, r_max]."""
+    delta = p[_P_DELTA]
+    r_target = _recovery(cells_i, cells_f, b, target, t - 1, delta) * cells_f[b, _INTEREST, target]
+    r_here = _recovery(cells_i, cells_f, b, pos, t - 1, delta) * cells_f[b, _INTEREST, pos]
+    rho = p[_P_RMIN] + (p[_P_RMAX] - p[_P_RMIN]) * (r_target - r_here) / p[_P_SCALE]
+    rho = min(max(rho, p[_P_RMIN]), p[_P_RMAX])
+    if p[_P_BACKTRACK_MIN] > 0 and target == env_i[b, _PREV]:
+        rho = p[_P_RMIN]
+    if p[_P_FIRST_MAX] > 0 and cells_i[b, _VISITS, target] == 0:
+        rho = p[_P_RMAX]
+    return rho
+
+
+@njit(cache=True)
+def _preview_rewards_kernel(cells_i, cells_f, env_i, neighbours, p, out):
+    """out (B, 8): the reward each move would get now, without moving (for one-step planners)."""
+    for b in range(out.shape[0]):
+        pos = env_i[b, _POS]
+        t = env_i[b, _T] + 1
+        for a in range(neighbours.shape[1]):
+            target = neighbours[pos, a]
+            out[b, a] = -p[_P_ILLEGAL] if target < 0 else _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p)
+
+
 @njit(cache=True)
 def _reset_kernel(envs, starts, cells_i, cells_f, env_i, env_f, rabs0, weight, metric, n_metric, p):
     """Reset the listed envs: S = 1, R_abs = R_abs0, the agent on its start cell as a visit at t = 0."""
@@ -203,7 +230,6 @@ def _reset_kernel(envs, starts, cells_i, cells_f, env_i, env_f, rabs0, weight, m
 def _step_kernel(actions, active, cells_i, cells_f, env_i, env_f, neighbours, rabs0, weight,
                  metric, n_metric, p, rewards, illegal):
     """One move in every active env (SPEC §2 steps 1 to 3). Writes rewards and illegal flags."""
-    delta = p[_P_DELTA]
     for b in range(actions.shape[0]):
         if not active[b]:
             continue
@@ -220,16 +246,8 @@ def _step_kernel(actions, active, cells_i, cells_f, env_i, env_f, neighbours, ra
             cells_i[b, _T_ANCHOR, pos] = t
             continue
         illegal[b] = False
-        # 2. Reward: the gradient of R = S * R_abs (eqs. 4.3, 4.4), taken before this step's updates.
-        r_target = _recovery(cells_i, cells_f, b, target, t - 1, delta) * cells_f[b, _INTEREST, target]
-        r_here = _recovery(cells_i, cells_f, b, pos, t - 1, delta) * cells_f[b, _INTEREST, pos]
-        rho = p[_P_RMIN] + (p[_P_RMAX] - p[_P_RMIN]) * (r_target - r_here) / p[_P_SCALE]
-        rho = min(max(rho, p[_P_RMIN]), p[_P_RMAX])
-        if p[_P_BACKTRACK_MIN] > 0 and target == env_i[b, _PREV]:
-            rho = p[_P_RMIN]
-        if p[_P_FIRST_MAX] > 0 and cells_i[b, _VISITS, target] == 0:
-            rho = p[_P_RMAX]
-        rewards[b] = rho
+        # 2. Reward of the legal move (eq. 4.4 scaled as in Table 4.1).
+        rewards[b] = _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p)
         # 3. Updates: S resets under the agent (the others recover lazily); a visit decays R_abs.
         cells_f[b, _S_ANCHOR, target] = p[_P_S_RESET]
         cells_i[b, _T_ANCHOR, target] = t
@@ -444,6 +462,12 @@ class PatrolDynamics:
 
     def visit_counts(self) -> np.ndarray:
         return self.cells_i[:, _VISITS].reshape(self.num_envs, self.height, self.width).copy()
+
+    def preview_rewards(self) -> np.ndarray:
+        """(B, 8): the reward each move would get from the current state (the state is unchanged)."""
+        out = np.empty((self.num_envs, N_ACTIONS), dtype=np.float64)
+        _preview_rewards_kernel(self.cells_i, self.cells_f, self.env_i, self.neighbours, self._p, out)
+        return out
 
     def legal_moves(self) -> np.ndarray:
         """Boolean (B, 8): which moves are legal from each agent cell."""

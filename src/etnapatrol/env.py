@@ -105,6 +105,8 @@ class PatrolEnv(_PatrolCommon, gymnasium.Env):
     def __init__(self, map: str | PatrolMap = "etna", relevance: str = "interest", obs: str = "rgb",
                  preset: str = "thesis", render_mode: str | None = None, **params: Any):
         self._setup(map, relevance, obs, preset, 1, params)
+        #: what it takes to build this env again (e.g. as a PatrolVectorEnv for batched evaluation)
+        self.init_kwargs = dict(map=self.patrol_map, relevance=relevance, obs=obs, preset=preset, **params)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}: choose one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
@@ -137,6 +139,10 @@ class PatrolEnv(_PatrolCommon, gymnasium.Env):
     def action_masks(self) -> np.ndarray:
         """Legal moves from the agent cell, bool (8,) (for masked evaluation and MaskablePPO)."""
         return self.dynamics.legal_moves()[0]
+
+    def preview_rewards(self) -> np.ndarray:
+        """The reward each of the 8 moves would get now, (8,), without moving."""
+        return self.dynamics.preview_rewards()[0]
 
     @property
     def agent_cell(self) -> tuple[int, int]:
@@ -267,3 +273,23 @@ class PatrolVectorEnv(_PatrolCommon, VectorEnv):
         if self.render_mode == "rgb_array":
             return [self._render_rgb(b) for b in range(self.num_envs)]
         return None
+
+
+class SB3ImageObservation(gymnasium.ObservationWrapper):
+    """The rgb/channels observation as Stable-Baselines3's CNN policies expect an image: uint8
+    in 0..255, channels first, upscaled (nearest neighbour) to at least 36 x 36 cells.
+
+    Our own agents read the thesis' float (3, H, W) image directly; this wrapper exists so that
+    SB3's ``CnnPolicy`` (NatureCNN needs 36 x 36) and its ``check_env`` accept the environment.
+    """
+
+    def __init__(self, env: gymnasium.Env, min_size: int = 36):
+        super().__init__(env)
+        channels, height, width = env.observation_space.shape
+        self.scale = int(np.ceil(min_size / min(height, width)))
+        shape = (channels, height * self.scale, width * self.scale)
+        self.observation_space = spaces.Box(0, 255, shape=shape, dtype=np.uint8)
+
+    def observation(self, observation):
+        image = (np.asarray(observation) * 255.0).round().astype(np.uint8)
+        return np.repeat(np.repeat(image, self.scale, axis=1), self.scale, axis=2)

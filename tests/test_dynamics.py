@@ -1,0 +1,179 @@
+"""The patrol dynamics (SPEC §2): hand-computed episodes, and the batched kernels held to a plain
+per-cell reference model over random maps, actions and parameters."""
+
+import numpy as np
+import pytest
+
+from etnapatrol import PatrolEnv, PatrolMap, PatrolParams
+from etnapatrol.dynamics import neighbour_table
+from etnapatrol.metrics import metrics_from_visit_times
+from reference_model import ReferencePatrol
+
+N, NE, E, SE, S, SW, W, NW = range(8)
+
+
+def corridor(n=4, interest=None, **kwargs):
+    grid = np.ones((1, n), bool)
+    m = PatrolMap.from_arrays(grid, interest=interest, name="corridor", takeoff=(0, 0))
+    return PatrolEnv(map=m, obs="channels", start="takeoff", **kwargs)
+
+
+def test_corridor_by_hand():
+    env = corridor(max_steps=6)
+    env.reset(seed=0)
+    # Reset: the start is a visit at t=0: S=0 there, R_abs loses 20% of 255.
+    np.testing.assert_allclose(env.absolute_interest(), [[204, 255, 255, 255]])
+    np.testing.assert_allclose(env.relative_interest(), [[0, 255, 255, 255]])
+    # E into an unvisited cell of interest 255 from R=0: gradient 255 -> r_max.
+    _, r, *_ = env.step(E)
+    assert r == pytest.approx(1.0)
+    np.testing.assert_allclose(env.relative_interest(), [[0.05 * 204, 0, 255, 255]])
+    # W back to the cell just left: r_min (Table 4.1).
+    _, r, *_ = env.step(W)
+    assert r == pytest.approx(-0.5)
+    np.testing.assert_allclose(env.absolute_interest(), [[153, 204, 255, 255]])
+    # N is off the grid: -C_illegal, the agent stays, S still recovers and resets under it.
+    _, r, _, _, info = env.step(N)
+    assert r == pytest.approx(-5.0) and env.agent_cell == (0, 0) and info["illegal_moves"] == 1
+    np.testing.assert_allclose(env.relative_interest(), [[0, 0.1 * 204, 255, 255]])
+    # E again: back to the cell left two moves ago, which is still "the cell just left".
+    _, r, *_ = env.step(E)
+    assert r == pytest.approx(-0.5)
+    # E into cell 2: gradient 255 - 0 -> r_max.
+    _, r, *_ = env.step(E)
+    assert r == pytest.approx(1.0)
+    # E into cell 3, the last one.
+    _, r, terminated, truncated, info = env.step(E)
+    assert r == pytest.approx(1.0)
+    assert truncated and not terminated
+    # Visits: cell 0 at t=0, 2; cell 1 at 1, 4; cell 2 at 5; cell 3 at 6. kappa = 1.
+    assert info["kappa"] == pytest.approx(1.0) and info["coverage"] == pytest.approx(1.0)
+    mu = [(0 + 2) / 2, (1 + 3) / 2, 5 / 1, 6 / 1]  # mean waits, from t = 0 (eq. 4.6)
+    assert info["t_mean"] == pytest.approx(sum(mu) / 4)
+    assert info["t_eff"] == pytest.approx(sum(mu) / 4)
+    np.testing.assert_array_equal(env.visit_counts(), [[2, 2, 1, 1]])
+    metrics = env.episode_metrics()
+    assert metrics.full_coverage_step == 6 and metrics.illegal_moves == 1
+    # longest wait: cell 3, unvisited from t=0 to t=6
+    assert metrics.worst_idleness == 6
+
+
+def test_backtrack_and_first_visit_options():
+    env = corridor(backtrack_reward="gradient")
+    env.reset(seed=0)
+    env.step(E)
+    _, r, *_ = env.step(W)  # R(0) = 0.05 * 204 = 10.2, R(1) = 0
+    assert r == pytest.approx(-0.5 + 1.5 * 10.2 / 255)
+
+    interest = np.array([[255, 51, 255, 255]])
+    env = corridor(interest=interest)
+    env.reset(seed=0)
+    _, r, *_ = env.step(E)  # gradient 51 - 0: not a full reward under the gradient rule
+    assert r == pytest.approx(-0.5 + 1.5 * 51 / 255)
+    env = corridor(interest=interest, first_visit_reward="max")
+    env.reset(seed=0)
+    _, r, *_ = env.step(E)
+    assert r == pytest.approx(1.0)
+
+
+def test_five_visits_empty_a_cell_and_floor():
+    env = corridor(n=2, recovery_rate=1.0)  # S recovers at once, so only R_abs matters
+    env.reset(seed=0)
+    for _ in range(6):
+        env.step(E)
+        env.step(W)
+    np.testing.assert_allclose(env.absolute_interest(), [[0, 0]])
+    env = corridor(n=2, preset="ancestor", recovery_rate=1.0)
+    env.reset(seed=0)
+    for _ in range(6):
+        env.step(E)
+        env.step(W)
+    assert env.absolute_interest().min() < 0  # the ancestor does not floor R_abs
+
+
+def test_terminate_on_illegal():
+    env = corridor(terminate_on_illegal=True)
+    env.reset(seed=0)
+    _, r, terminated, truncated, _ = env.step(N)
+    assert terminated and not truncated and r == -5.0
+
+
+def test_neighbour_table_respects_mask_and_edges():
+    grid = np.array([[1, 1, 0], [1, 1, 1]], bool)
+    table = neighbour_table(grid)
+    assert table[0, N] == -1 and table[0, E] == 1 and table[0, SE] == 4 and table[0, S] == 3
+    assert table[1, E] == -1  # (0, 2) is not flyable
+    assert table[4, NE] == -1 and table[4, E] == 5 and table[5, NW] == 1
+
+
+@pytest.mark.parametrize("params", [
+    {},
+    {"preset": "ancestor"},
+    {"first_visit_reward": "max", "backtrack_reward": "gradient", "recovery_rate": 0.13, "s_reset": 0.3},
+    {"visit_decay": 0.5, "r_max": 2.0, "r_min": -1.0, "illegal_penalty": 3.0},
+])
+def test_kernels_match_the_reference_model(params):
+    rng = np.random.default_rng(len(params))
+    for trial in range(3):
+        grid = rng.random((5, 6)) < 0.75
+        grid[2, 2] = True
+        interest = np.where(grid, rng.choice([64, 128, 191, 255], size=grid.shape), 0)
+        m = PatrolMap.from_arrays(grid, interest=interest, takeoff=(2, 2))
+        env = PatrolEnv(map=m, obs="channels", start="takeoff", max_steps=200, **params)
+        env.reset(seed=trial)
+        ref_kwargs = {k: v for k, v in env.params.__dict__.items()
+                      if k not in ("max_steps", "start", "terminate_on_illegal")}
+        ref = ReferencePatrol(grid, interest, (2, 2), **ref_kwargs)
+        for t in range(200):
+            a = int(rng.integers(8))
+            obs, reward, _, _, info = env.step(a)
+            ref_reward, ref_illegal = ref.step(a)
+            assert reward == pytest.approx(ref_reward, abs=1e-9), f"step {t}"
+            assert env.agent_cell == ref.pos
+            np.testing.assert_allclose(env.relative_interest(), ref.R, atol=1e-9)
+            np.testing.assert_allclose(env.absolute_interest(), ref.R_abs, atol=1e-9)
+            # channels observation: R / 255 and R_abs / 255
+            np.testing.assert_allclose(obs[3], ref.R / 255, atol=1e-6)
+            np.testing.assert_allclose(obs[4], ref.R_abs / 255, atol=1e-6)
+        expected = metrics_from_visit_times(ref.visit_times, interest, grid, 200, ref.illegal)
+        got = env.episode_metrics()
+        for name in ("kappa", "t_mean", "t_eff", "coverage", "avg_idleness", "worst_idleness",
+                     "illegal_moves", "full_coverage_step"):
+            assert getattr(got, name) == pytest.approx(getattr(expected, name), rel=1e-9), name
+        assert info["kappa"] == pytest.approx(expected.kappa)
+        assert info["t_mean"] == pytest.approx(expected.t_mean)
+
+
+def test_rgb_observation_colours():
+    grid = np.array([[1, 1, 0], [1, 1, 1]], bool)
+    m = PatrolMap.from_arrays(grid, takeoff=(0, 0))
+    env = PatrolEnv(map=m, obs="rgb", start="takeoff")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (3, 2, 3) and obs.dtype == np.float32
+    np.testing.assert_array_equal(obs[:, 0, 0], [1, 0, 0])  # agent red
+    np.testing.assert_array_equal(obs[:, 0, 2], [0, 1, 0])  # impassable green
+    np.testing.assert_array_equal(obs[:, 1, 1], [0, 0, 0])  # unvisited black
+    obs, *_ = env.step(E)
+    # the start cell, just left: R = 0.05 * 204, grey level 1 - R / 255
+    np.testing.assert_allclose(obs[:, 0, 0], 1 - 0.05 * 204 / 255, rtol=1e-6)
+    np.testing.assert_array_equal(obs[:, 0, 1], [1, 0, 0])
+
+
+def test_position_observation():
+    grid = np.ones((3, 5), bool)
+    env = PatrolEnv(map=PatrolMap.from_arrays(grid, takeoff=(2, 1)), obs="position", start="takeoff")
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs, [1.0, 0.25])
+
+
+def test_params_validation_messages():
+    with pytest.raises(ValueError, match="recovery_rate"):
+        PatrolParams(recovery_rate=-0.1).validate()
+    with pytest.raises(ValueError, match="r_max"):
+        PatrolParams(r_max=-1.0).validate()
+    with pytest.raises(ValueError, match="unknown dynamics preset"):
+        PatrolParams.preset("lake")
+    with pytest.raises(TypeError, match="did you mean 'visit_decay'"):
+        PatrolEnv(map=PatrolMap.from_arrays(np.ones((2, 2), bool)), visit_decy=0.1)
+    with pytest.raises(ValueError, match="observation"):
+        PatrolEnv(map=PatrolMap.from_arrays(np.ones((2, 2), bool)), obs="pixels")
