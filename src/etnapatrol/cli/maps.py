@@ -1,0 +1,183 @@
+"""``etnapatrol gridmap`` (make a map folder from an image) and ``etnapatrol maps list|show``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..maps import MapError, PatrolMap, list_maps, load_map, maps_dir
+
+
+def _triple(text: str) -> tuple[int, int, int]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+        if len(values) != 3:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not H,S,V (three integers, e.g. 0,120,150)") from None
+    return values  # type: ignore[return-value]
+
+
+def _ints(n: int, what: str):
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            values = tuple(int(v) for v in text.split(","))
+            if len(values) != n:
+                raise ValueError
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        return values
+    return parse
+
+
+def register(subparsers) -> None:
+    """Add ``gridmap`` and ``maps`` (``list``, ``show``) to the ``etnapatrol`` command."""
+    g = subparsers.add_parser(
+        "gridmap", help="make a map folder from a map image (thesis 4.1.1)",
+        description="Make a patrol map folder from any map image with the gridmap pipeline of thesis "
+                    "4.1.1: HSV thresholds (cv2.inRange), a median filter, then cells of --cell-size "
+                    "metres (eq. 4.1: grid width = ceil(map width / cell size)). A cell is flyable when "
+                    "the share of selected pixels in it reaches --fill-threshold. Writes grid.csv, "
+                    "interest.csv (255 on every flyable cell), metadata.json, a copy of the image and "
+                    "preview.png. OpenCV HSV: H 0..179, S and V 0..255.")
+    g.add_argument("image", type=Path, metavar="IMAGE", help="the map image (PNG, JPEG, ...)")
+    g.add_argument("-o", "--out", type=Path, required=True, metavar="DIR", help="the map folder to write")
+    g.add_argument("--cell-size", type=float, default=500.0, metavar="M", help="cell side in metres (default 500)")
+    g.add_argument("--width-m", type=float, metavar="M", help="width of the map frame in metres")
+    g.add_argument("--height-m", type=float, metavar="M", help="height of the map frame in metres")
+    g.add_argument("--metres-per-pixel", type=float, metavar="M",
+                   help="pixel size in metres, instead of --width-m and --height-m")
+    g.add_argument("--hsv-lower", type=_triple, action="append", required=True, metavar="H,S,V",
+                   help="lower HSV bound of the area's colour; repeat with --hsv-upper for several ranges")
+    g.add_argument("--hsv-upper", type=_triple, action="append", required=True, metavar="H,S,V",
+                   help="upper HSV bound, paired in order with --hsv-lower")
+    g.add_argument("--fill-threshold", type=float, default=0.5, metavar="F",
+                   help="share of selected pixels that makes a cell flyable (default 0.5)")
+    g.add_argument("--median", type=int, default=5, metavar="K", help="odd median kernel, 1 = none (default 5)")
+    g.add_argument("--roi", type=_ints(4, "X0,Y0,X1,Y1 (four pixel coordinates)"), metavar="X0,Y0,X1,Y1",
+                   help="pixel box of the map frame in the image (default: the whole image)")
+    g.add_argument("--takeoff", type=_ints(2, "ROW,COL (two integers)"), metavar="ROW,COL",
+                   help="take-off cell (default: the flyable cell nearest the centroid of the area)")
+    g.add_argument("--anchor", type=lambda t: tuple(float(v) for v in t.split(",")), metavar="LAT,LON",
+                   help="WGS84 latitude, longitude of the frame's NW corner (recorded in metadata.json)")
+    g.add_argument("--name", help="map name (default: the folder name)")
+    g.add_argument("--no-preview", action="store_true", help="do not write preview.png")
+    g.set_defaults(handler=run_gridmap)
+
+    m = subparsers.add_parser("maps", help="list the shipped maps or show one",
+                              description="List the maps under the maps folder ($ETNAPATROL_MAPS or the "
+                                          "repository's maps/) or show one.")
+    msub = m.add_subparsers(dest="maps_command", metavar="{list,show}", required=True)
+    ml = msub.add_parser("list", help="list the maps")
+    ml.set_defaults(handler=run_list)
+    ms = msub.add_parser("show", help="print a map's grid, interest levels, take-off and provenance")
+    ms.add_argument("map", metavar="NAME", help="a map name (see `etnapatrol maps list`) or a map folder")
+    ms.add_argument("--connectors", choices=("interest", "transit"), default="interest",
+                    help="connector cells as low-interest cells (thesis 5.5, default) or transit cells")
+    ms.add_argument("--png", type=Path, metavar="FILE", help="also draw the map into a PNG file")
+    ms.set_defaults(handler=run_show)
+
+
+def run_gridmap(args) -> int:
+    from ..gridmap import make_map
+
+    if len(args.hsv_lower) != len(args.hsv_upper):
+        raise MapError(f"give as many --hsv-lower as --hsv-upper (got {len(args.hsv_lower)} and "
+                       f"{len(args.hsv_upper)}); they pair in order")
+    m = make_map(args.image, args.out, cell_size_m=args.cell_size, map_width_m=args.width_m,
+                 map_height_m=args.height_m, metres_per_pixel=args.metres_per_pixel,
+                 hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), fill_threshold=args.fill_threshold,
+                 median_ksize=args.median, roi=args.roi, takeoff=args.takeoff, anchor=args.anchor,
+                 name=args.name, preview=not args.no_preview,
+                 extra_metadata={"provenance": f"made by `etnapatrol gridmap` from {args.image.name}"})
+    print(f"wrote {args.out}: {m.shape[0]} rows x {m.shape[1]} columns of {m.cell_size_m:g} m, "
+          f"{m.n_flyable} flyable cells, take-off {m.takeoff}"
+          + ("" if args.no_preview else f"; preview {args.out / 'preview.png'}"))
+    return 0
+
+
+def run_list(args) -> int:
+    names = list_maps()
+    if not names:
+        print(f"no maps in {maps_dir()}", file=sys.stderr)
+        return 1
+    print(f"maps in {maps_dir()}:")
+    for name in names:
+        try:
+            m = load_map(name)
+        except MapError as exc:
+            print(f"  {name:<10} unreadable: {exc}")
+            continue
+        title = m.metadata.get("title", "")
+        print(f"  {name:<10} {m.shape[0]:>3} x {m.shape[1]:<3} cells of {m.cell_size_m:g} m, "
+              f"{m.n_flyable:>4} flyable  {title}")
+    return 0
+
+
+def format_map(m: PatrolMap) -> str:
+    """A text picture of a map and its statistics (used by ``maps show``)."""
+    flyable = m.interest[m.grid & ~m.transit]
+    levels = sorted(set(np.unique(flyable).tolist()))
+    symbol = {lv: str(i + 1) for i, lv in enumerate(levels)} if len(levels) <= 9 else {}
+    lines = [f"{m.name}: {m.metadata.get('title', '')}".rstrip(": "),
+             f"shape        {m.shape[0]} rows x {m.shape[1]} columns, cells of {m.cell_size_m:g} m",
+             f"flyable      {m.n_flyable} cells ({int(m.transit.sum())} transit, "
+             f"{len(m.connector_cells)} connector)",
+             f"take-off     {m.takeoff}" + (f" ({m.metadata['takeoff_rule']})" if m.metadata.get("takeoff_rule") else "")]
+    anchor = m.metadata.get("anchor")
+    if anchor:
+        lines.append(f"anchor       NW corner {anchor['lat']:.4f} N, {anchor['lon']:.4f} E (WGS84)")
+    counts = {lv: int((flyable == lv).sum()) for lv in levels}
+    lines.append("interest     " + ", ".join(f"{lv:g}: {n} cells" for lv, n in counts.items()))
+    lines.append("")
+    legend = "  ".join(f"{s}={lv:g}" for lv, s in symbol.items())
+    lines.append(f"grid ('.' outside, 't' transit, '@' take-off, {legend or '# flyable'}):")
+    header = "     " + "".join(f"{c % 10}" for c in range(m.shape[1]))
+    lines.append(header)
+    for r in range(m.shape[0]):
+        row = []
+        for c in range(m.shape[1]):
+            if (r, c) == m.takeoff:
+                row.append("@")
+            elif not m.grid[r, c]:
+                row.append(".")
+            elif m.transit[r, c]:
+                row.append("t")
+            else:
+                row.append(symbol.get(float(m.interest[r, c]), "#"))
+        lines.append(f"{r:>4} " + "".join(row))
+    if m.metadata.get("interest_formula"):
+        lines += ["", f"interest formula: {m.metadata['interest_formula']}"]
+    if m.metadata.get("provenance"):
+        lines += ["", f"provenance: {m.metadata['provenance']}"]
+    if m.folder is not None:
+        lines += ["", f"folder: {m.folder}"]
+    return "\n".join(lines)
+
+
+def run_show(args) -> int:
+    m = load_map(args.map, connectors=args.connectors)
+    print(format_map(m))
+    if args.png:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        from ..gridmap import draw_map
+
+        fig, ax = plt.subplots(figsize=(6.4, 6))
+        im = draw_map(m, ax)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, label="interest R_abs0")
+        fig.tight_layout()
+        try:
+            fig.savefig(args.png, dpi=120)
+        except OSError as exc:
+            raise MapError(f"cannot write {args.png}: {exc}") from exc
+        finally:
+            plt.close(fig)
+        print(f"\nwrote {args.png}")
+    return 0
