@@ -1,0 +1,440 @@
+"""``etnapatrol train``, ``etnapatrol evaluate`` and ``etnapatrol runs list``.
+
+    etnapatrol train --map etna --preset ddqn --obs rgb --relevance interest --budget quick \\
+        --seed 0 --out runs [--num-envs N] [--set learning_rate=1e-4 --set recovery_rate=0.1 ...]
+    etnapatrol evaluate RUN --episodes 20 [--masked] [--which best|last] [--json FILE]
+    etnapatrol runs list [--dir runs]
+
+``--set key=value`` sets any DQNConfig field or environment parameter, parsed to its type
+(``agent.key=`` / ``env.key=`` when a name is both). Every input is checked, and the env and agent
+are built, before any training: a mistake costs a message (exit 2), not a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import inspect
+import json
+import math
+import sys
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal
+
+__all__ = ["register", "parse_set_options", "UsageError"]
+
+_BUDGET_NAMES = ("thesis", "quick", "smoke")
+
+
+class UsageError(ValueError):
+    """A command-line input that cannot work; its message says which and how to fix it."""
+
+
+# --------------------------------------------------------------------------------------------
+# --set key=value
+# --------------------------------------------------------------------------------------------
+
+
+def _agent_fields() -> dict[str, Any]:
+    from etnapatrol.agent import DQNConfig
+
+    return _dataclass_types(DQNConfig)
+
+
+def _dataclass_types(cls: type) -> dict[str, Any]:
+    try:
+        hints = typing.get_type_hints(cls)
+    except Exception:  # noqa: BLE001 - unresolvable annotation: fall back to the default's type
+        hints = {}
+    out = {}
+    for f in dataclasses.fields(cls):
+        tp = hints.get(f.name)
+        if tp is None or isinstance(tp, str):
+            default = f.default if f.default is not dataclasses.MISSING else None
+            tp = type(default) if default is not None else Any
+        out[f.name] = tp
+    return out
+
+
+def _env_parameters() -> dict[str, Any]:
+    """Environment parameters settable with --set: PatrolParams fields and PatrolEnv keywords."""
+    params: dict[str, Any] = {}
+    try:
+        from etnapatrol.dynamics import PatrolParams
+
+        params.update(_dataclass_types(PatrolParams))
+    except ImportError:
+        pass
+    try:
+        from etnapatrol.env import PatrolEnv
+
+        signature = inspect.signature(PatrolEnv.__init__)
+        try:
+            hints = typing.get_type_hints(PatrolEnv.__init__)
+        except Exception:  # noqa: BLE001
+            hints = {}
+        for name, p in signature.parameters.items():
+            if name == "self" or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+                continue
+            tp = hints.get(name)
+            if tp is None:
+                tp = type(p.default) if p.default not in (inspect.Parameter.empty, None) else Any
+            params.setdefault(name, tp)
+    except ImportError:
+        pass
+    # The budget sets the moves; these have their own options.
+    for own in ("max_steps", "map", "obs", "relevance", "render_mode"):
+        params.pop(own, None)
+    return params
+
+
+def _union_args(tp: Any) -> tuple[Any, ...] | None:
+    origin = typing.get_origin(tp)
+    if origin is typing.Union or (hasattr(types, "UnionType") and origin is types.UnionType):
+        return typing.get_args(tp)
+    return None
+
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+
+
+def parse_value(key: str, text: str, tp: Any) -> Any:
+    """``text`` parsed to the type ``tp`` of the parameter ``key``; UsageError if it does not fit."""
+    union = _union_args(tp)
+    if union is not None:
+        if type(None) in union and text.strip().lower() in {"none", "null"}:
+            return None
+        errors = []
+        for arg in union:
+            if arg is type(None):
+                continue
+            try:
+                return parse_value(key, text, arg)
+            except UsageError as exc:
+                errors.append(str(exc))
+        raise UsageError(errors[0] if errors else f"--set {key}={text}: cannot parse the value")
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        for c in choices:
+            if str(c) == text or (isinstance(c, bool) and text.lower() in (_TRUE if c else _FALSE)):
+                return c
+        raise UsageError(f"--set {key}={text}: choose one of {', '.join(map(str, choices))}")
+    if tp is bool:
+        low = text.strip().lower()
+        if low in _TRUE:
+            return True
+        if low in _FALSE:
+            return False
+        raise UsageError(f"--set {key}={text}: expected a boolean (true/false)")
+    if tp is int:
+        try:
+            return int(text)
+        except ValueError:
+            try:
+                value = float(text)
+            except ValueError:
+                value = math.nan
+            if math.isfinite(value) and value == int(value):
+                return int(value)
+            raise UsageError(f"--set {key}={text}: expected a whole number") from None
+    if tp is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise UsageError(f"--set {key}={text}: expected a number") from None
+    if tp is str:
+        return text
+    if origin in (tuple, list) or tp in (tuple, list):
+        args = typing.get_args(tp)
+        element = args[0] if args else Any
+        items = [t.strip() for t in text.strip("()[] ").split(",") if t.strip()]
+        parsed = [parse_value(key, t, element) for t in items]
+        return tuple(parsed) if (origin is tuple or tp is tuple) else parsed
+    # Any or an unusual type: JSON if it parses (numbers, true/false, null, lists), else the text.
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``--set key=value`` items -> (DQNConfig overrides, env parameters), each parsed to its type."""
+    agent_types = _agent_fields()
+    env_types = _env_parameters()
+    agent: dict[str, Any] = {}
+    env: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"--set {item!r}: write key=value, for example --set learning_rate=1e-4")
+        scope = None
+        if key.startswith(("agent.", "env.")):
+            scope, key = key.split(".", 1)
+        in_agent, in_env = key in agent_types, key in env_types
+        if key == "max_steps":
+            raise UsageError("--set max_steps: the budget sets the moves per episode; use --max-steps N")
+        if scope == "agent" and not in_agent or scope == "env" and not in_env or not (in_agent or in_env):
+            known = sorted(agent_types) if scope == "agent" else sorted(env_types) if scope == "env" else sorted(
+                set(agent_types) | set(env_types)
+            )
+            close = difflib.get_close_matches(key, known, n=3, cutoff=0.6)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise UsageError(
+                f"--set {key}: unknown parameter{hint} Agent (DQNConfig) fields: {', '.join(sorted(agent_types))}. "
+                f"Environment parameters: {', '.join(sorted(env_types))}."
+            )
+        if scope is None and in_agent and in_env:
+            raise UsageError(f"--set {key}: both an agent and an environment parameter; write agent.{key}= or env.{key}=")
+        if scope == "agent" or (scope is None and in_agent):
+            agent[key] = parse_value(key, text, agent_types[key])
+        else:
+            env[key] = parse_value(key, text, env_types[key])
+    return agent, env
+
+
+# --------------------------------------------------------------------------------------------
+# commands
+# --------------------------------------------------------------------------------------------
+
+
+def _error(command: str, exc: BaseException | str) -> int:
+    print(f"etnapatrol {command}: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from etnapatrol.training import CheckpointError, RunLockedError
+
+    errors: list[type[BaseException]] = [ValueError, TypeError, KeyError, FileNotFoundError, CheckpointError,
+                                         RunLockedError]
+    try:
+        from etnapatrol.maps import MapError
+
+        errors.append(MapError)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+def _build_run_config(args: argparse.Namespace) -> Any:
+    from etnapatrol.agent import DQNConfig
+    from etnapatrol.training import Budget, RunConfig, get_budget
+
+    agent_overrides, env_params = parse_set_options(args.set or [])
+    budget = get_budget(args.budget)
+    if args.episodes is not None or args.max_steps is not None:
+        budget = Budget(
+            "custom",
+            episodes=args.episodes if args.episodes is not None else budget.episodes,
+            max_steps=args.max_steps if args.max_steps is not None else budget.max_steps,
+        )
+    agent = DQNConfig.preset(args.preset, **agent_overrides)
+    env = {"map": args.map, "relevance": args.relevance, "obs": args.obs, **env_params}
+    return RunConfig(env=env, agent=agent, budget=budget, seed=args.seed, num_envs=args.num_envs)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from etnapatrol.training import prepare, train
+
+    user_errors = _user_errors()
+    try:
+        run_config = _build_run_config(args)
+        # Build env and agent once: an impossible value fails here, before any training.
+        env, _agent = prepare(run_config, device=args.device)
+        env.close()
+    except user_errors as exc:
+        return _error("train", exc)
+    try:
+        run = train(
+            run_config,
+            args.out,
+            resume=not args.restart,
+            progress=not args.no_progress,
+            checkpoint_every=args.checkpoint_every,
+            device=args.device,
+            force=args.restart,
+        )
+    except user_errors as exc:
+        return _error("train", exc)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted; run it again to resume from the last checkpoint ({args.out})",
+            file=sys.stderr,
+        )
+        return 130
+    done = run.done_info or {}
+    episodes = run.episodes
+    print(f"run {run.hash}: {run.config.describe()}")
+    print(f"  folder        {run.path}")
+    print(f"  episodes      {len(episodes['reward'])}/{run.config.budget.episodes}")
+    if len(episodes["reward"]):
+        print(f"  best reward   {done.get('best_reward', float('nan')):.3f}")
+        print(f"  final filtered reward {episodes['filtered_reward'][-1]:.3f}")
+        print(f"  final kappa   {episodes['kappa'][-1]:.3f}")
+    if "wall_time" in done:
+        print(f"  wall time     {done['wall_time']:.1f} s")
+    return 0
+
+
+_METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"), ("illegal_moves", "illegal moves"))
+
+
+def _as_policy(agent: Any) -> Any:
+    """The agent if it speaks the PatrolPolicy protocol, else a greedy adapter around predict()."""
+    if callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None)):
+        return agent
+    try:
+        from etnapatrol.evaluation import AgentPolicy  # type: ignore[attr-defined]
+
+        return AgentPolicy(agent)
+    except ImportError:
+        pass
+    raise TypeError("the agent does not implement the PatrolPolicy protocol (reset, act)")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from etnapatrol.evaluation import evaluate_policy
+    from etnapatrol.training import Run
+
+    user_errors = _user_errors()
+    if args.episodes < 1:
+        return _error("evaluate", f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        run = Run.open(args.run, args.dir)
+        env = run.make_env()
+        agent = run.load_agent(args.which, env=env)
+        policy = _as_policy(agent)
+    except user_errors as exc:
+        return _error("evaluate", exc)
+    result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked)
+    summary = result.summary()
+    mask = "with the legal-move mask" if args.masked else "unmasked"
+    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights, {args.episodes} episodes, {mask}")
+    print(f"  {'metric':<14}{'mean':>10}{'std':>10}{'95% CI':>22}")
+    for key, label in _METRICS:
+        if key not in summary:
+            continue
+        s = summary[key]
+        ci = f"[{s['ci_low']:.3f}, {s['ci_high']:.3f}]"
+        print(f"  {label:<14}{s['mean']:>10.3f}{s['std']:>10.3f}{ci:>22}")
+    if args.json:
+        data = result.to_dict() if hasattr(result, "to_dict") else {"summary": summary}
+        data = {"run": run.hash, "which": args.which, "masked": args.masked, "seed": args.seed, **data}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+        print(f"  written to {args.json}")
+    env.close()
+    return 0
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def _cmd_runs_list(args: argparse.Namespace) -> int:
+    from etnapatrol.training import format_runs_table, list_runs
+
+    rows = list_runs(args.dir)
+    if not rows:
+        print(f"no runs under {args.dir}")
+        return 0
+    sys.stdout.write(format_runs_table(rows))
+    return 0
+
+
+def _cmd_runs_help(parser: argparse.ArgumentParser) -> Any:
+    def handler(args: argparse.Namespace) -> int:
+        parser.print_help(sys.stderr)
+        return 2
+
+    return handler
+
+
+# --------------------------------------------------------------------------------------------
+# registration
+# --------------------------------------------------------------------------------------------
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
+    return value
+
+
+def _set_handler(parser: argparse.ArgumentParser, handler: Any) -> None:
+    parser.set_defaults(handler=handler, func=handler)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``train``, ``evaluate`` and ``runs`` to the ``etnapatrol`` command."""
+    p = subparsers.add_parser(
+        "train",
+        help="train a DQN / Double DQN agent into a run folder (cached, resumable)",
+        description="Train an agent; the run folder is named by the config's hash, so a finished "
+        "run is returned at once and a killed run resumes from its last checkpoint.",
+    )
+    p.add_argument("--map", default="etna", help="map name under maps/ or a map folder (default: etna)")
+    p.add_argument("--preset", default="ddqn", help="agent preset: dqn, ddqn or tuned (default: ddqn)")
+    p.add_argument("--obs", default="rgb", help="observation: rgb, channels or position (default: rgb)")
+    p.add_argument("--relevance", default="interest", help="interest or homogeneous (default: interest)")
+    p.add_argument("--budget", default="quick", help=f"training budget: {', '.join(_BUDGET_NAMES)} (default: quick)")
+    p.add_argument("--episodes", type=_positive_int, default=None, help="override the budget's episodes")
+    p.add_argument("--max-steps", type=_positive_int, default=None, help="override the budget's moves per episode")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (default: 0)")
+    p.add_argument("--out", default="runs", help="folder of the run folders (default: runs)")
+    p.add_argument("--num-envs", type=_positive_int, default=1, help="parallel environments (default: 1)")
+    p.add_argument("--device", default=None, help="cpu, cuda or auto (default: the config's)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="set a DQNConfig field or an environment parameter (repeatable), e.g. --set learning_rate=1e-4",
+    )
+    p.add_argument("--checkpoint-every", type=_positive_int, default=10, help="episodes between checkpoints")
+    p.add_argument("--restart", action="store_true", help="train from scratch even if the run exists")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _set_handler(p, _cmd_train)
+
+    p = subparsers.add_parser(
+        "evaluate",
+        help="evaluate a trained run over N seeded episodes (kappa, T_mean, T_eff, illegal moves)",
+    )
+    p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
+    p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
+    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (default: 20)")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes' starts (default: 0)")
+    p.add_argument("--masked", action="store_true", help="choose among legal moves only (action mask)")
+    p.add_argument("--which", choices=("best", "last"), default="best", help="weights to evaluate (default: best)")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
+    _set_handler(p, _cmd_evaluate)
+
+    runs = subparsers.add_parser("runs", help="list the training runs")
+    runs_sub = runs.add_subparsers(dest="runs_command", metavar="{list}")
+    p = runs_sub.add_parser("list", help="one line per run: hash, map, preset, obs, budget, seed, status")
+    p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
+    _set_handler(p, _cmd_runs_list)
+    _set_handler(runs, _cmd_runs_help(runs))
