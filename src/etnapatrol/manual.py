@@ -52,8 +52,8 @@ class ManualSession:
     def move(self, action: int | str) -> MoveRecord:
         if isinstance(action, str):
             key = action.strip()
-            if key.lower() in KEYS:
-                action = KEYS[key.lower()]
+            if key in KEYS:  # lower-case keys of the pad; upper-case names are directions ('E' = east)
+                action = KEYS[key]
             elif key.upper() in ACTION_NAMES:
                 action = ACTION_NAMES.index(key.upper())
             else:
