@@ -28,8 +28,13 @@ def register(subparsers) -> None:
     p.set_defaults(handler=run)
 
 
-def format_cell(summary: dict) -> str:
-    return f"{summary['mean']:7.3f} ± {summary['std']:6.3f} [{summary['ci_low']:.3f}, {summary['ci_high']:.3f}]"
+DECIMALS = {"kappa": 3, "coverage": 3, "t_mean": 1, "t_eff": 1, "illegal_moves": 1}
+WIDTH = 31
+
+
+def format_cell(summary: dict, decimals: int = 3) -> str:
+    d = decimals
+    return f"{summary['mean']:.{d}f} ± {summary['std']:.{d}f} [{summary['ci_low']:.{d}f}, {summary['ci_high']:.{d}f}]"
 
 
 def run(args) -> int:
@@ -42,7 +47,7 @@ def run(args) -> int:
           f"{env.dynamics.n_metric} cells), relevance {args.relevance}, {args.episodes} episodes x "
           f"{args.max_steps} moves, seeds {args.seed}..{args.seed + args.episodes - 1}")
     print("mean ± std [95% bootstrap interval]")
-    header = f"{'policy':<10}" + "".join(f"{c:>34}" for c in COLUMNS)
+    header = f"{'policy':<10}" + "".join(f"{c:>{WIDTH}}" for c in COLUMNS)
     print(header)
     print("-" * len(header))
     results = {}
@@ -50,7 +55,7 @@ def run(args) -> int:
         start = time.perf_counter()
         res = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed)
         summary = res.summary()
-        print(f"{policy.name:<10}" + "".join(f"{format_cell(summary[c]):>34}" for c in COLUMNS))
+        print(f"{policy.name:<10}" + "".join(f"{format_cell(summary[c], DECIMALS[c]):>{WIDTH}}" for c in COLUMNS))
         results[policy.name] = {**res.to_dict(), "wall_time_s": time.perf_counter() - start}
     if args.json:
         with open(args.json, "w") as fh:
