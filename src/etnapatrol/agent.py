@@ -44,7 +44,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from .networks import QNetwork, build_q_network, check_network_input, layer_sizes
-from .replay import ReplayMemory
+from .replay import ReplayMemory, ReplaySample
 
 __all__ = ["DQNConfig", "DQNAgent", "QPolicy", "PRESETS", "AGENT_FILE_FORMAT"]
 
@@ -730,8 +730,11 @@ class DQNAgent:
 
     def _gradient_step(self) -> torch.Tensor:
         """One Adam step on the Huber loss of a sampled batch; returns the loss (detached)."""
+        return self._train_on_batch(self.memory.sample(self.config.batch_size, self.rng))
+
+    def _train_on_batch(self, batch: ReplaySample) -> torch.Tensor:
+        """Huber loss (eq. 3.16) of Q(s, a) against the TD target, one Adam step."""
         cfg = self.config
-        batch = self.memory.sample(cfg.batch_size, self.rng)
         dev = self.device
         obs = torch.from_numpy(batch.obs).to(dev, torch.float32)
         next_obs = torch.from_numpy(batch.next_obs).to(dev, torch.float32)

@@ -116,8 +116,9 @@ class ReplayMemory:
         """Add a batch of transitions (one row per environment step).
 
         ``next_obs`` must be the true next observation (the final one at an episode end, never an
-        auto-reset observation). ``env_indices`` says which environment made each row (default
-        ``0..k-1``); it only matters for ``n_step > 1``.
+        auto-reset observation). ``env_indices`` says which environment made each row (default:
+        with one env, rows in time order; with ``n_envs`` envs, row i from env i); it only
+        matters for ``n_step > 1``.
         """
         obs = np.asarray(obs).reshape(-1, *self.obs_shape)
         next_obs = np.asarray(next_obs).reshape(-1, *self.obs_shape)
@@ -129,8 +130,8 @@ class ReplayMemory:
             discounts = np.where(terminated, 0.0, self.gamma).astype(np.float32)
             self._write(obs, actions, rewards, next_obs, terminated, discounts)
             return
-        if env_indices is None:
-            env_indices = np.arange(len(actions))
+        if env_indices is None:  # one env: rows in time order; several: one row per env
+            env_indices = np.zeros(len(actions), int) if self.n_envs == 1 else np.arange(len(actions))
         for row, env in enumerate(np.asarray(env_indices).reshape(-1)):
             pending = self._pending[int(env)]
             pending.append((obs[row].copy(), int(actions[row]), float(rewards[row]),
