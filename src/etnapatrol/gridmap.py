@@ -563,8 +563,8 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
         "fill_threshold": fill_threshold,
         "interest_classes": [asdict(c) for c in classes] if classes else None,
         "interest_features": [asdict(f) for f in features] if features else None,
-        "interest_levels": list(interest_levels) if features else None,
-        "interest_aggregation": interest_aggregation if classes else None,
+        "interest_levels": list(interest_levels),
+        "interest_aggregation": interest_aggregation,
         "unclassified_level": unclassified_level,
         "takeoff": takeoff,
         "anchor": anchor_d,
@@ -626,8 +626,8 @@ def draw_map(patrol_map: PatrolMap, ax, *, title: str | None = None, show_values
 
     h, w = patrol_map.shape
     interest = np.ma.masked_where(~patrol_map.grid | patrol_map.transit, patrol_map.interest)
-    cmap = mcolors.LinearSegmentedColormap.from_list("interest", ["#fff3b0", "#f4a03c", "#d7301f", "#67000d"])
-    cmap.set_bad("#d9d9d9")
+    cmap = mcolors.LinearSegmentedColormap.from_list(
+        "interest", ["#fff3b0", "#f4a03c", "#d7301f", "#67000d"]).with_extremes(bad="#d9d9d9")
     im = ax.imshow(interest, cmap=cmap, vmin=0, vmax=255, interpolation="nearest",
                    extent=(-0.5, w - 0.5, h - 0.5, -0.5))
     for r, c in np.argwhere(patrol_map.transit):

@@ -471,7 +471,7 @@ def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = 
     if path.is_dir() and (looks_like_path or not (maps_dir() / text).is_dir()):
         return PatrolMap.from_folder(path, connectors=connectors)
     if looks_like_path:
-        raise MapError(f"no map folder at {path}; give an existing folder holding grid.csv and "
+        raise MapError(f"no map folder at {text}; give an existing folder holding grid.csv and "
                        f"metadata.json, or a map name ({', '.join(list_maps()) or 'none found'})")
     folder = maps_dir() / text
     if not (folder / GRID_FILE).is_file():

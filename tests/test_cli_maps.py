@@ -1,0 +1,129 @@
+"""``etnapatrol gridmap`` and ``etnapatrol maps list|show``, through the real command entry point."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+
+import cv2
+import numpy as np
+import pytest
+
+from etnapatrol.cli import main
+from etnapatrol.cli import maps as cli_maps
+
+
+def red_image(tmp_path, name="area.png"):
+    """60 x 40 px, 10 m/px: cells of 200 m -> 2 rows x 3 columns; red on the left two columns."""
+    img = np.full((40, 60, 3), 255, np.uint8)
+    img[:, 0:40] = (0, 0, 255)
+    path = tmp_path / name
+    cv2.imwrite(str(path), img)
+    return path
+
+
+GRIDMAP = ["--cell-size", "200", "--metres-per-pixel", "10", "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255"]
+
+
+def test_register_adds_the_commands_to_a_parser():
+    parser = argparse.ArgumentParser()
+    cli_maps.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["gridmap", "x.png", "-o", "out", "--width-m", "100", "--height-m", "50",
+                              "--hsv-lower", "1,2,3", "--hsv-upper", "4,5,6", "--hsv-lower", "170,2,3",
+                              "--hsv-upper", "179,5,6", "--takeoff", "2,3", "--fill-threshold", "0.4"])
+    assert args.hsv_lower == [(1, 2, 3), (170, 2, 3)] and args.hsv_upper == [(4, 5, 6), (179, 5, 6)]
+    assert args.takeoff == (2, 3) and args.fill_threshold == 0.4 and args.median == 5
+    assert args.handler is cli_maps.run_gridmap
+    assert parser.parse_args(["maps", "show", "etna", "--png", "e.png"]).handler is cli_maps.run_show
+
+
+def test_gridmap_writes_a_map_folder(tmp_path, capsys):
+    out = tmp_path / "mine"
+    assert main(["gridmap", str(red_image(tmp_path)), "-o", str(out), *GRIDMAP, "--takeoff", "1,1",
+                 "--name", "mine"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert (out / "grid.csv").read_text() == "1,1,0\n1,1,0\n"
+    assert (out / "interest.csv").read_text() == "255,255,0\n255,255,0\n"
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["name"] == "mine" and meta["takeoff"] == [1, 1] and meta["cell_size_m"] == 200
+    assert cv2.imread(str(out / "preview.png")) is not None
+    assert main(["maps", "show", str(out)]) == 0
+    assert "2 rows x 3 columns" in capsys.readouterr().out
+
+
+def test_gridmap_width_and_height_in_metres(tmp_path):
+    out = tmp_path / "m"
+    args = ["gridmap", str(red_image(tmp_path)), "-o", str(out), "--cell-size", "250", "--width-m", "600",
+            "--height-m", "400", "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255", "--no-preview"]
+    assert main(args) == 0
+    # eq. 4.1: ceil(600 / 250) = 3 columns, ceil(400 / 250) = 2 rows of 25 x 25 px; red is x < 40 px.
+    # Row 0: column 1 holds 15 x 25 red pixels = 0.6. Row 1 has 15 of its 25 pixel rows in the image:
+    # column 0 holds 25 x 15 = 0.6, column 1 holds 15 x 15 = 0.36 of its nominal 625 pixels.
+    assert (out / "grid.csv").read_text().splitlines() == ["1,1,0", "1,0,0"]
+    assert not (out / "preview.png").exists()
+
+
+RED_HSV = ["--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--hsv-lower", "100,100,100", "--hsv-upper", "130,255,255"], "select no pixel"),
+    (RED_HSV + ["--hsv-lower", "170,100,100"], "give as many --hsv-lower as --hsv-upper"),
+    (RED_HSV + ["--takeoff", "0,2"], r"take-off cell \(0, 2\) is not on the area"),
+    (RED_HSV + ["--fill-threshold", "2"], "fill_threshold must be in"),
+    (RED_HSV + ["--median", "4"], "median_ksize must be an odd integer"),
+    (RED_HSV + ["--roi", "0,0,100,100"], "roi 0,0,100,100 is not inside the 60 x 40 pixel image"),
+])
+def test_gridmap_bad_input_exits_2_with_one_message(tmp_path, capsys, extra, message):
+    base = ["gridmap", str(red_image(tmp_path)), "-o", str(tmp_path / "o"), "--cell-size", "200",
+            "--metres-per-pixel", "10"]
+    assert main(base + extra) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("etnapatrol gridmap: error:") and "Traceback" not in err
+    assert re.search(message, err), err
+
+
+def test_gridmap_unreadable_image(tmp_path, capsys):
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"\x89PNG not really")
+    assert main(["gridmap", str(bad), "-o", str(tmp_path / "o"), *GRIDMAP]) == 2
+    assert "cannot read map image" in capsys.readouterr().err
+
+
+def test_gridmap_malformed_triple_is_an_argparse_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["gridmap", str(red_image(tmp_path)), "-o", "o", "--metres-per-pixel", "10",
+              "--hsv-lower", "0,100", "--hsv-upper", "10,255,255"])
+    assert exc.value.code == 2
+    assert "is not H,S,V" in capsys.readouterr().err
+
+
+def test_maps_list(capsys):
+    assert main(["maps", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "etna" in out and "16 x 15" in out and "alps" in out and "15 x 16" in out
+
+
+def test_maps_show_etna_with_png(tmp_path, capsys):
+    png = tmp_path / "etna.png"
+    assert main(["maps", "show", "etna", "--png", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "16 rows x 15 columns, cells of 500 m" in out
+    assert "take-off     (14, 7)" in out and "provenance: Stand-in" in out
+    assert "1=64  2=128  3=191  4=255" in out
+    grid_lines = [line for line in out.splitlines() if line[:5].strip().isdigit() and len(line) == 20]
+    assert len(grid_lines) == 16
+    assert cv2.imread(str(png)).shape[2] == 3
+
+
+def test_maps_show_alps_connectors_as_transit(capsys):
+    assert main(["maps", "show", "alps", "--connectors", "transit"]) == 0
+    out = capsys.readouterr().out
+    assert "(4 transit, 4 connector)" in out and "tttt" in out
+
+
+def test_maps_show_unknown_map_exits_2(capsys):
+    assert main(["maps", "show", "vesuvio"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown map 'vesuvio'; known maps: alps, etna" in err and "Traceback" not in err
