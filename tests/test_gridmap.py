@@ -379,3 +379,29 @@ def test_alps_has_a_disconnected_area_joined_by_connectors():
     assert (transit.transit == connectors).all()
     assert (transit.interest[connectors] == 0).all() and transit.n_flyable == m.n_flyable
     assert (transit.relevance("homogeneous")[connectors] == 0).all()
+
+
+def test_interest_classes_as_pairs_and_connectors_through_a_folder(tmp_path):
+    # Two red areas joined by a green corridor cell: 1 row x 3 cells of 10 px.
+    img = blank(10, 30)
+    img[:, 0:10], img[:, 10:20], img[:, 20:30] = RED, GREEN, RED
+    path = tmp_path / "img.png"
+    cv2.imwrite(str(path), img)
+    classes = [(RED_HSV, 200), InterestClass("corridor", 10, GREEN_HSV, connector=True)]
+    m = make_map(path, tmp_path / "m", cell_size_m=10, metres_per_pixel=1.0, hsv_ranges=[RED_HSV, GREEN_HSV],
+                 median_ksize=1, interest_classes=classes, preview=False)
+    assert m.interest.tolist() == [[200, 10, 200]] and m.connector_cells == [(0, 1)]
+    meta = json.loads((tmp_path / "m" / "metadata.json").read_text())
+    assert meta["connector_cells"] == [[0, 1]]
+    assert meta["pipeline"]["interest_classes"][0]["label"] == "level 200"
+    transit = load_map(tmp_path / "m", connectors="transit")
+    assert transit.transit.tolist() == [[False, True, False]] and transit.interest.tolist() == [[200, 0, 200]]
+    # and the folder's own metadata reproduces it
+    remake_map(tmp_path / "m", tmp_path / "again")
+    assert (tmp_path / "again" / "interest.csv").read_text() == "200,10,200\n"
+
+
+def test_remake_needs_pipeline_parameters(tmp_path):
+    (tmp_path / "metadata.json").write_text('{"cell_size_m": 500}')
+    with pytest.raises(MapError, match="has no 'pipeline' parameters"):
+        remake_map(tmp_path, tmp_path / "out")

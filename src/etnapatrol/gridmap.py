@@ -99,9 +99,12 @@ _HSV_MAX = (179, 255, 255)
 
 def parse_hsv_ranges(ranges: Any, *, what: str = "hsv_ranges") -> tuple[HSVRange, ...]:
     """Normalise one (lower, upper) pair or a list of pairs of HSV triples, with checks."""
-    arr = np.asarray(ranges, dtype=object)
-    if arr.shape == (2, 3):
-        ranges = [ranges]
+    def is_triple(x: Any) -> bool:
+        return isinstance(x, (tuple, list, np.ndarray)) and len(x) == 3 and all(
+            isinstance(v, (int, np.integer)) for v in x)
+
+    if isinstance(ranges, (tuple, list)) and len(ranges) == 2 and all(is_triple(x) for x in ranges):
+        ranges = [ranges]  # a single (lower, upper) pair
     out = []
     try:
         for lower, upper in ranges:
@@ -648,7 +651,14 @@ def draw_map(patrol_map: PatrolMap, ax, *, title: str | None = None, show_values
     tr, tc = patrol_map.takeoff
     ax.plot(tc, tr, marker="*", markersize=13, color="#2171b5", markeredgecolor="white", linestyle="none",
             label=f"take-off {patrol_map.takeoff}")
-    ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
+    handles = [Rectangle((0, 0), 1, 1, facecolor="#d9d9d9", label="outside the area")]
+    if patrol_map.connector_cells:
+        handles.append(Rectangle((0, 0), 1, 1, fill=False, hatch="///", edgecolor="#08519c",
+                                 label="connector (thesis 5.5)"))
+    if patrol_map.transit.any():
+        handles.append(Rectangle((0, 0), 1, 1, facecolor="#9ecae1", label="transit (no metric)"))
+    ax.legend(handles=ax.get_legend_handles_labels()[0] + handles, loc="upper center", fontsize=7,
+              bbox_to_anchor=(0.5, -0.1), ncol=len(handles) + 1, frameon=False)
     ax.set_title(title or f"{patrol_map.name}: {h} x {w} cells of {patrol_map.cell_size_m:g} m, "
                           f"{patrol_map.n_flyable} flyable", fontsize=9)
     return im
@@ -661,6 +671,7 @@ def draw_preview(result: GridmapResult, patrol_map: PatrolMap, path: str | os.Pa
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
     from matplotlib.patches import Rectangle
 
     image = result.image
@@ -672,9 +683,20 @@ def draw_preview(result: GridmapResult, patrol_map: PatrolMap, path: str | os.Pa
         ax0.axvline(x - 0.5, color="black", lw=0.4, alpha=0.6)
     for y in ye:
         ax0.axhline(y - 0.5, color="black", lw=0.4, alpha=0.6)
+    # outline of the flyable cells: the cell sides that face a non-flyable cell or the grid's edge
+    padded = np.pad(result.grid, 1)
+    segments = []
     for r, c in np.argwhere(result.grid):
-        ax0.add_patch(Rectangle((xe[c] - 0.5, ye[r] - 0.5), xe[c + 1] - xe[c], ye[r + 1] - ye[r],
-                                facecolor="#00e5ff", alpha=0.18, edgecolor="#006d7a", lw=0.6))
+        x0, x1, y0, y1 = xe[c] - 0.5, xe[c + 1] - 0.5, ye[r] - 0.5, ye[r + 1] - 0.5
+        if not padded[r, c + 1]:
+            segments.append([(x0, y0), (x1, y0)])
+        if not padded[r + 2, c + 1]:
+            segments.append([(x0, y1), (x1, y1)])
+        if not padded[r + 1, c]:
+            segments.append([(x0, y0), (x0, y1)])
+        if not padded[r + 1, c + 2]:
+            segments.append([(x1, y0), (x1, y1)])
+    ax0.add_collection(LineCollection(segments, colors="#00b4d8", linewidths=2.2))
     for r, c in np.argwhere(result.connectors):
         ax0.add_patch(Rectangle((xe[c] - 0.5, ye[r] - 0.5), xe[c + 1] - xe[c], ye[r + 1] - ye[r],
                                 fill=False, hatch="///", edgecolor="#08519c", lw=0.6))
@@ -684,11 +706,11 @@ def draw_preview(result: GridmapResult, patrol_map: PatrolMap, path: str | os.Pa
     ax0.set_yticks([])
     mpp = result.metres_per_pixel
     ax0.set_title(f"source (map frame {result.extent_m[0]:g} m x {result.extent_m[1]:g} m, "
-                  f"{mpp[0]:.3g} m/px) with the cells; tinted: flyable", fontsize=9)
+                  f"{mpp[0]:.3g} m/px), its cells and the flyable outline", fontsize=9)
     im = draw_map(patrol_map, ax1)
     fig.colorbar(im, ax=ax1, fraction=0.046, pad=0.03, label="interest R_abs0")
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=100, metadata={"Software": None})
+    fig.savefig(path, dpi=100, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
     return path

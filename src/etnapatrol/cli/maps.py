@@ -174,7 +174,7 @@ def run_show(args) -> int:
         fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, label="interest R_abs0")
         fig.tight_layout()
         try:
-            fig.savefig(args.png, dpi=120)
+            fig.savefig(args.png, dpi=120, bbox_inches="tight")
         except OSError as exc:
             raise MapError(f"cannot write {args.png}: {exc}") from exc
         finally:
