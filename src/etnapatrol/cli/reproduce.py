@@ -1,0 +1,71 @@
+"""``etnapatrol reproduce``: regenerate every figure of the study from the notebooks.
+
+    etnapatrol reproduce --budget smoke|quick|thesis [--only NAME ...] [--workers N]
+                         [--results-dir DIR] [--runs-dir DIR] [--seeds 0,1] [--device cpu]
+
+Runs ``notebooks/01_gridmap`` to ``06_beyond`` in order with papermill (kernel ``python3``),
+keeps executed copies in ``<results-dir>/executed/`` and writes ``manifest.json`` and
+``README.md`` in the results folder. Training runs are cached in the runs folder
+(``<results-dir>/../runs`` by default), so an interrupted reproduce resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["register"]
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds takes integers separated by commas (e.g. 0,1,2), got {text!r}")
+    if not seeds or any(s < 0 for s in seeds):
+        raise argparse.ArgumentTypeError(f"--seeds takes integers >= 0 separated by commas, got {text!r}")
+    return seeds
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "reproduce", help="run the study notebooks and regenerate every figure into results/",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--budget", default="quick", choices=("smoke", "quick", "thesis"),
+                   help="training budget of every run (default: quick)")
+    p.add_argument("--only", action="append", metavar="NAME",
+                   help="run only this notebook (name, number or title part; repeat or comma-separate)")
+    p.add_argument("--workers", type=_positive, default=1, help="parallel training processes (default 1)")
+    p.add_argument("--results-dir", default="results", help="where figures, tables and the manifest go")
+    p.add_argument("--runs-dir", default=None, help="the run cache (default: <results-dir>/../runs)")
+    p.add_argument("--seeds", type=_seeds, default=None,
+                   help="training seeds for every notebook (default: each notebook's own)")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"), help="torch device")
+    p.add_argument("--cell-timeout", type=_positive, default=None,
+                   help="seconds a notebook cell may run (default: by budget)")
+    p.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from etnapatrol.reproduce import reproduce
+
+    manifest = reproduce(args.budget, only=args.only, workers=args.workers, results_dir=args.results_dir,
+                         runs_dir=args.runs_dir, seeds=args.seeds, device=args.device,
+                         cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,
+                         log=lambda msg: print(msg, file=sys.stderr))
+    made = len(manifest["figures"]) - len(manifest["missing"])
+    print(f"{made} of {len(manifest['figures'])} figures and tables at {args.results_dir}/ "
+          f"({manifest['total_wall_time_s'] / 60:.1f} min of notebooks); see {args.results_dir}/README.md")
+    if manifest["missing"]:
+        print(f"not made yet: {', '.join(manifest['missing'])}")
+    return 0

@@ -1,0 +1,685 @@
+"""Every figure kind of the study (thesis chapters 4 and 5), as functions returning a Figure.
+
+The functions build :class:`matplotlib.figure.Figure` objects directly (no ``pyplot`` state, no
+GUI backend), so they work the same under papermill, in tests, in scripts and in JupyterLab,
+whatever ``MPLBACKEND`` says; :func:`save_figure` writes one to a PNG.
+
+Figure kinds:
+
+- maps: :func:`grid_map` (Fig. 4.1), :func:`map_image` (4.3, 5.30: the source with the cells),
+  :func:`gridmap_pipeline` (4.4, 5.31: image, HSV mask, median-filtered mask, cells),
+  :func:`binary_vs_grid` (4.5), :func:`interest_map` (R_abs0 over the map outline: 5.1, 5.13,
+  5.32), :func:`relative_interest_map` (R = S * R_abs, interpolated: 4.6);
+- training: :func:`learning_curves` (reward with the thesis' filtered reward, factor 0.95, and a
+  band over seeds);
+- evaluation: :func:`merit_bars` (kappa, T_eff with 95% intervals), :func:`visited_cells`,
+  :func:`episode_panels` (the "best found test" panels: RGB state, visited cells in grey, R
+  interpolated), :func:`heatmap_panels` (heat maps side by side), :func:`rgb_state` (5.6),
+  :func:`preferred_directions` (5.4);
+- models and tables: :func:`network_diagram` (5.2, 5.7, 5.25, from
+  :func:`etnapatrol.networks.describe_network`), :class:`Table`, :func:`table_figure`,
+  :func:`write_table` (CSV, markdown and PNG).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colors as mcolors
+from matplotlib.figure import Figure
+from matplotlib.patches import FancyBboxPatch, Rectangle
+
+__all__ = [
+    "ACTION_ARROWS",
+    "Table",
+    "binary_vs_grid",
+    "episode_panels",
+    "grid_map",
+    "gridmap_pipeline",
+    "heatmap_panels",
+    "interest_map",
+    "learning_curves",
+    "map_image",
+    "merit_bars",
+    "network_diagram",
+    "new_figure",
+    "preferred_directions",
+    "relative_interest_map",
+    "rgb_state",
+    "save_figure",
+    "table_figure",
+    "visited_cells",
+    "write_table",
+]
+
+#: (d_row, d_col) of the actions 0..7 = N, NE, E, SE, S, SW, W, NW (rows grow southwards).
+ACTION_ARROWS = np.array([(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)])
+
+#: Interest colours: pale (low) to dark red (255).
+INTEREST_CMAP = mcolors.LinearSegmentedColormap.from_list(
+    "etnapatrol_interest", ["#fff7bc", "#fec44f", "#ec7014", "#cc4c02", "#662506"])
+#: The thesis' R heat map (4.2.1): high interest (cold, not visited for long) in blue,
+#: recently visited cells warm.
+R_CMAP = "RdYlBu"
+OUTSIDE_COLOUR = "#d9d9d9"
+#: Colours of the study's labels, in order.
+PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf",
+           "#7f7f7f", "#bcbd22")
+
+
+# --------------------------------------------------------------------------------------------
+# Figures and files
+# --------------------------------------------------------------------------------------------
+
+
+def new_figure(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None,
+               squeeze: bool = True, **subplot_kw: Any) -> tuple[Figure, Any]:
+    """A Figure with a grid of axes, built without pyplot (any backend, no global state)."""
+    figsize = figsize or (4.2 * ncols, 3.6 * nrows)
+    fig = Figure(figsize=figsize, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=squeeze, **subplot_kw)
+    return fig, axes
+
+
+def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int = 120) -> Path:
+    """Write ``fig`` as a PNG (the folder is created); returns the path. No timestamp is
+    embedded, so the same figure gives the same bytes."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, metadata={"Software": None})
+    return path
+
+
+def _colour(i: int) -> str:
+    return PALETTE[i % len(PALETTE)]
+
+
+# --------------------------------------------------------------------------------------------
+# Maps
+# --------------------------------------------------------------------------------------------
+
+
+def _cell_axes(ax, shape: tuple[int, int], *, ticks: bool = True) -> None:
+    h, w = shape
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    if ticks:
+        ax.set_xticks(range(0, w, 2))
+        ax.set_yticks(range(0, h, 2))
+        ax.tick_params(labelsize=7)
+    else:
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+
+def _grid_lines(ax, shape: tuple[int, int], colour: str = "white", lw: float = 0.5) -> None:
+    h, w = shape
+    for x in np.arange(-0.5, w, 1.0):
+        ax.axvline(x, color=colour, lw=lw)
+    for y in np.arange(-0.5, h, 1.0):
+        ax.axhline(y, color=colour, lw=lw)
+
+
+def draw_outline(ax, grid: np.ndarray, *, colour: str = "black", lw: float = 1.4) -> None:
+    """The boundary of the flyable area: every cell edge between a flyable and another cell."""
+    grid = np.asarray(grid, dtype=bool)
+    padded = np.pad(grid, 1)
+    segments = []
+    # horizontal edges: between rows r-1 and r
+    diff_h = padded[1:, 1:-1] != padded[:-1, 1:-1]
+    for r, c in np.argwhere(diff_h):
+        segments.append(((c - 0.5, r - 0.5), (c + 0.5, r - 0.5)))
+    diff_v = padded[1:-1, 1:] != padded[1:-1, :-1]
+    for r, c in np.argwhere(diff_v):
+        segments.append(((c - 0.5, r - 0.5), (c - 0.5, r + 0.5)))
+    from matplotlib.collections import LineCollection
+
+    ax.add_collection(LineCollection(segments, colors=colour, linewidths=lw))
+
+
+def _takeoff(ax, patrol_map) -> None:
+    r, c = patrol_map.takeoff
+    ax.plot(c, r, marker="*", markersize=12, color="#2171b5", markeredgecolor="white", linestyle="none",
+            label="take-off")
+
+
+def grid_map(patrol_map, *, title: str | None = None) -> Figure:
+    """Fig. 4.1: the gridmap, flyable cells (the area of interest) and the others, with the take-off cell."""
+    fig, ax = new_figure(figsize=(4.6, 4.6))
+    h, w = patrol_map.shape
+    image = np.where(patrol_map.grid[..., None], np.array([0.55, 0.78, 0.55]), np.array([0.95, 0.95, 0.95]))
+    if patrol_map.transit.any():
+        image[patrol_map.transit] = (0.62, 0.79, 0.88)
+    ax.imshow(image, interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    _grid_lines(ax, (h, w), colour="#737373", lw=0.4)
+    draw_outline(ax, patrol_map.grid)
+    _takeoff(ax, patrol_map)
+    _cell_axes(ax, (h, w))
+    ax.set_xlabel("column (east)")
+    ax.set_ylabel("row (south)")
+    ax.legend(loc="lower left", fontsize=7)
+    ax.set_title(title or f"{patrol_map.name}: {h} x {w} cells of {patrol_map.cell_size_m:g} m, "
+                          f"{patrol_map.n_flyable} flyable", fontsize=9)
+    return fig
+
+
+def _rgb(image_bgr: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(image_bgr)[..., ::-1])
+
+
+def _overlay_cells(ax, result, *, tint: bool = True) -> None:
+    xe, ye = result.col_edges, result.row_edges
+    for x in xe:
+        ax.axvline(x - 0.5, color="black", lw=0.35, alpha=0.6)
+    for y in ye:
+        ax.axhline(y - 0.5, color="black", lw=0.35, alpha=0.6)
+    if tint:
+        for r, c in np.argwhere(result.grid):
+            ax.add_patch(Rectangle((xe[c] - 0.5, ye[r] - 0.5), xe[c + 1] - xe[c], ye[r + 1] - ye[r],
+                                   facecolor="#00e5ff", alpha=0.2, edgecolor="#006d7a", lw=0.5))
+    ax.set_xlim(-0.5, max(xe[-1], result.image.shape[1]) - 0.5)
+    ax.set_ylim(max(ye[-1], result.image.shape[0]) - 0.5, -0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def map_image(result, *, title: str | None = None, cells: bool = True) -> Figure:
+    """Figs. 4.3 and 5.30: the map's source image, with the cells of the grid overlaid and the
+    flyable ones tinted (``result``: a :class:`etnapatrol.gridmap.GridmapResult`)."""
+    h_px, w_px = result.image.shape[:2]
+    fig, ax = new_figure(figsize=(6.0, 6.0 * h_px / max(w_px, 1) + 0.4))
+    ax.imshow(_rgb(result.image), interpolation="antialiased")
+    if cells:
+        _overlay_cells(ax, result)
+    else:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    w_m, h_m = result.extent_m
+    ax.set_title(title or f"map frame {w_m / 1000:.1f} km x {h_m / 1000:.1f} km; "
+                          f"{result.grid.shape[0]} x {result.grid.shape[1]} cells, tinted: flyable", fontsize=9)
+    return fig
+
+
+def gridmap_pipeline(result, hsv_ranges: Any, *, median_ksize: int = 5, title: str | None = None) -> Figure:
+    """Figs. 4.4 and 5.31, the gridmap program's stages (thesis 4.1.1): the image, the HSV
+    ``inRange`` mask, the mask after the median filter, and the discretised grid (eq. 4.1)."""
+    from .gridmap import hsv_mask
+
+    raw = hsv_mask(result.image, hsv_ranges, median_ksize=1)
+    fig, axes = new_figure(1, 4, figsize=(15.0, 4.3))
+    axes[0].imshow(_rgb(result.image), interpolation="antialiased")
+    axes[0].set_title("(a) image", fontsize=9)
+    axes[1].imshow(raw, cmap="gray", interpolation="nearest")
+    axes[1].set_title(f"(b) HSV inRange mask ({(raw > 0).mean():.0%} of pixels)", fontsize=9)
+    axes[2].imshow(result.mask, cmap="gray", interpolation="nearest")
+    axes[2].set_title(f"(c) median filter {median_ksize}x{median_ksize}", fontsize=9)
+    for ax in axes[:3]:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    _overlay_cells(axes[2], result, tint=False)
+    h, w = result.grid.shape
+    axes[3].imshow(result.fill, cmap="Greys", vmin=0, vmax=1, interpolation="nearest",
+                   extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    for r, c in np.argwhere(result.grid):
+        axes[3].add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, edgecolor="#d62728", lw=0.8))
+    _cell_axes(axes[3], (h, w))
+    axes[3].set_title(f"(d) cells: share of mask pixels; red: flyable ({int(result.grid.sum())})", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def binary_vs_grid(result, *, title: str | None = None) -> Figure:
+    """Fig. 4.5: the binary mask of the area beside its discretisation in cells."""
+    fig, axes = new_figure(1, 2, figsize=(10.0, 4.8))
+    axes[0].imshow(result.mask, cmap="gray", interpolation="nearest")
+    _overlay_cells(axes[0], result, tint=False)
+    axes[0].set_title("binary map (after the median filter) with the cells", fontsize=9)
+    h, w = result.grid.shape
+    axes[1].imshow(result.grid, cmap="gray", vmin=0, vmax=1, interpolation="nearest",
+                   extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    _grid_lines(axes[1], (h, w), colour="#969696", lw=0.4)
+    _cell_axes(axes[1], (h, w))
+    axes[1].set_title(f"discretisation: {h} rows x {w} columns, {int(result.grid.sum())} flyable", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def interest_map(patrol_map, relevance: str = "interest", *, title: str | None = None,
+                 show_values: bool = False) -> Figure:
+    """Figs. 5.1, 5.13 and 5.32: the absolute interest R_abs0 over the map's outline
+    (``relevance="homogeneous"``: 255 everywhere, thesis 5.1)."""
+    values = patrol_map.relevance(relevance)
+    fig, ax = new_figure(figsize=(5.4, 4.8))
+    h, w = patrol_map.shape
+    masked = np.ma.masked_where(~patrol_map.grid, values)
+    cmap = INTEREST_CMAP.with_extremes(bad=OUTSIDE_COLOUR)
+    im = ax.imshow(masked, cmap=cmap, vmin=0, vmax=255, interpolation="nearest",
+                   extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    if patrol_map.transit.any():
+        for r, c in np.argwhere(patrol_map.transit):
+            ax.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, facecolor="#9ecae1", edgecolor="none"))
+    for r, c in getattr(patrol_map, "connector_cells", []):
+        ax.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, hatch="///", edgecolor="#08519c", lw=0))
+    _grid_lines(ax, (h, w), colour="white", lw=0.4)
+    draw_outline(ax, patrol_map.grid)
+    if show_values:
+        for r, c in np.argwhere(patrol_map.grid):
+            ax.text(c, r, f"{values[r, c]:.0f}", ha="center", va="center", fontsize=5)
+    _cell_axes(ax, (h, w))
+    fig.colorbar(im, ax=ax, shrink=0.85, label="R_abs (0..255)")
+    levels = np.unique(values[patrol_map.grid])
+    ax.set_title(title or f"{patrol_map.name}: R_abs ({relevance}), levels {', '.join(f'{v:g}' for v in levels[:6])}",
+                 fontsize=9)
+    return fig
+
+
+def _interpolated(ax, values: np.ndarray, grid: np.ndarray, *, vmin: float, vmax: float, cmap: Any,
+                  interpolate: bool = True):
+    """A cell field drawn as the thesis' interpolated heat map: bicubic between cell centres,
+    the cells outside the area painted over."""
+    h, w = grid.shape
+    filled = np.where(grid, values, np.nan)
+    if interpolate:
+        # Fill outside cells with their flyable neighbours' mean so that the interpolation near
+        # the border shows the area's values, not a fall to zero.
+        from scipy import ndimage
+
+        known = np.isfinite(filled)
+        if known.any() and not known.all():
+            _, (ri, ci) = ndimage.distance_transform_edt(~known, return_indices=True)
+            filled = filled[ri, ci]
+    im = ax.imshow(np.nan_to_num(filled, nan=vmin), cmap=cmap, vmin=vmin, vmax=vmax,
+                   interpolation="bicubic" if interpolate else "nearest",
+                   extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    outside = np.ma.masked_where(grid, np.ones(grid.shape))
+    ax.imshow(outside, cmap=mcolors.ListedColormap([OUTSIDE_COLOUR]), vmin=0, vmax=1, interpolation="nearest",
+              extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    draw_outline(ax, grid, lw=1.0)
+    _cell_axes(ax, (h, w))
+    return im
+
+
+def relative_interest_map(R: np.ndarray, patrol_map, *, ax=None, interpolate: bool = True,
+                          agent_cell: tuple[int, int] | None = None, title: str | None = None,
+                          vmax: float = 255.0, colorbar: bool = True) -> Figure:
+    """Fig. 4.6 (and panel (c) of 5.5, 5.9, 5.16, 5.34): R = S * R_abs (eq. 4.3) as an
+    interpolated heat map; blue: high interest (not visited for long), red: just visited."""
+    fig = None
+    if ax is None:
+        fig, ax = new_figure(figsize=(5.4, 4.8))
+    im = _interpolated(ax, np.asarray(R, dtype=float), patrol_map.grid, vmin=0.0, vmax=vmax, cmap=R_CMAP,
+                       interpolate=interpolate)
+    if agent_cell is not None:
+        ax.plot(agent_cell[1], agent_cell[0], marker="o", color="black", markersize=6, linestyle="none")
+    if colorbar:
+        (fig or ax.figure).colorbar(im, ax=ax, shrink=0.85, label="R = S * R_abs")
+    ax.set_title(title or "R, interpolated", fontsize=9)
+    return fig if fig is not None else ax.figure
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------------
+
+
+def _episodes(item: Any) -> Mapping[str, np.ndarray]:
+    return item.episodes if hasattr(item, "episodes") else item
+
+
+def _stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
+    n = min(len(a) for a in arrays)
+    return np.stack([np.asarray(a[:n], dtype=float) for a in arrays])
+
+
+METRIC_LABELS = {"reward": "reward per episode", "kappa": "kappa (training episode)",
+                 "coverage": "coverage", "t_eff": "T_eff (moves)", "loss": "TD loss", "epsilon": "epsilon",
+                 "illegal_moves": "illegal moves"}
+
+
+def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence[str] = ("reward", "kappa"), *,
+                    band: str = "minmax", filter_factor: float = 0.95, raw: bool = True,
+                    title: str | None = None, thesis: Mapping[str, float] | None = None) -> Figure:
+    """Training curves (Figs. 5.3, 5.8, 5.10, 5.14, 5.15, 5.19 ...): per label, the episode values
+    (thin), the thesis' filtered value ``f = 0.95 f + 0.05 x`` (thick, mean over seeds) and a band
+    over seeds of the filtered value (``band="minmax"`` or ``"std"``; none with one seed).
+
+    ``curves``: label -> a Run, an episodes dict, or a list of them (one per seed).
+    ``thesis``: metric -> a value the thesis reports, drawn as a dotted line.
+    """
+    from .training import filter_rewards
+
+    if band not in ("minmax", "std"):
+        raise ValueError(f"band must be 'minmax' or 'std', got {band!r}")
+    fig, axes = new_figure(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
+    for j, metric in enumerate(metrics):
+        ax = axes[0, j]
+        for i, (label, items) in enumerate(curves.items()):
+            items = list(items) if isinstance(items, (list, tuple)) else [items]
+            values = _stack([_episodes(it)[metric] for it in items])
+            filtered = np.stack([filter_rewards(v, filter_factor) for v in values])
+            x = np.arange(1, values.shape[1] + 1)
+            colour = _colour(i)
+            if raw:
+                ax.plot(x, values.mean(0), color=colour, lw=0.6, alpha=0.35)
+            ax.plot(x, filtered.mean(0), color=colour, lw=1.8,
+                    label=f"{label}" + (f" ({len(items)} seeds)" if len(items) > 1 else ""))
+            if len(items) > 1:
+                if band == "minmax":
+                    lo, hi = filtered.min(0), filtered.max(0)
+                else:
+                    lo, hi = filtered.mean(0) - filtered.std(0), filtered.mean(0) + filtered.std(0)
+                ax.fill_between(x, lo, hi, color=colour, alpha=0.18, lw=0)
+        if thesis and metric in thesis:
+            ax.axhline(thesis[metric], color="black", ls=":", lw=1.0, label=f"thesis {thesis[metric]:g}")
+        ax.set_xlabel("episode")
+        ax.set_ylabel(METRIC_LABELS.get(metric, metric))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(title or f"thin: per episode; thick: filtered (factor {filter_factor:g}); band: "
+                          f"{'min-max' if band == 'minmax' else 'mean +- std'} over seeds", fontsize=9)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation
+# --------------------------------------------------------------------------------------------
+
+
+def _summary(item: Any, metric: str) -> Mapping[str, float]:
+    """mean / ci_low / ci_high of ``metric`` from a summary dict, an EvaluationResult or a list."""
+    if isinstance(item, Mapping):
+        return item[metric]
+    from .evaluation import summarize
+
+    items = list(item) if isinstance(item, (list, tuple)) else [item]
+    return summarize(np.concatenate([np.asarray(r.metrics[metric], dtype=float) for r in items]))
+
+
+MERIT_LABELS = {"kappa": "kappa (eq. 4.5)", "t_eff": "T_eff (moves, eq. 4.7)", "t_mean": "T_mean (moves)",
+                "coverage": "coverage (cells)", "illegal_moves": "illegal moves", "return": "return"}
+
+
+def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t_eff"), *,
+               title: str | None = None, thesis: Mapping[str, Mapping[str, float]] | None = None,
+               xlabel: str | None = None) -> Figure:
+    """Figures of merit (5.12, 5.18, 5.20, 5.33 ...): one panel per metric, a bar per label at the
+    mean with its 95% bootstrap interval.
+
+    ``results``: label -> an EvaluationResult, a list of them (pooled: several seeds) or a
+    summary dict ``{metric: {"mean", "ci_low", "ci_high"}}``. ``thesis``: label -> {metric:
+    value} drawn as black diamonds.
+    """
+    labels = list(results)
+    fig, axes = new_figure(1, len(metrics), figsize=(max(4.0, 1.1 * len(labels) + 1.8) * len(metrics), 3.8),
+                           squeeze=False)
+    for j, metric in enumerate(metrics):
+        ax = axes[0, j]
+        for i, label in enumerate(labels):
+            s = _summary(results[label], metric)
+            mean = s["mean"]
+            err = np.array([[max(mean - s["ci_low"], 0.0)], [max(s["ci_high"] - mean, 0.0)]])
+            ax.bar(i, mean, color=_colour(i), alpha=0.85, width=0.7)
+            ax.errorbar(i, mean, yerr=err, color="black", capsize=4, lw=1.2)
+            ax.annotate(f"{mean:.2f}" if metric in ("kappa", "coverage") else f"{mean:.1f}", (i, mean),
+                        ha="left", va="bottom", fontsize=7, xytext=(4, 2), textcoords="offset points")
+            if thesis and label in thesis and metric in thesis[label]:
+                ax.plot(i, thesis[label][metric], marker="D", color="black", linestyle="none",
+                        label="thesis" if i == 0 or not ax.get_legend_handles_labels()[1] else None)
+        ax.set_xticks(range(len(labels)))
+        ax.set_xticklabels(labels, rotation=20 if len(labels) > 3 else 0, ha="right" if len(labels) > 3 else "center",
+                           fontsize=8)
+        ax.set_ylabel(MERIT_LABELS.get(metric, metric))
+        if metric in ("kappa", "coverage"):
+            ax.set_ylim(0, 1.05)
+        if xlabel:
+            ax.set_xlabel(xlabel)
+        ax.grid(axis="y", alpha=0.3)
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(fontsize=7)
+    fig.suptitle(title or "mean with its 95% bootstrap interval", fontsize=9)
+    return fig
+
+
+def visited_cells(visits: np.ndarray, patrol_map, *, ax=None, title: str | None = None) -> Figure:
+    """Panel (b) of 5.5, 5.9, 5.16, 5.34: the visited cells in grey (darker: more visits),
+    unvisited cells white, the outside green as in the RGB state."""
+    fig = None
+    if ax is None:
+        fig, ax = new_figure(figsize=(4.6, 4.6))
+    visits = np.asarray(visits, dtype=float)
+    h, w = patrol_map.shape
+    top = max(float(visits.max()), 1.0)
+    grey = 0.85 - 0.6 * (visits / top)
+    image = np.ones((h, w, 3))
+    image[visits > 0] = grey[visits > 0][:, None]
+    image[~patrol_map.grid] = (0.55, 0.8, 0.55)
+    ax.imshow(image, interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    _grid_lines(ax, (h, w), colour="#bdbdbd", lw=0.3)
+    draw_outline(ax, patrol_map.grid, lw=1.0)
+    _cell_axes(ax, (h, w))
+    cells = int(((visits > 0) & patrol_map.metric_mask).sum())
+    ax.set_title(title or f"visited cells: {cells} of {int(patrol_map.metric_mask.sum())} "
+                          f"(max {int(visits.max())} visits)", fontsize=9)
+    return fig if fig is not None else ax.figure
+
+
+def rgb_state(rgb: np.ndarray, *, ax=None, title: str | None = None) -> Figure:
+    """Fig. 5.6 and panel (a) of 5.9, 5.16, 5.34: the RGB state (3, H, W) the network sees:
+    impassable green, the agent red, unvisited black, visited grey at 1 - R/255."""
+    fig = None
+    if ax is None:
+        fig, ax = new_figure(figsize=(4.6, 4.6))
+    rgb = np.asarray(rgb, dtype=float)
+    h, w = rgb.shape[1:]
+    ax.imshow(np.clip(np.transpose(rgb, (1, 2, 0)), 0, 1), interpolation="nearest",
+              extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    _grid_lines(ax, (h, w), colour="#525252", lw=0.3)
+    _cell_axes(ax, (h, w))
+    ax.set_title(title or "RGB state (3 x H x W)", fontsize=9)
+    return fig if fig is not None else ax.figure
+
+
+def episode_panels(replay: Any, patrol_map, *, include_rgb: bool = True, title: str | None = None) -> Figure:
+    """The thesis' "best found test" figure (5.5, 5.9, 5.16, 5.34): (a) the RGB state at the end,
+    (b) the visited cells in grey, (c) R as an interpolated heat map. ``replay``: a
+    :class:`etnapatrol.study.EpisodeReplay` (or anything with ``rgb``, ``visit_counts``,
+    ``relative_interest``, ``agent_cell`` and ``metrics``)."""
+    n = 3 if include_rgb else 2
+    fig, axes = new_figure(1, n, figsize=(4.6 * n + 0.6, 4.4))
+    k = 0
+    letters = "abc"
+    if include_rgb:
+        rgb_state(replay.rgb, ax=axes[0], title="(a) RGB state")
+        k = 1
+    visited_cells(replay.visit_counts, patrol_map, ax=axes[k])
+    axes[k].set_title(f"({letters[k]}) " + axes[k].get_title(), fontsize=9)
+    relative_interest_map(replay.relative_interest, patrol_map, ax=axes[k + 1], agent_cell=replay.agent_cell,
+                          title=f"({letters[k + 1]}) R at the end, interpolated")
+    m = replay.metrics
+    fig.suptitle(title or f"best test: kappa = {m['kappa']:.0%}, T_eff = {m['t_eff']:.1f} moves, "
+                          f"illegal moves = {m.get('illegal_moves', 0):.0f}", fontsize=10)
+    return fig
+
+
+def heatmap_panels(fields: Mapping[str, np.ndarray], patrol_map, *, kind: str = "R",
+                   subtitles: Mapping[str, str] | None = None, title: str | None = None,
+                   vmax: float | None = None) -> Figure:
+    """Heat maps side by side (5.11, 5.17, 5.28, 5.29): ``kind="R"`` draws R (blue: interest left,
+    the thesis' heat maps), ``kind="visits"`` visit counts; each interpolated over the outline."""
+    n = len(fields)
+    fig, axes = new_figure(1, n, figsize=(4.3 * n + 0.8, 4.2), squeeze=False)
+    if vmax is None:
+        vmax = 255.0 if kind == "R" else max(float(np.max(v)) for v in fields.values()) or 1.0
+    cmap = R_CMAP if kind == "R" else "magma_r"
+    im = None
+    for j, (label, values) in enumerate(fields.items()):
+        ax = axes[0, j]
+        im = _interpolated(ax, np.asarray(values, dtype=float), patrol_map.grid, vmin=0.0, vmax=vmax, cmap=cmap)
+        sub = (subtitles or {}).get(label)
+        ax.set_title(f"({chr(97 + j)}) {label}" + (f"\n{sub}" if sub else ""), fontsize=9)
+    fig.colorbar(im, ax=list(axes[0]), shrink=0.85,
+                 label="R = S * R_abs (blue: interest left)" if kind == "R" else "visits")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def preferred_directions(actions: np.ndarray, patrol_map, *, title: str | None = None,
+                         action_names: Sequence[str] = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")) -> Figure:
+    """Fig. 5.4: the greedy action at each cell of a position-observation policy, as arrows
+    (``actions``: (H, W) action index, -1 outside; see :func:`etnapatrol.study.preferred_directions`)."""
+    actions = np.asarray(actions)
+    h, w = actions.shape
+    fig, ax = new_figure(figsize=(5.4, 5.2))
+    image = np.where(patrol_map.grid[..., None], np.array([1.0, 1.0, 1.0]), np.array([0.55, 0.8, 0.55]))
+    ax.imshow(image, interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    _grid_lines(ax, (h, w), colour="#d9d9d9", lw=0.4)
+    draw_outline(ax, patrol_map.grid, lw=1.0)
+    rows, cols = np.nonzero(actions >= 0)
+    d = ACTION_ARROWS[actions[rows, cols]].astype(float)
+    norm = np.hypot(d[:, 0], d[:, 1])
+    # angles="xy": arrows in data coordinates, so a south move (d_row = +1) points down the image.
+    ax.quiver(cols - 0.35 * d[:, 1] / norm, rows - 0.35 * d[:, 0] / norm, 0.7 * d[:, 1] / norm,
+              0.7 * d[:, 0] / norm, angles="xy", scale_units="xy", scale=1, width=0.006,
+              color="#08519c")
+    _cell_axes(ax, (h, w))
+    counts = np.bincount(actions[rows, cols], minlength=8)
+    top = ", ".join(f"{action_names[a]} {counts[a]}" for a in np.argsort(-counts)[:3] if counts[a])
+    ax.set_title(title or f"greedy action per cell (most frequent: {top})", fontsize=9)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Networks
+# --------------------------------------------------------------------------------------------
+
+
+def _shape_text(shape: Sequence[int]) -> str:
+    return " x ".join(str(int(s)) for s in shape)
+
+
+def network_diagram(networks: Mapping[str, Sequence[Any]] | Sequence[Any], *, title: str | None = None) -> Figure:
+    """Figs. 5.2, 5.7 and 5.25: each network drawn as a column of layer boxes (kind, output
+    shape, activation, parameters), from :func:`etnapatrol.networks.describe_network`.
+
+    ``networks``: a list of LayerInfo, or label -> list of LayerInfo for several side by side.
+    """
+    if not isinstance(networks, Mapping):
+        networks = {"": networks}
+    n = len(networks)
+    depth = max(len(layers) for layers in networks.values())
+    fig, axes = new_figure(1, n, figsize=(3.2 * n + 0.4, 1.05 * depth + 1.2), squeeze=False)
+    kind_colour = {"Input": "#f0f0f0", "Conv2d": "#c6dbef", "Flatten": "#fdd0a2", "Linear": "#c7e9c0",
+                   "Dueling": "#dadaeb"}
+    for j, (label, layers) in enumerate(networks.items()):
+        ax = axes[0, j]
+        ax.set_xlim(0, 1)
+        ax.set_ylim(-depth + 0.3, 0.9)
+        ax.axis("off")
+        total = sum(int(layer.params) for layer in layers)
+        for i, layer in enumerate(layers):
+            y = -i
+            text = f"{layer.kind}" + (f" + {layer.activation}" if layer.activation else "")
+            text += f"\n{_shape_text(layer.out_shape)}"
+            if layer.params:
+                text += f"   ({layer.params:,} params)"
+            colour = kind_colour.get(layer.kind, "#ffffff")
+            ax.add_patch(FancyBboxPatch((0.06, y - 0.33), 0.88, 0.62, boxstyle="round,pad=0.02",
+                                        facecolor=colour, edgecolor="#525252", lw=0.8))
+            ax.text(0.5, y - 0.02, text, ha="center", va="center", fontsize=7.5)
+            if i:
+                ax.annotate("", xy=(0.5, y + 0.31), xytext=(0.5, y + 0.67),
+                            arrowprops=dict(arrowstyle="->", color="#525252", lw=0.8))
+        ax.set_title((f"{label}\n" if label else "") + f"{total:,} parameters", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Table:
+    """A small table for the study: ``columns`` names, ``rows`` of values, a title."""
+
+    columns: Sequence[str]
+    rows: Sequence[Sequence[Any]]
+    title: str = ""
+    notes: Sequence[str] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        for row in self.rows:
+            if len(row) != len(self.columns):
+                raise ValueError(f"table {self.title!r}: row {list(row)} has {len(row)} values for "
+                                 f"{len(self.columns)} columns {list(self.columns)}")
+
+    def cell_text(self, value: Any) -> str:
+        if isinstance(value, float):
+            return f"{value:.4g}"
+        return str(value)
+
+    def to_markdown(self) -> str:
+        lines = [f"**{self.title}**", ""] if self.title else []
+        lines.append("| " + " | ".join(self.columns) + " |")
+        lines.append("|" + "---|" * len(self.columns))
+        lines += ["| " + " | ".join(self.cell_text(v) for v in row) + " |" for row in self.rows]
+        if self.notes:
+            lines += [""] + [str(n) for n in self.notes]
+        return "\n".join(lines) + "\n"
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(self.columns)
+        writer.writerows([[v for v in row] for row in self.rows])
+        return buf.getvalue()
+
+    def _repr_markdown_(self) -> str:
+        return self.to_markdown()
+
+
+def table_figure(table: Table) -> Figure:
+    """A table drawn as a figure (Tables 5.1 and 5.2 as PNG)."""
+    n_rows = len(table.rows)
+    width = max(4.0, 1.45 * len(table.columns))
+    fig, ax = new_figure(figsize=(width, 0.42 * (n_rows + 1) + 0.6 + 0.25 * len(table.notes)))
+    ax.axis("off")
+    cells = [[table.cell_text(v) for v in row] for row in table.rows]
+    tab = ax.table(cellText=cells or [[""] * len(table.columns)], colLabels=list(table.columns), loc="center",
+                   cellLoc="center")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(8)
+    tab.scale(1.0, 1.3)
+    for (r, _c), cell in tab.get_celld().items():
+        if r == 0:
+            cell.set_facecolor("#deebf7")
+            cell.set_text_props(weight="bold")
+    if table.title:
+        ax.set_title(table.title, fontsize=9)
+    if table.notes:
+        fig.text(0.01, 0.01, "\n".join(table.notes), fontsize=7, va="bottom")
+    return fig
+
+
+def write_table(table: Table, stem: str | os.PathLike) -> list[Path]:
+    """Write ``<stem>.csv``, ``<stem>.md`` and ``<stem>.png``; returns the three paths."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = [stem.with_name(stem.name + ext) for ext in (".csv", ".md", ".png")]
+    paths[0].write_text(table.to_csv(), encoding="utf-8")
+    paths[1].write_text(table.to_markdown(), encoding="utf-8")
+    save_figure(table_figure(table), paths[2])
+    return paths

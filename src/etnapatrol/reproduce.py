@@ -1,0 +1,367 @@
+"""Run the study notebooks with papermill and write ``results/manifest.json`` and ``results/README.md``.
+
+``etnapatrol reproduce --budget quick`` (``make reproduce``) executes ``notebooks/01_...`` to
+``06_...`` in order, each in a fresh ``python3`` kernel with a per-cell timeout, and keeps the
+executed copies in ``results/executed/`` (git-ignored). Before running anything it checks every
+parameter it will inject against the notebook's ``parameters`` cell
+(``papermill.inspect_notebook``): papermill itself only warns about an unknown name, here it is an
+error naming the closest parameter. Training runs are cached in the runs folder, so a second
+reproduce, or one interrupted and started again, trains only what is missing.
+
+Each notebook appends its figures, with the thesis' numbers and ours, to
+``results/records/<notebook>.json`` (:func:`etnapatrol.study.record_figure`); :func:`write_manifest`
+merges them with the commit, package versions and the notebooks' wall times.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import study
+
+__all__ = [
+    "CELL_TIMEOUTS",
+    "NotebookRun",
+    "ReproduceError",
+    "check_parameters",
+    "default_notebooks_dir",
+    "reproduce",
+    "select_notebooks",
+    "write_manifest",
+    "write_readme",
+]
+
+#: Seconds one cell may run, per budget (a training cell of notebook 04 is the longest).
+CELL_TIMEOUTS: dict[str, int | None] = {"smoke": 900, "quick": 4 * 3600, "thesis": None}
+KERNEL_NAME = "python3"
+MANIFEST_FILE = "manifest.json"
+README_FILE = "README.md"
+
+
+class ReproduceError(ValueError):
+    """A reproduce request that cannot run (unknown notebook, misspelled parameter, ...)."""
+
+
+@dataclass
+class NotebookRun:
+    """One executed notebook: its name, the executed copy, wall time and status."""
+
+    name: str
+    executed: Path
+    wall_time_s: float
+    status: str
+    error: str | None = None
+
+    def to_dict(self, root: Path) -> dict[str, Any]:
+        return {"executed": _rel(self.executed, root), "wall_time_s": round(self.wall_time_s, 1),
+                "status": self.status, "error": self.error}
+
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(Path(root).resolve()))
+    except ValueError:
+        return str(path)
+
+
+def default_notebooks_dir() -> Path:
+    """``notebooks/`` of the source checkout (the package lives in ``src/etnapatrol``)."""
+    return Path(__file__).resolve().parents[2] / "notebooks"
+
+
+def select_notebooks(only: Iterable[str] | None = None) -> list[str]:
+    """The notebooks to run, in study order: all, or those named in ``only`` (a full name like
+    ``03_dqn_vs_ddqn``, its number ``03`` / ``3``, or its title part ``dqn_vs_ddqn``)."""
+    if not only:
+        return list(study.NOTEBOOKS)
+    chosen = set()
+    for item in only:
+        for part in str(item).split(","):
+            part = part.strip().removesuffix(".ipynb")
+            if not part:
+                continue
+            matches = [nb for nb in study.NOTEBOOKS
+                       if part == nb or part == nb[:2] or part.zfill(2) == nb[:2] or part == nb[3:]]
+            if not matches:
+                close = difflib.get_close_matches(part, [*study.NOTEBOOKS, *(nb[3:] for nb in study.NOTEBOOKS)], n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise ReproduceError(f"--only {part!r} names no notebook{hint} "
+                                     f"(the notebooks are {', '.join(study.NOTEBOOKS)})")
+            chosen.update(matches)
+    return [nb for nb in study.NOTEBOOKS if nb in chosen]
+
+
+def check_parameters(notebook_path: str | os.PathLike, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """Raise :class:`ReproduceError` when a parameter is not in the notebook's ``parameters`` cell
+    (papermill only warns), naming the closest one; returns the notebook's declared parameters."""
+    import papermill
+
+    path = Path(notebook_path)
+    if not path.exists():
+        raise ReproduceError(f"no notebook at {path}")
+    declared = papermill.inspect_notebook(str(path))
+    if not declared:
+        raise ReproduceError(f"{path.name} has no cell tagged 'parameters'; tag the cell that sets budget, seeds, "
+                             f"results_dir, runs_dir, device and workers")
+    for name in parameters:
+        if name not in declared:
+            close = difflib.get_close_matches(name, list(declared), n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ReproduceError(f"{path.name} has no parameter {name!r}: {hint}its parameters are "
+                                 f"{', '.join(declared)}")
+    return declared
+
+
+@contextmanager
+def _scratch_environment(threads: int = 1):
+    """Kernel environment: scratch IPYTHONDIR and MPLCONFIGDIR (no user profile leaks into the
+    results, no write outside the results), the Agg backend, and one BLAS/OpenMP thread per process."""
+    keys = ("IPYTHONDIR", "MPLCONFIGDIR", "MPLBACKEND", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+            "PYDEVD_DISABLE_FILE_VALIDATION")
+    saved = {k: os.environ.get(k) for k in keys}
+    with tempfile.TemporaryDirectory(prefix="etnapatrol-reproduce-") as scratch:
+        os.environ["IPYTHONDIR"] = str(Path(scratch) / "ipython")
+        os.environ["MPLCONFIGDIR"] = str(Path(scratch) / "matplotlib")
+        os.environ["MPLBACKEND"] = "Agg"
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+        os.environ["MKL_NUM_THREADS"] = str(threads)
+        os.environ["PYDEVD_DISABLE_FILE_VALIDATION"] = "1"
+        try:
+            yield Path(scratch)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+
+def notebook_parameters(notebook: str, *, budget: str, results_dir: Path, runs_dir: Path, workers: int,
+                        device: str, seeds: Sequence[int] | None = None,
+                        extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The parameters reproduce injects into a notebook (``seeds`` only when given: each notebook
+    has its own default, notebook 06 several)."""
+    params: dict[str, Any] = {"budget": budget, "results_dir": str(results_dir), "runs_dir": str(runs_dir),
+                              "workers": int(workers), "device": device}
+    if seeds is not None:
+        params["seeds"] = [int(s) for s in seeds]
+    params.update(dict(extra or {}))
+    return params
+
+
+def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, workers: int = 1,
+              results_dir: str | os.PathLike = "results", runs_dir: str | os.PathLike | None = None,
+              notebooks_dir: str | os.PathLike | None = None, seeds: Sequence[int] | None = None,
+              device: str = "cpu", cell_timeout: int | None | str = "budget",
+              extra_parameters: Mapping[str, Any] | None = None, stop_on_error: bool = True,
+              log: Callable[[str], None] | None = print) -> dict[str, Any]:
+    """Execute the study notebooks at ``budget`` and write the manifest and README.
+
+    Returns the manifest dict. A failing notebook stops the run (``stop_on_error``) after the
+    manifest is written with what completed; :class:`ReproduceError` for requests that cannot
+    start (unknown budget, notebook or parameter).
+    """
+    import papermill
+
+    from .training import get_budget
+
+    try:
+        get_budget(budget)
+    except ValueError as exc:
+        raise ReproduceError(str(exc)) from None
+    if budget not in study.BUDGET_NAMES:
+        raise ReproduceError(f"--budget must be one of {', '.join(study.BUDGET_NAMES)}, got {budget!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ReproduceError(f"--workers must be a positive integer, got {workers!r}")
+    results = Path(results_dir).resolve()
+    runs = Path(runs_dir).resolve() if runs_dir else results.parent / "runs"
+    nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
+    names = select_notebooks(only)
+    timeout = CELL_TIMEOUTS.get(budget) if cell_timeout == "budget" else cell_timeout
+    say = log or (lambda _msg: None)
+
+    plan = []
+    for name in names:  # check every notebook before running any
+        path = nb_dir / f"{name}.ipynb"
+        params = notebook_parameters(name, budget=budget, results_dir=results, runs_dir=runs, workers=workers,
+                                     device=device, seeds=seeds, extra=extra_parameters)
+        check_parameters(path, params)
+        plan.append((name, path, params))
+
+    executed_dir = results / "executed"
+    executed_dir.mkdir(parents=True, exist_ok=True)
+    runs.mkdir(parents=True, exist_ok=True)
+    done: list[NotebookRun] = []
+    failure: BaseException | None = None
+    with _scratch_environment(threads=1):
+        for name, path, params in plan:
+            out = executed_dir / f"{name}.ipynb"
+            say(f"[reproduce] {name} at budget {budget} ...")
+            start = time.perf_counter()
+            try:
+                papermill.execute_notebook(str(path), str(out), parameters=params, kernel_name=KERNEL_NAME,
+                                           cwd=str(nb_dir), execution_timeout=timeout, progress_bar=False,
+                                           log_output=False, request_save_on_cell_execute=False)
+            except Exception as exc:  # noqa: BLE001 - reported in the manifest, then re-raised
+                done.append(NotebookRun(name, out, time.perf_counter() - start, "failed", _short_error(exc)))
+                say(f"[reproduce] {name} FAILED after {done[-1].wall_time_s:.0f} s: {done[-1].error}")
+                failure = exc
+                if stop_on_error:
+                    break
+                continue
+            done.append(NotebookRun(name, out, time.perf_counter() - start, "ok"))
+            say(f"[reproduce] {name} done in {done[-1].wall_time_s:.0f} s")
+    manifest = write_manifest(results, budget=budget, notebook_runs=done, seeds=seeds)
+    write_readme(results, manifest)
+    say(f"[reproduce] wrote {results / MANIFEST_FILE} and {results / README_FILE}")
+    if failure is not None:
+        raise RuntimeError(f"notebook {done[-1].name} failed: {done[-1].error}; executed copy with the "
+                           f"traceback: {done[-1].executed}") from failure
+    return manifest
+
+
+def _short_error(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    lines = [line for line in text if line.strip()]
+    return (lines[-1] if lines else type(exc).__name__)[:500]
+
+
+def _git_commit(root: Path) -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def _versions() -> dict[str, str | None]:
+    from importlib import metadata
+
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for pkg in ("etnapatrol", "numpy", "torch", "gymnasium", "matplotlib", "opencv-python-headless",
+                "papermill", "stable-baselines3"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
+                   notebook_runs: Sequence[NotebookRun] = (), seeds: Sequence[int] | None = None) -> dict[str, Any]:
+    """Merge ``records/*.json`` into ``manifest.json``: every registry figure with its file (and
+    whether it exists), notebook, budget, seeds, thesis value and ours; plus the commit, package
+    versions and the notebooks' wall times (kept from an earlier manifest for notebooks not run now)."""
+    results = Path(results_dir)
+    path = results / MANIFEST_FILE
+    old = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    notebooks = dict(old.get("notebooks", {}))
+    for run in notebook_runs:
+        notebooks[run.name] = {**run.to_dict(results), "budget": budget,
+                               "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    records = study.read_records(results)
+    figures = {}
+    for fig_id, spec in study.FIGURES.items():
+        rec = records.get(fig_id)
+        files = [str(p.relative_to(results)) for p in spec.paths(results)]
+        entry = {"id": fig_id, "file": spec.relpath(), "files": files, "notebook": spec.notebook,
+                 "caption": spec.caption, "thesis_value": spec.thesis_value,
+                 "thesis": study._jsonable(dict(spec.thesis_numbers)),
+                 "exists": all((results / f).exists() for f in files)}
+        if rec is not None:
+            entry.update({k: rec.get(k) for k in ("budget", "seeds", "ours", "note", "created")})
+        else:
+            entry.update({"budget": None, "seeds": None, "ours": None, "note": None, "created": None})
+        figures[fig_id] = entry
+    root = Path(__file__).resolve().parents[2]
+    manifest = {
+        "project": "etnapatrol",
+        "budget": budget if budget is not None else old.get("budget"),
+        "seeds": list(seeds) if seeds is not None else old.get("seeds"),
+        "commit": _git_commit(root),
+        "versions": _versions(),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "notebooks": {nb: notebooks[nb] for nb in study.NOTEBOOKS if nb in notebooks},
+        "total_wall_time_s": round(sum(float(v.get("wall_time_s") or 0) for v in notebooks.values()), 1),
+        "figures": figures,
+        "missing": [fid for fid, e in figures.items() if not e["exists"] or e["budget"] is None],
+    }
+    results.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    return manifest
+
+
+def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) -> Path:
+    """``results/README.md``: every figure linked, at its budget, with the thesis-vs-ours numbers."""
+    results = Path(results_dir)
+    lines = ["# etnapatrol: the thesis' figures, regenerated", "",
+             "Written by `etnapatrol reproduce` (`make reproduce` runs the `quick` budget); do not edit by hand.", ""]
+    lines += [f"- commit `{manifest.get('commit')}`, written {manifest.get('written')}",
+              f"- machine: {manifest.get('machine', {}).get('platform')}, {manifest.get('machine', {}).get('cpus')} CPUs",
+              f"- total notebook wall time: {manifest.get('total_wall_time_s', 0) / 60:.1f} min", ""]
+    lines += ["| notebook | budget | wall time | status |", "|---|---|---|---|"]
+    for nb, info in manifest.get("notebooks", {}).items():
+        lines.append(f"| `{nb}` | {info.get('budget')} | {float(info.get('wall_time_s') or 0) / 60:.1f} min | "
+                     f"{info.get('status')} |")
+    missing = manifest.get("missing") or []
+    if missing:
+        lines += ["", f"Not made yet: {', '.join(missing)}."]
+    budgets = sorted({str(e.get('budget')) for e in manifest["figures"].values() if e.get("budget")})
+    lines += ["", f"Budgets the figures stand at: {', '.join(budgets) or 'none yet'} "
+                  "(`smoke`: seconds per run, a test only; `quick`: 150 episodes x 300 moves per run; "
+                  "`thesis`: 1500 x 300, Table 4.2).", ""]
+    for nb in study.NOTEBOOKS:
+        entries = [e for e in manifest["figures"].values() if e["notebook"] == nb]
+        if not entries:
+            continue
+        lines += [f"## {nb}", ""]
+        for e in entries:
+            title = f"Table {e['id'][5:]}" if e["id"].startswith("table") else (
+                f"Fig. {e['id']}" if not e["id"].startswith("beyond") else e["id"])
+            lines += [f"### {title}: {e['caption']}", ""]
+            if not e.get("exists") or not e.get("budget"):
+                lines += ["*not made yet*", ""]
+                continue
+            lines.append(f"Budget **{e['budget']}**, seeds {e.get('seeds')}.")
+            lines.append("")
+            if e["file"].endswith(".md"):
+                lines.append(f"[{e['file']}]({e['file']}) · ![{title}]({e['file'][:-3]}.png)")
+            else:
+                lines.append(f"![{title}]({e['file']})")
+            lines.append("")
+            rows = study.comparison_rows(e)
+            lines.append(f"Thesis: {e.get('thesis_value') or 'no number given'}.")
+            if rows:
+                lines += ["", "| quantity | thesis | ours |", "|---|---|---|"]
+                lines += [f"| {q} | {t} | {o} |" for q, t, o in rows]
+            if e.get("note"):
+                lines += ["", str(e["note"])]
+            lines.append("")
+    path = results / README_FILE
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - the CLI is etnapatrol reproduce
+    from .cli import main as cli_main
+
+    return cli_main(["reproduce", *(argv if argv is not None else sys.argv[1:])])
