@@ -404,3 +404,21 @@ def test_math_sanity_of_nan_loss_column(tmp_path):
     loss = run.episodes["loss"]
     assert math.isnan(loss[0]) and math.isnan(loss[2])  # 20 and 60 transitions < 64
     assert np.isfinite(loss[-1])
+
+
+def test_vector_env_runs_checkpoint_when_no_sub_episode_is_in_flight(tmp_path, monkeypatch):
+    taken = []
+    original = training._EpisodeLog.checkpoint
+
+    def record(self, agent):
+        taken.append((self.rows, agent.episode))
+        original(self, agent)
+
+    monkeypatch.setattr(training._EpisodeLog, "checkpoint", record)
+    config = tiny_config().replace(num_envs=2)
+    run = train(config, tmp_path, checkpoint_every=3, progress=False)
+    # due after 3 episodes, taken after 4, when both sub-envs have ended; then after 6 (the end)
+    assert taken == [(4, 4), (6, 6)]
+    ep = run.episodes
+    assert ep["episode"].tolist() == [1, 2, 3, 4, 5, 6]
+    assert ep["env_steps"].tolist() == [40, 40, 80, 80, 120, 120]  # two envs step together

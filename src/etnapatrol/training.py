@@ -135,6 +135,11 @@ class TrainManyError(RuntimeError):
         lines = [f"{len(failures)} of {len(runs)} runs failed ({done} finished and are cached):"]
         for run_hash, exc in failures.items():
             lines.append(f"  run {run_hash}: {type(exc).__name__}: {exc}")
+        if any(type(exc).__name__ == "BrokenProcessPool" for exc in failures.values()):
+            lines.append(
+                "  a worker process died: out of memory, killed, or a script that calls train_many "
+                "outside `if __name__ == \"__main__\":` (spawned workers import the main script)"
+            )
         super().__init__("\n".join(lines))
 
 
@@ -966,7 +971,7 @@ class _EpisodeLog:
     """The learn() callback: CSV row, progress bar, periodic checkpoints."""
 
     def __init__(self, run_dir: Path, run_hash: str, rows: int, filtered: float | None,
-                 wall_offset: float, checkpoint_every: int, bar: Any):
+                 wall_offset: float, checkpoint_every: int, bar: Any, n_envs: int = 1):
         self.run_dir = run_dir
         self.run_hash = run_hash
         self.rows = rows
@@ -976,8 +981,9 @@ class _EpisodeLog:
         self.bar = bar
         self.start = time.perf_counter()
         self.file = open(run_dir / EPISODES_FILE, "a", newline="")
-        self.best_reward = -math.inf
         self.last_checkpoint_rows = rows
+        self.checkpoint_due = False
+        self.n_envs = max(1, int(n_envs))
 
     def wall_time(self) -> float:
         return self.wall_offset + time.perf_counter() - self.start
@@ -1000,13 +1006,22 @@ class _EpisodeLog:
             kappa = record.get("kappa")
             sps = record.get("sps")
             self.bar.set_postfix(
-                reward=f"{self.filtered:.2f}",
-                kappa="-" if kappa is None else f"{float(kappa):.2f}",
-                sps="-" if sps is None else f"{float(sps):.0f}",
+                {
+                    "filtered reward": f"{self.filtered:.2f}",
+                    "kappa": "-" if kappa is None else f"{float(kappa):.2f}",
+                    "steps/s": "-" if sps is None else f"{float(sps):.0f}",
+                },
                 refresh=False,
             )
             self.bar.update(1)
-        if self.checkpoint_every and self.rows % self.checkpoint_every == 0:
+        if _episode_queue is not None:
+            with contextlib.suppress(Exception):
+                _episode_queue.put_nowait(1)
+        if self.rows % self.checkpoint_every == 0:
+            self.checkpoint_due = True
+        # With a vector env, checkpoint only once every sub-env has ended its episode (they end
+        # together: same battery, no goal state), so that no sub-episode is in flight.
+        if self.checkpoint_due and int(agent.episode) % self.n_envs == 0:
             self.checkpoint(agent)
 
     def checkpoint(self, agent: Any) -> None:
@@ -1023,6 +1038,7 @@ class _EpisodeLog:
         }
         _torch_save_atomic(state, self.run_dir / CHECKPOINT_FILE)
         self.last_checkpoint_rows = self.rows
+        self.checkpoint_due = False
 
     def close(self) -> None:
         self.file.close()
@@ -1082,11 +1098,14 @@ def train(
         run_config: the run (:class:`RunConfig` or its ``to_dict()``).
         runs_dir: the folder holding the run folders.
         resume: continue a partial run from its ``checkpoint.pt`` (False: start it afresh).
-            The resumed run ends bit-identical to an uninterrupted one (timing columns aside).
+            With ``num_envs=1`` the resumed run ends bit-identical to an uninterrupted one
+            (timing columns aside); with a vector env it continues correctly but not
+            bit-identically (the agent restarts the sub-envs on restore).
         progress: show a tqdm bar (episode, filtered reward, kappa, steps/s) in a terminal or
             notebook; see :func:`progress_enabled` and ``ETNAPATROL_PROGRESS``.
         checkpoint_every: write agent.pt and checkpoint.pt every this many episodes
-            (and always at the end).
+            (and always at the end); with a vector env, at the next step where every sub-env
+            has ended its episode.
         device: override the agent config's device (``cpu``, ``cuda``, ``auto``); part of the hash.
         force: retrain a finished run from scratch.
 
@@ -1130,7 +1149,8 @@ def train(
 
         total = run_config.budget.episodes
         bar = _make_bar(progress_enabled(progress), total, int(agent.episode), f"run {run_hash}")
-        log = _EpisodeLog(run_dir, run_hash, rows, filtered, wall_offset, checkpoint_every, bar)
+        log = _EpisodeLog(run_dir, run_hash, rows, filtered, wall_offset, checkpoint_every, bar,
+                          n_envs=run_config.num_envs)
         try:
             remaining = total - int(agent.episode)
             if remaining > 0:
@@ -1202,10 +1222,16 @@ def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _init_worker() -> None:
+#: In a train_many worker: a queue that receives one item per logged episode (for the bar).
+_episode_queue: Any = None
+
+
+def _init_worker(episode_queue: Any = None) -> None:
     """One torch thread per worker process: workers x threads must not oversubscribe the cores."""
     import torch
 
+    global _episode_queue
+    _episode_queue = episode_queue
     torch.set_num_threads(1)
     with contextlib.suppress(RuntimeError):
         torch.set_num_interop_threads(1)
@@ -1214,6 +1240,17 @@ def _init_worker() -> None:
 def _train_in_worker(config_data: dict[str, Any], runs_dir: str, kwargs: dict[str, Any]) -> str:
     run = train(RunConfig.from_dict(config_data), runs_dir, progress=False, **kwargs)
     return str(run.path)
+
+
+def _drain(episode_queue: Any) -> int:
+    import queue
+
+    n = 0
+    with contextlib.suppress(queue.Empty, OSError, EOFError):
+        while True:
+            episode_queue.get_nowait()
+            n += 1
+    return n
 
 
 def train_many(
@@ -1229,9 +1266,12 @@ def train_many(
     """Train independent runs in ``workers`` processes; return their Runs in input order.
 
     Finished runs are cache hits and start no process; the same config given twice trains once.
-    Each worker runs torch on one thread (spawned processes, safe in notebooks). One failing run
-    does not stop the others: when all are done, :class:`TrainManyError` names each failed run's
-    hash and carries the finished Runs.
+    Each worker runs torch on one thread (spawned processes, safe in notebooks); one bar counts
+    the episodes of all runs. With ``workers=1`` the runs train here, one after the other. One
+    failing run does not stop the others: when all are done, :class:`TrainManyError` names each
+    failed run's hash and carries the finished Runs.
+
+    In a script, call it under ``if __name__ == "__main__":`` (spawned workers import the script).
     """
     configs = [_apply_device(_as_run_config(c), device) for c in run_configs]
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -1244,38 +1284,49 @@ def train_many(
             pending.setdefault(h, c)
     kwargs = {"resume": resume, "checkpoint_every": checkpoint_every}
     failures: dict[str, BaseException] = {}
-    bar = _make_bar(progress_enabled(progress), len(pending), 0, "runs") if pending else None
-    try:
-        if workers == 1 or len(pending) == 1:
-            for h, c in pending.items():
-                try:
-                    train(c, runs_dir, progress=progress and workers == 1 and len(pending) == 1, **kwargs)
-                except Exception as exc:  # noqa: BLE001 - reported below with its hash
-                    failures[h] = exc
-                if bar is not None:
-                    bar.update(1)
-        elif pending:
-            import multiprocessing
+    if workers == 1 or len(pending) <= 1:
+        # In this process, one run after the other, each with its own bar.
+        for h, c in pending.items():
+            try:
+                train(c, runs_dir, progress=progress, **kwargs)
+            except Exception as exc:  # noqa: BLE001 - reported below with its hash
+                failures[h] = exc
+    else:
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, wait
 
-            context = multiprocessing.get_context("spawn")
+        context = multiprocessing.get_context("spawn")
+        episode_queue = context.Queue()
+        total = sum(c.budget.episodes - len(read_episodes(runs_dir / h)["reward"]) for h, c in pending.items())
+        bar = _make_bar(progress_enabled(progress), max(total, 0), 0, f"{len(pending)} runs")
+        try:
             with ProcessPoolExecutor(
-                max_workers=min(workers, len(pending)), mp_context=context, initializer=_init_worker
+                max_workers=min(workers, len(pending)),
+                mp_context=context,
+                initializer=_init_worker,
+                initargs=(episode_queue,),
             ) as pool:
                 futures = {
                     pool.submit(_train_in_worker, c.to_dict(), str(runs_dir), kwargs): h
                     for h, c in pending.items()
                 }
-                for future in as_completed(futures):
-                    h = futures[future]
-                    try:
-                        future.result()
-                    except Exception as exc:  # noqa: BLE001 - reported below with its hash
-                        failures[h] = exc
+                waiting = set(futures)
+                finished = 0
+                while waiting:
+                    done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
+                    for future in done_now:
+                        finished += 1
+                        try:
+                            future.result()
+                        except Exception as exc:  # noqa: BLE001 - reported below with its hash
+                            failures[futures[future]] = exc
                     if bar is not None:
-                        bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+                        bar.update(_drain(episode_queue))
+                        bar.set_postfix(runs=f"{finished}/{len(futures)}", failed=len(failures), refresh=False)
+        finally:
+            if bar is not None:
+                bar.close()
+            episode_queue.close()
     runs: list[Run | None] = [
         None if h in failures else Run(runs_dir / h, c) for h, c in zip(hashes, configs)
     ]
