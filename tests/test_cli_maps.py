@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -12,6 +13,8 @@ import pytest
 
 from etnapatrol.cli import main
 from etnapatrol.cli import maps as cli_maps
+
+MAPS = Path(__file__).resolve().parents[1] / "maps"
 
 
 def red_image(tmp_path, name="area.png"):
@@ -127,3 +130,35 @@ def test_maps_show_unknown_map_exits_2(capsys):
     assert main(["maps", "show", "vesuvio"]) == 2
     err = capsys.readouterr().err
     assert "unknown map 'vesuvio'; known maps: alps, etna" in err and "Traceback" not in err
+
+
+def test_gridmap_interest_classes(tmp_path):
+    img = np.full((40, 60, 3), 255, np.uint8)
+    img[:, 0:20] = (0, 0, 255)      # red: level 255
+    img[:, 20:40] = (255, 0, 0)     # blue: level 64
+    path = tmp_path / "two.png"
+    cv2.imwrite(str(path), img)
+    out = tmp_path / "two"
+    assert main(["gridmap", str(path), "-o", str(out), "--cell-size", "200", "--metres-per-pixel", "10",
+                 "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255",
+                 "--hsv-lower", "110,100,100", "--hsv-upper", "130,255,255",
+                 "--interest-class", "0,100,100", "10,255,255", "255",
+                 "--interest-class", "110,100,100", "130,255,255", "64", "--no-preview"]) == 0
+    assert (out / "interest.csv").read_text() == "255,64,0\n255,64,0\n"
+
+
+def test_gridmap_bad_interest_class(tmp_path, capsys):
+    assert main(["gridmap", str(red_image(tmp_path)), "-o", str(tmp_path / "o"), *GRIDMAP,
+                 "--interest-class", "0,100,100", "10,255,255", "high"]) == 2
+    assert "give two H,S,V triples and an integer level" in capsys.readouterr().err
+
+
+def test_gridmap_on_the_etna_image_reproduces_the_committed_grid(tmp_path):
+    # The README's command, plus the map frame's pixel box in the committed image.
+    meta = json.loads((MAPS / "etna" / "metadata.json").read_text())
+    roi = ",".join(str(v) for v in meta["pipeline"]["roi"])
+    out = tmp_path / "etna-again"
+    assert main(["gridmap", str(MAPS / "etna" / "source.png"), "--cell-size", "500", "--width-m", "7400",
+                 "--height-m", "7900", "--hsv-lower", "0,110,165", "--hsv-upper", "14,255,255", "--roi", roi,
+                 "--anchor", "37.78,14.955", "--no-preview", "-o", str(out)]) == 0
+    assert (out / "grid.csv").read_bytes() == (MAPS / "etna" / "grid.csv").read_bytes()

@@ -195,3 +195,15 @@ def test_cell_center_latlon_from_the_anchor():
     assert lat == pytest.approx(-500 / 110574, rel=1e-3) and lon == pytest.approx(500 / 111319, rel=1e-3)
     with pytest.raises(MapError, match="has no geographic anchor"):
         PatrolMap.from_arrays(PLUS).cell_center_latlon(0, 0)
+
+
+def test_copies_and_pickles_stay_validated_and_read_only():
+    import copy
+    import pickle
+
+    m = load_map("alps", connectors="transit")
+    for twin in (pickle.loads(pickle.dumps(m)), copy.deepcopy(m)):
+        assert twin.name == m.name and twin.takeoff == m.takeoff
+        assert (twin.grid == m.grid).all() and (twin.interest == m.interest).all()
+        assert (twin.transit == m.transit).all()
+        assert not twin.grid.flags.writeable and not twin.interest.flags.writeable

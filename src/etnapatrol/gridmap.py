@@ -392,11 +392,11 @@ def compute_gridmap(image_bgr: np.ndarray, *, cell_size_m: float, hsv_ranges: An
         # Higher levels first, so that argmax breaks ties toward the higher level.
         order = sorted(range(len(classes)), key=lambda i: -classes[i].level)
         classes = [classes[i] for i in order]
-        counts = np.stack([cell_fractions(hsv_mask(image, c.hsv_ranges, median_ksize), row_edges, col_edges)
-                           for c in classes])
-        present = counts > 0
+        shares = np.stack([cell_fractions(hsv_mask(image, c.hsv_ranges, median_ksize), row_edges, col_edges)
+                           for c in classes])  # (K, H, W) share of each class' pixels in each cell
+        present = shares > 0
         if interest_aggregation == "majority":
-            chosen = np.argmax(counts, axis=0)
+            chosen = np.argmax(shares, axis=0)
         else:
             chosen = np.argmax(present, axis=0)  # the first (highest-level) class present
         levels = np.array([c.level for c in classes])

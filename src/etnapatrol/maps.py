@@ -205,6 +205,11 @@ class PatrolMap:
         if self.folder is not None:
             object.__setattr__(self, "folder", Path(self.folder))
 
+    def __reduce__(self):
+        # Rebuild through __init__ so that a copy or an unpickled map is validated and read-only too.
+        return (type(self), (self.name, self.grid, self.interest, self.transit, self.cell_size_m,
+                             self.takeoff, self.metadata, self.folder))
+
     # ---- views -------------------------------------------------------------------------------
 
     @property
@@ -436,11 +441,19 @@ def latlon_to_metres(lat0: float, lon0: float, lat: float, lon: float) -> tuple[
 
 
 def maps_dir() -> Path:
-    """The folder of named maps: ``$ETNAPATROL_MAPS`` if set, else the repository's ``maps/``."""
+    """The folder of named maps: ``$ETNAPATROL_MAPS`` if set, else the repository's ``maps/``.
+
+    (For an installed, non-editable package without the repository, ``etnapatrol/data/maps`` is
+    used when it exists.)
+    """
     env = os.environ.get(MAPS_ENV_VAR)
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[2] / "maps"
+    repo_maps = Path(__file__).resolve().parents[2] / "maps"
+    packaged = Path(__file__).resolve().parent / "data" / "maps"
+    if not repo_maps.is_dir() and packaged.is_dir():
+        return packaged
+    return repo_maps
 
 
 def list_maps() -> list[str]:

@@ -21,6 +21,14 @@ def _triple(text: str) -> tuple[int, int, int]:
     return values  # type: ignore[return-value]
 
 
+def _latlon(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON (two numbers, e.g. 37.78,14.955)") from None
+    return lat, lon
+
+
 def _ints(n: int, what: str):
     def parse(text: str) -> tuple[int, ...]:
         try:
@@ -41,8 +49,9 @@ def register(subparsers) -> None:
                     "4.1.1: HSV thresholds (cv2.inRange), a median filter, then cells of --cell-size "
                     "metres (eq. 4.1: grid width = ceil(map width / cell size)). A cell is flyable when "
                     "the share of selected pixels in it reaches --fill-threshold. Writes grid.csv, "
-                    "interest.csv (255 on every flyable cell), metadata.json, a copy of the image and "
-                    "preview.png. OpenCV HSV: H 0..179, S and V 0..255.")
+                    "interest.csv (from --interest-class, else 255 on every flyable cell), "
+                    "metadata.json, a copy of the image and preview.png. OpenCV HSV: H 0..179, S and V "
+                    "0..255.")
     g.add_argument("image", type=Path, metavar="IMAGE", help="the map image (PNG, JPEG, ...)")
     g.add_argument("-o", "--out", type=Path, required=True, metavar="DIR", help="the map folder to write")
     g.add_argument("--cell-size", type=float, default=500.0, metavar="M", help="cell side in metres (default 500)")
@@ -54,6 +63,10 @@ def register(subparsers) -> None:
                    help="lower HSV bound of the area's colour; repeat with --hsv-upper for several ranges")
     g.add_argument("--hsv-upper", type=_triple, action="append", required=True, metavar="H,S,V",
                    help="upper HSV bound, paired in order with --hsv-lower")
+    g.add_argument("--interest-class", nargs=3, action="append", metavar=("H,S,V", "H,S,V", "LEVEL"),
+                   help="a colour class of the interest: lower and upper HSV bounds and its level 0..255 "
+                        "(repeat for several classes; a flyable cell takes the class with the most pixels "
+                        "in it). Default: 255 on every flyable cell")
     g.add_argument("--fill-threshold", type=float, default=0.5, metavar="F",
                    help="share of selected pixels that makes a cell flyable (default 0.5)")
     g.add_argument("--median", type=int, default=5, metavar="K", help="odd median kernel, 1 = none (default 5)")
@@ -61,7 +74,7 @@ def register(subparsers) -> None:
                    help="pixel box of the map frame in the image (default: the whole image)")
     g.add_argument("--takeoff", type=_ints(2, "ROW,COL (two integers)"), metavar="ROW,COL",
                    help="take-off cell (default: the flyable cell nearest the centroid of the area)")
-    g.add_argument("--anchor", type=lambda t: tuple(float(v) for v in t.split(",")), metavar="LAT,LON",
+    g.add_argument("--anchor", type=_latlon, metavar="LAT,LON",
                    help="WGS84 latitude, longitude of the frame's NW corner (recorded in metadata.json)")
     g.add_argument("--name", help="map name (default: the folder name)")
     g.add_argument("--no-preview", action="store_true", help="do not write preview.png")
@@ -82,14 +95,25 @@ def register(subparsers) -> None:
 
 
 def run_gridmap(args) -> int:
-    from ..gridmap import make_map
+    from ..gridmap import InterestClass, make_map
 
     if len(args.hsv_lower) != len(args.hsv_upper):
         raise MapError(f"give as many --hsv-lower as --hsv-upper (got {len(args.hsv_lower)} and "
                        f"{len(args.hsv_upper)}); they pair in order")
+    classes = None
+    if args.interest_class:
+        classes = []
+        for lower, upper, level in args.interest_class:
+            try:
+                bounds, value = (_triple(lower), _triple(upper)), int(level)
+            except (argparse.ArgumentTypeError, ValueError):
+                raise MapError(f"--interest-class {lower} {upper} {level}: give two H,S,V triples and an "
+                               f"integer level, e.g. --interest-class 0,100,100 10,255,255 255") from None
+            classes.append(InterestClass(f"level {value} ({lower} .. {upper})", value, bounds))
     m = make_map(args.image, args.out, cell_size_m=args.cell_size, map_width_m=args.width_m,
                  map_height_m=args.height_m, metres_per_pixel=args.metres_per_pixel,
-                 hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), fill_threshold=args.fill_threshold,
+                 hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), interest_classes=classes,
+                 fill_threshold=args.fill_threshold,
                  median_ksize=args.median, roi=args.roi, takeoff=args.takeoff, anchor=args.anchor,
                  name=args.name, preview=not args.no_preview,
                  extra_metadata={"provenance": f"made by `etnapatrol gridmap` from {args.image.name}"})
