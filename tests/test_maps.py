@@ -207,3 +207,8 @@ def test_copies_and_pickles_stay_validated_and_read_only():
         assert (twin.grid == m.grid).all() and (twin.interest == m.interest).all()
         assert (twin.transit == m.transit).all()
         assert not twin.grid.flags.writeable and not twin.interest.flags.writeable
+
+
+def test_direct_construction_defaults_the_takeoff():
+    m = PatrolMap("direct", PLUS, PLUS * 10.0, np.zeros((3, 3), bool), cell_size_m=np.int64(100))
+    assert m.takeoff == (1, 1) and m.cell_size_m == 100.0 and type(m.cell_size_m) is float

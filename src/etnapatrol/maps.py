@@ -165,8 +165,8 @@ class PatrolMap:
     """bool (H, W): flyable cells with R_abs0 = 0 that count in no metric (SPEC §1, beyond the thesis)."""
     cell_size_m: float = 500.0
     """Side of a cell in metres (thesis 4.1.1: about 500 m for Etna)."""
-    takeoff: tuple[int, int] = (0, 0)
-    """(row, col) of the take-off cell, a flyable cell."""
+    takeoff: tuple[int, int] | None = None
+    """(row, col) of the take-off cell, a flyable cell; None: :func:`default_takeoff`."""
     metadata: dict[str, Any] = field(default_factory=dict)
     """The map's metadata.json contents (anchor, provenance, pipeline parameters, ...)."""
     folder: Path | None = None
@@ -192,11 +192,14 @@ class PatrolMap:
                            f"transit cells must be part of the grid")
         if (interest[transit] != 0).any():
             raise MapError(f"map {self.name!r}: transit cells must have interest 0 (R_abs0 = 0)")
-        if not (isinstance(self.cell_size_m, (int, float)) and math.isfinite(self.cell_size_m)
-                and self.cell_size_m > 0):
+        if not (isinstance(self.cell_size_m, (int, float, np.number)) and not isinstance(self.cell_size_m, bool)
+                and math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
             raise MapError(f"map {self.name!r}: cell_size_m must be a positive number of metres, "
                            f"got {self.cell_size_m!r}")
-        takeoff = _check_takeoff(self.takeoff, grid, where=f"map {self.name!r}")
+        if self.takeoff is None:
+            takeoff = default_takeoff(grid)
+        else:
+            takeoff = _check_takeoff(self.takeoff, grid, where=f"map {self.name!r}")
         object.__setattr__(self, "grid", _readonly(grid))
         object.__setattr__(self, "interest", _readonly(interest))
         object.__setattr__(self, "transit", _readonly(transit))
