@@ -405,3 +405,16 @@ def test_remake_needs_pipeline_parameters(tmp_path):
     (tmp_path / "metadata.json").write_text('{"cell_size_m": 500}')
     with pytest.raises(MapError, match="has no 'pipeline' parameters"):
         remake_map(tmp_path, tmp_path / "out")
+
+
+def test_the_etna_thresholds_matter():
+    # The stand-in image has terrain of similar hue around the area: a looser saturation and
+    # brightness bound selects it and adds cells that are not part of the monitoring area.
+    p = json.loads((MAPS / "etna" / "metadata.json").read_text())["pipeline"]
+    image = read_image(MAPS / "etna" / "source.png")
+    kw = dict(cell_size_m=500, map_width_m=p["map_width_m"], map_height_m=p["map_height_m"], roi=p["roi"])
+    committed = compute_gridmap(image, hsv_ranges=p["hsv_ranges"], **kw)
+    loose = compute_gridmap(image, hsv_ranges=[((0, 40, 60), (25, 255, 255))], **kw)
+    assert committed.grid.sum() == load_map("etna").n_flyable
+    assert loose.grid.sum() >= committed.grid.sum() + 15
+    assert (loose.grid | committed.grid).sum() == loose.grid.sum()   # a superset
