@@ -143,7 +143,8 @@ class InterestClass:
     """True for the cells that join a disconnected area to the rest (thesis 5.5 workaround)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hsv_ranges", parse_hsv_ranges(self.hsv_ranges, what=f"interest class {self.label!r}"))
+        ranges = parse_hsv_ranges(self.hsv_ranges, what=f"interest class {self.label!r}")
+        object.__setattr__(self, "hsv_ranges", ranges)
         if not (isinstance(self.level, (int, np.integer)) and 0 <= int(self.level) <= 255):
             raise MapError(f"interest class {self.label!r}: level must be an integer in 0..255, got {self.level!r}")
         object.__setattr__(self, "level", int(self.level))
@@ -167,7 +168,8 @@ class InterestFeature:
     """L_k: decay length in metres (the score falls by 1/e every L_k)."""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "hsv_ranges", parse_hsv_ranges(self.hsv_ranges, what=f"interest feature {self.label!r}"))
+        ranges = parse_hsv_ranges(self.hsv_ranges, what=f"interest feature {self.label!r}")
+        object.__setattr__(self, "hsv_ranges", ranges)
         if not (0 < float(self.weight) <= 1):
             raise MapError(f"interest feature {self.label!r}: weight must be in (0, 1], got {self.weight!r}")
         if not (float(self.length_m) > 0):
@@ -182,7 +184,8 @@ def _as_class(c: Any) -> InterestClass:
     try:
         ranges, level = c
     except (TypeError, ValueError):
-        raise MapError(f"an interest class is an InterestClass, a dict or a (hsv_ranges, level) pair; got {c!r}") from None
+        raise MapError(f"an interest class is an InterestClass, a dict or a (hsv_ranges, level) pair; "
+                       f"got {c!r}") from None
     return InterestClass(label=f"level {level}", level=level, hsv_ranges=ranges)
 
 

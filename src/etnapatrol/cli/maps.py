@@ -150,7 +150,8 @@ def format_map(m: PatrolMap) -> str:
              f"shape        {m.shape[0]} rows x {m.shape[1]} columns, cells of {m.cell_size_m:g} m",
              f"flyable      {m.n_flyable} cells ({int(m.transit.sum())} transit, "
              f"{len(m.connector_cells)} connector)",
-             f"take-off     {m.takeoff}" + (f" ({m.metadata['takeoff_rule']})" if m.metadata.get("takeoff_rule") else "")]
+             f"take-off     {m.takeoff}"
+             + (f" ({m.metadata['takeoff_rule']})" if m.metadata.get("takeoff_rule") else "")]
     anchor = m.metadata.get("anchor")
     if anchor:
         lines.append(f"anchor       NW corner {anchor['lat']:.4f} N, {anchor['lon']:.4f} E (WGS84)")
