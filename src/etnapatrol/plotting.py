@@ -420,8 +420,12 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
     value} drawn as black diamonds.
     """
     labels = list(results)
-    fig, axes = new_figure(1, len(metrics), figsize=(max(4.0, 1.1 * len(labels) + 1.8) * len(metrics), 3.8),
-                           squeeze=False)
+    width = max(4.0, 0.9 * len(labels) + 1.8)
+    if width * len(metrics) > 15:  # many bars: one panel per row
+        fig, axes = new_figure(len(metrics), 1, figsize=(min(width, 15.0), 3.4 * len(metrics)), squeeze=False)
+        axes = axes.T
+    else:
+        fig, axes = new_figure(1, len(metrics), figsize=(width * len(metrics), 3.8), squeeze=False)
     for j, metric in enumerate(metrics):
         ax = axes[0, j]
         for i, label in enumerate(labels):

@@ -1,0 +1,151 @@
+"""The study notebooks: hygiene (as committed), then every notebook executed at the ``smoke``
+budget under papermill (through ``etnapatrol reproduce``) with its declared figures checked, and
+nbval (``--nbval-lax``) over smoke-parameterised copies.
+
+The executions share one run cache, so each training run is trained once for the whole file.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+from etnapatrol import reproduce, study
+
+NOTEBOOKS_DIR = reproduce.default_notebooks_dir()
+REQUIRED_PARAMETERS = {"budget", "seeds", "results_dir", "runs_dir", "device", "workers"}
+
+
+def _read(name: str):
+    return nbformat.read(NOTEBOOKS_DIR / f"{name}.ipynb", as_version=4)
+
+
+# ---------------------------------------------------------------------------------- hygiene
+
+
+def test_the_notebooks_are_the_study_notebooks():
+    assert sorted(p.stem for p in NOTEBOOKS_DIR.glob("*.ipynb")) == sorted(study.NOTEBOOKS)
+
+
+@pytest.mark.parametrize("name", study.NOTEBOOKS)
+def test_hygiene(name):
+    nb = _read(name)
+    nbformat.validate(nb)
+    assert nb.metadata["kernelspec"]["name"] == "python3"
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            assert cell.outputs == [] and cell.execution_count is None, f"{name}: outputs not stripped"
+    tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1, f"{name}: exactly one cell must be tagged 'parameters'"
+    first_code = next(i for i, c in enumerate(nb.cells) if c.cell_type == "code")
+    assert tagged[0] == first_code, f"{name}: the parameters cell must be the first code cell"
+    values = {}
+    for node in ast.parse(nb.cells[tagged[0]].source).body:
+        assert isinstance(node, ast.Assign), f"{name}: the parameters cell holds assignments only"
+        values[node.targets[0].id] = ast.literal_eval(node.value)
+    assert REQUIRED_PARAMETERS <= set(values)
+    assert values["budget"] == "smoke" and values["workers"] == 1 and values["device"] == "cpu"
+
+
+@pytest.mark.parametrize("name", study.NOTEBOOKS)
+def test_notebooks_hold_no_logic_of_their_own(name):
+    """After the parameters, only library calls: no function, class or loop statements."""
+    for cell in _read(name).cells:
+        if cell.cell_type != "code":
+            continue
+        for node in ast.walk(ast.parse(cell.source)):
+            assert not isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.For, ast.While, ast.With)), \
+                f"{name}: move this logic into etnapatrol.study:\n{cell.source}"
+        for node in ast.parse(cell.source).body:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                module = node.module if isinstance(node, ast.ImportFrom) else node.names[0].name
+                assert module.startswith("etnapatrol"), f"{name} imports {module}"
+
+
+@pytest.mark.parametrize("name", study.NOTEBOOKS)
+def test_each_thesis_figure_has_its_markdown_cell(name):
+    text = "\n".join(c.source for c in _read(name).cells if c.cell_type == "markdown")
+    for spec in study.figures_of(name):
+        if spec.id.startswith("beyond"):
+            continue
+        label = f"Table {spec.id[5:]}" if spec.is_table else f"Fig. {spec.id}"
+        assert label in text, f"{name}: no markdown cell for {label}"
+        assert "**Thesis:**" in text and "**Ours:**" in text
+
+
+# ---------------------------------------------------------------------------------- execution
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    root = tmp_path_factory.mktemp("study")
+    env = {"IPYTHONDIR": str(root / "ipython"), "MPLCONFIGDIR": str(root / "mpl")}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    yield root
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def smoke_manifest(scratch):
+    return reproduce.reproduce("smoke", results_dir=scratch / "results", runs_dir=scratch / "runs", workers=1,
+                               log=None)
+
+
+@pytest.mark.notebooks
+def test_every_notebook_runs_at_smoke_and_makes_its_figures(smoke_manifest, scratch):
+    results = scratch / "results"
+    assert smoke_manifest["missing"] == []
+    assert set(study.THESIS_FIGURE_IDS) <= set(smoke_manifest["figures"])
+    for nb in study.NOTEBOOKS:
+        assert smoke_manifest["notebooks"][nb]["status"] == "ok"
+        assert (results / "executed" / f"{nb}.ipynb").exists()
+        records = study.read_records(results, nb)
+        for spec in study.figures_of(nb):
+            assert spec.id in records, f"{nb} did not publish {spec.id}"
+            for path in spec.paths(results):
+                assert path.stat().st_size > 1000, path
+            assert records[spec.id]["budget"] == "smoke"
+    readme = (results / "README.md").read_text()
+    for spec in study.FIGURES.values():
+        assert spec.relpath() in readme
+    assert json.loads((results / "manifest.json").read_text())["commit"]
+
+
+@pytest.mark.notebooks
+def test_executed_notebooks_show_the_comparison(smoke_manifest, scratch):
+    nb = nbformat.read(scratch / "results" / "executed" / "03_dqn_vs_ddqn.ipynb", as_version=4)
+    html = "".join(o.get("data", {}).get("text/html", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "DDQN: kappa (max)" in html and "data:image/png;base64," in html
+    injected = [c for c in nb.cells if "injected-parameters" in c.metadata.get("tags", [])]
+    assert len(injected) == 1 and "budget = \"smoke\"" in injected[0].source
+
+
+@pytest.mark.notebooks
+def test_nbval_lax_over_smoke_copies(smoke_manifest, scratch):
+    """nbval runs the notebooks again as pytest items (the run cache makes training free)."""
+    from papermill.parameterize import parameterize_notebook
+
+    copies = scratch / "nbval"
+    copies.mkdir()
+    for name in study.NOTEBOOKS:
+        nb = parameterize_notebook(_read(name), {"budget": "smoke", "results_dir": str(scratch / "nbval-results"),
+                                                 "runs_dir": str(scratch / "runs")})
+        nbformat.write(nb, copies / f"{name}.ipynb")
+    env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "pytest", "--nbval-lax", "-q", "-p", "no:cacheprovider",
+                           "--rootdir", str(copies), "--nbval-cell-timeout", "600", str(copies)],
+                          cwd=copies, env=env, capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+    assert " passed" in proc.stdout and "failed" not in proc.stdout

@@ -1,0 +1,78 @@
+"""The reproduction runner: notebook selection, parameter checks, manifest and README (no kernel)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from etnapatrol import reproduce, study
+from etnapatrol.cli import build_parser, main
+
+
+def test_select_notebooks():
+    assert reproduce.select_notebooks(None) == list(study.NOTEBOOKS)
+    assert reproduce.select_notebooks(["03", "1"]) == ["01_gridmap", "03_dqn_vs_ddqn"]
+    assert reproduce.select_notebooks(["alps_transfer,06_beyond.ipynb"]) == ["05_alps_transfer", "06_beyond"]
+    with pytest.raises(reproduce.ReproduceError, match="did you mean 'dqn_vs_ddqn'"):
+        reproduce.select_notebooks(["dqn_vs_dqn"])
+
+
+def test_a_misspelled_parameter_is_an_error_naming_the_close_match():
+    path = reproduce.default_notebooks_dir() / "02_state_representations.ipynb"
+    declared = reproduce.check_parameters(path, {"budget": "smoke", "workers": 2})
+    assert {"budget", "seeds", "results_dir", "runs_dir", "device", "workers"} <= set(declared)
+    with pytest.raises(reproduce.ReproduceError, match="no parameter 'budgt': did you mean 'budget'"):
+        reproduce.check_parameters(path, {"budgt": "smoke"})
+
+
+def test_reproduce_checks_every_notebook_before_running_any(tmp_path):
+    with pytest.raises(reproduce.ReproduceError, match="did you mean 'seeds'"):
+        reproduce.reproduce("smoke", results_dir=tmp_path / "r", extra_parameters={"seedz": [0]}, log=None)
+    assert not (tmp_path / "r" / "executed").exists()  # nothing ran
+    with pytest.raises(reproduce.ReproduceError, match="unknown budget"):
+        reproduce.reproduce("fast", results_dir=tmp_path / "r", log=None)
+
+
+def test_notebook_parameters_leave_each_notebooks_seeds_alone(tmp_path):
+    params = reproduce.notebook_parameters("06_beyond", budget="quick", results_dir=tmp_path, runs_dir=tmp_path,
+                                           workers=2, device="cpu")
+    assert "seeds" not in params and params["workers"] == 2
+    assert reproduce.notebook_parameters("06_beyond", budget="quick", results_dir=tmp_path, runs_dir=tmp_path,
+                                         workers=2, device="cpu", seeds=[3])["seeds"] == [3]
+
+
+def test_manifest_and_readme_from_records(tmp_path):
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / study.FIGURES["5.18"].file).write_bytes(b"png")
+    study.record_figure("5.18", tmp_path, ours={"DDQN: kappa (max)": 0.875}, budget="quick", seeds=[0])
+    study.record_figure("5.14", tmp_path, ours={}, budget="quick", seeds=[0])  # recorded, file missing
+    run = reproduce.NotebookRun("03_dqn_vs_ddqn", tmp_path / "executed" / "03.ipynb", 61.0, "ok")
+    manifest = reproduce.write_manifest(tmp_path, budget="quick", notebook_runs=[run])
+    assert set(study.THESIS_FIGURE_IDS) <= set(manifest["figures"])
+    fig = manifest["figures"]["5.18"]
+    assert fig["exists"] and fig["budget"] == "quick" and fig["thesis"]["DDQN: kappa (max)"] == 0.91
+    assert fig["ours"] == {"DDQN: kappa (max)": 0.875}
+    assert "5.18" not in manifest["missing"] and "5.14" in manifest["missing"] and "4.1" in manifest["missing"]
+    assert manifest["notebooks"]["03_dqn_vs_ddqn"]["wall_time_s"] == 61.0
+    assert json.loads((tmp_path / "manifest.json").read_text()) == manifest
+    # a later run of another notebook keeps the first one's wall time
+    again = reproduce.write_manifest(tmp_path, budget="quick",
+                                     notebook_runs=[reproduce.NotebookRun("01_gridmap", tmp_path / "x", 5.0, "ok")])
+    assert set(again["notebooks"]) == {"01_gridmap", "03_dqn_vs_ddqn"} and again["total_wall_time_s"] == 66.0
+    readme = reproduce.write_readme(tmp_path, again).read_text()
+    assert "![Fig. 5.18](figures/fig5_18_dqn_vs_ddqn_merit.png)" in readme
+    assert "| DDQN: kappa (max) | 0.91 | 0.875 |" in readme
+    assert "Budget **quick**" in readme and "*not made yet*" in readme
+
+
+def test_cli_registers_reproduce_and_reports_user_errors(capsys):
+    parser = build_parser()
+    args = parser.parse_args(["reproduce", "--budget", "smoke", "--only", "03", "--workers", "2"])
+    assert (args.budget, args.only, args.workers) == ("smoke", ["03"], 2)
+    assert main(["reproduce", "--budget", "smoke", "--only", "07_nothing"]) == 2
+    assert "names no notebook" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args(["reproduce", "--budget", "medium"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["reproduce", "--seeds", "a,b"])
