@@ -128,3 +128,12 @@ def test_bad_arguments(small_map):
     env.reset(seed=0)
     with pytest.raises(ValueError, match="invalid action"):
         env.step(9)
+
+
+def test_alps_connectors_as_transit_cells():
+    thesis = PatrolEnv(map="alps", obs="position")
+    transit = PatrolEnv(map="alps", obs="position", connectors="transit")
+    assert transit.patrol_map.transit.sum() == 4 and thesis.patrol_map.transit.sum() == 0
+    assert transit.dynamics.n_metric == thesis.dynamics.n_metric - 4
+    # transit cells are flyable: the same moves are legal
+    np.testing.assert_array_equal(transit.dynamics.neighbours, thesis.dynamics.neighbours)

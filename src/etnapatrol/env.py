@@ -51,8 +51,8 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
 class _PatrolCommon:
     """What the single and the vector env share: map, parameters, spaces, observation buffer."""
 
-    def _setup(self, map, relevance, obs, preset, num_envs, params) -> None:
-        self.patrol_map: PatrolMap = load_map(map)
+    def _setup(self, map, relevance, obs, preset, num_envs, params, connectors="interest") -> None:
+        self.patrol_map: PatrolMap = map if isinstance(map, PatrolMap) else load_map(map, connectors=connectors)
         self.relevance = _check_choice("relevance", relevance, RELEVANCES)
         self.obs_kind = _check_choice("observation", obs, OBS_KINDS)
         self.params = make_params(preset, **params)
@@ -90,6 +90,8 @@ class PatrolEnv(_PatrolCommon, gymnasium.Env):
         obs: ``"rgb"`` (thesis 5.1.1, (3, H, W)), ``"position"`` ((row, col) / (H-1, W-1)) or
             ``"channels"`` ((5, H, W): flyable, agent, visited, R/255, R_abs/255).
         preset: ``"thesis"`` (defaults) or ``"ancestor"`` (the 2020 code the thesis builds on).
+        connectors: for a map with connector cells (the Alps): ``"interest"`` (minimal interest,
+            the thesis' workaround) or ``"transit"`` (flyable, R_abs0 = 0, counted in no metric).
         render_mode: ``"rgb_array"`` (an upscaled uint8 image) or ``"ansi"`` (text).
         **params: any field of :class:`etnapatrol.dynamics.PatrolParams` (``max_steps``, ``start``,
             ``recovery_rate``, ``s_reset``, ``visit_decay``, ``r_max``, ``r_min``, ``illegal_penalty``,
@@ -103,8 +105,9 @@ class PatrolEnv(_PatrolCommon, gymnasium.Env):
     metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 8}
 
     def __init__(self, map: str | PatrolMap = "etna", relevance: str = "interest", obs: str = "rgb",
-                 preset: str = "thesis", render_mode: str | None = None, **params: Any):
-        self._setup(map, relevance, obs, preset, 1, params)
+                 preset: str = "thesis", render_mode: str | None = None, connectors: str = "interest",
+                 **params: Any):
+        self._setup(map, relevance, obs, preset, 1, params, connectors)
         #: what it takes to build this env again (e.g. as a PatrolVectorEnv for batched evaluation)
         self.init_kwargs = dict(map=self.patrol_map, relevance=relevance, obs=obs, preset=preset, **params)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -210,11 +213,12 @@ class PatrolVectorEnv(_PatrolCommon, VectorEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 8, map: str | PatrolMap = "etna", relevance: str = "interest",
-                 obs: str = "rgb", preset: str = "thesis", render_mode: str | None = None, **params: Any):
+                 obs: str = "rgb", preset: str = "thesis", render_mode: str | None = None,
+                 connectors: str = "interest", **params: Any):
         if int(num_envs) < 1:
             raise ValueError(f"num_envs={num_envs!r}: use at least one environment")
         self.num_envs = int(num_envs)
-        self._setup(map, relevance, obs, preset, self.num_envs, params)
+        self._setup(map, relevance, obs, preset, self.num_envs, params, connectors)
         self.render_mode = render_mode
         self.single_observation_space = self._single_obs_space
         self.single_action_space = spaces.Discrete(N_ACTIONS)
