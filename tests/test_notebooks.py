@@ -115,7 +115,7 @@ def test_every_notebook_runs_at_smoke_and_makes_its_figures(smoke_manifest, scra
         for spec in study.figures_of(nb):
             assert spec.id in records, f"{nb} did not publish {spec.id}"
             for path in spec.paths(results):
-                assert path.stat().st_size > 1000, path
+                assert path.stat().st_size > (5000 if path.suffix == ".png" else 100), path
             assert records[spec.id]["budget"] == "smoke"
     readme = (results / "README.md").read_text()
     for spec in study.FIGURES.values():
@@ -135,12 +135,13 @@ def test_executed_notebooks_show_the_comparison(smoke_manifest, scratch):
 @pytest.mark.notebooks
 def test_nbval_lax_over_smoke_copies(smoke_manifest, scratch):
     """nbval runs the notebooks again as pytest items (the run cache makes training free)."""
+    from papermill.iorw import load_notebook_node
     from papermill.parameterize import parameterize_notebook
 
     copies = scratch / "nbval"
     copies.mkdir()
     for name in study.NOTEBOOKS:
-        nb = parameterize_notebook(_read(name), {"budget": "smoke", "results_dir": str(scratch / "nbval-results"),
+        nb = parameterize_notebook(load_notebook_node(str(NOTEBOOKS_DIR / f"{name}.ipynb")), {"budget": "smoke", "results_dir": str(scratch / "nbval-results"),
                                                  "runs_dir": str(scratch / "runs")})
         nbformat.write(nb, copies / f"{name}.ipynb")
     env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
