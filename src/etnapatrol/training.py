@@ -719,12 +719,14 @@ def read_episodes(path: str | os.PathLike) -> dict[str, np.ndarray]:
         path = path / EPISODES_FILE
     if not path.exists():
         return {c: np.zeros(0, dtype=np.int64 if c in _INT_COLUMNS else np.float64) for c in EPISODE_COLUMNS}
-    lines = [ln for ln in path.read_text().splitlines() if ln]
+    text = path.read_text()
+    lines = text.split("\n")
+    lines = [ln for ln in lines[:-1] if ln]  # the piece after the last newline is a line being written
     if not lines:
-        raise ValueError(f"{path} is empty: expected a header line {','.join(EPISODE_COLUMNS)}")
+        raise ValueError(f"{path} has no header line; expected {','.join(EPISODE_COLUMNS)}")
     header = lines[0].split(",")
     rows = [ln.split(",") for ln in lines[1:]]
-    rows = [r for r in rows if len(r) == len(header)]  # a line cut by a crash is not a row
+    rows = [r for r in rows if len(r) == len(header)]
     out: dict[str, np.ndarray] = {}
     for j, name in enumerate(header):
         cells = [r[j] for r in rows]
@@ -1242,6 +1244,19 @@ def _train_in_worker(config_data: dict[str, Any], runs_dir: str, kwargs: dict[st
     return str(run.path)
 
 
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    # ProcessPoolExecutor has no public way to stop running tasks: end its processes (taken
+    # before shutdown, which forgets them).
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.join(timeout=10)
+
+
 def _drain(episode_queue: Any) -> int:
     import queue
 
@@ -1312,17 +1327,24 @@ def train_many(
                 }
                 waiting = set(futures)
                 finished = 0
-                while waiting:
-                    done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
-                    for future in done_now:
-                        finished += 1
-                        try:
-                            future.result()
-                        except Exception as exc:  # noqa: BLE001 - reported below with its hash
-                            failures[futures[future]] = exc
-                    if bar is not None:
-                        bar.update(_drain(episode_queue))
-                        bar.set_postfix(runs=f"{finished}/{len(futures)}", failed=len(failures), refresh=False)
+                try:
+                    while waiting:
+                        done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
+                        for future in done_now:
+                            finished += 1
+                            try:
+                                future.result()
+                            except Exception as exc:  # noqa: BLE001 - reported below with its hash
+                                failures[futures[future]] = exc
+                        if bar is not None:
+                            bar.update(_drain(episode_queue))
+                            bar.set_postfix(runs=f"{finished}/{len(futures)}", failed=len(failures),
+                                            refresh=False)
+                except BaseException:
+                    # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather
+                    # than wait for their runs; each resumes from its last checkpoint next time.
+                    _stop_workers(pool)
+                    raise
         finally:
             if bar is not None:
                 bar.close()
