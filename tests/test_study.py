@@ -225,3 +225,32 @@ def test_manual_walk_leaves_a_trail():
     env = study.manual_walk("etna", moves=10, seed=1)
     assert env.elapsed_steps == 10
     assert env.relative_interest()[env.agent_cell] == 0.0  # S = 0 under the agent (eq. 4.2)
+
+
+def test_kept_weights_round_trip(tmp_path):
+    from etnapatrol.evaluation import evaluate_policy
+    from etnapatrol.training import train
+
+    run = train(study.EXPERIMENTS["dqn_position"].run_config("smoke", 0), tmp_path / "runs", progress=False)
+    ctx = study.setup("02_state_representations", results_dir=tmp_path / "r", runs_dir=tmp_path / "runs")
+    (path,) = ctx.keep_weights("dqn_position", [run])
+    assert path.name == "dqn_position-smoke-seed0-best.pt"
+    listing = json.loads((tmp_path / "r" / "records" / "02_state_representations.weights.json").read_text())
+    assert listing[path.name]["run"] == run.hash
+    policy, env = study.load_kept_policy(path)
+    original = run.load_agent("best").policy("best")
+    a = evaluate_policy(policy, env, n_episodes=3)
+    b = evaluate_policy(original, run.make_env(), n_episodes=3)
+    np.testing.assert_array_equal(a.paths, b.paths)
+    with pytest.raises(ValueError, match="not a kept policy"):
+        study.load_kept_policy(run.agent_path)
+
+
+def test_gridmap_explorer_widgets_redraw():
+    from etnapatrol import load_map
+
+    box = study.gridmap_explorer(load_map("etna"))
+    h_range = box.children[0].children[0]
+    assert h_range.value == (0, 14)  # the Etna area's hue range in its metadata
+    h_range.value = (0, 20)  # moving a slider runs the pipeline again without error
+    box.children[1].children[0].value = 3

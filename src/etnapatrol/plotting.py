@@ -347,19 +347,22 @@ METRIC_LABELS = {"reward": "reward per episode", "kappa": "kappa (training episo
 
 
 def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence[str] = ("reward", "kappa"), *,
-                    band: str = "minmax", filter_factor: float = 0.95, raw: bool = True,
+                    band: str = "minmax", filter_factor: float = 0.95, raw: bool | None = None,
                     title: str | None = None, thesis: Mapping[str, float] | None = None) -> Figure:
     """Training curves (Figs. 5.3, 5.8, 5.10, 5.14, 5.15, 5.19 ...): per label, the episode values
     (thin), the thesis' filtered value ``f = 0.95 f + 0.05 x`` (thick, mean over seeds) and a band
     over seeds of the filtered value (``band="minmax"`` or ``"std"``; none with one seed).
 
     ``curves``: label -> a Run, an episodes dict, or a list of them (one per seed).
-    ``thesis``: metric -> a value the thesis reports, drawn as a dotted line.
+    ``thesis``: metric -> a value the thesis reports, drawn as a dotted line. ``raw``: draw the
+    per-episode values (default: with at most three labels, where they stay readable).
     """
     from .training import filter_rewards
 
     if band not in ("minmax", "std"):
         raise ValueError(f"band must be 'minmax' or 'std', got {band!r}")
+    if raw is None:
+        raw = len(curves) <= 3
     fig, axes = new_figure(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
     for j, metric in enumerate(metrics):
         ax = axes[0, j]
@@ -385,8 +388,8 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
         ax.set_ylabel(METRIC_LABELS.get(metric, metric))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
-    fig.suptitle(title or f"thin: per episode; thick: filtered (factor {filter_factor:g}); band: "
-                          f"{'min-max' if band == 'minmax' else 'mean +- std'} over seeds", fontsize=9)
+    fig.suptitle(title or (f"thin: per episode; " if raw else "") + f"thick: filtered (factor {filter_factor:g}); "
+                          f"band: {'min-max' if band == 'minmax' else 'mean +- std'} over seeds", fontsize=9)
     return fig
 
 

@@ -289,6 +289,11 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
         else:
             entry.update({"budget": None, "seeds": None, "ours": None, "note": None, "created": None})
         figures[fig_id] = entry
+    weights: dict[str, Any] = {}
+    for nb in study.NOTEBOOKS:
+        listing = results / "records" / f"{nb}.weights.json"
+        if listing.exists():
+            weights.update(json.loads(listing.read_text(encoding="utf-8")))
     root = Path(__file__).resolve().parents[2]
     manifest = {
         "project": "etnapatrol",
@@ -301,6 +306,7 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
         "notebooks": {nb: notebooks[nb] for nb in study.NOTEBOOKS if nb in notebooks},
         "total_wall_time_s": round(sum(float(v.get("wall_time_s") or 0) for v in notebooks.values()), 1),
         "figures": figures,
+        "weights": weights,
         "missing": [fid for fid, e in figures.items() if not e["exists"] or e["budget"] is None],
     }
     results.mkdir(parents=True, exist_ok=True)
@@ -326,9 +332,15 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
     if missing:
         lines += ["", f"Not made yet: {', '.join(missing)}."]
     budgets = sorted({str(e.get('budget')) for e in manifest["figures"].values() if e.get("budget")})
-    lines += ["", f"Budgets the figures stand at: {', '.join(budgets) or 'none yet'} "
-                  "(`smoke`: seconds per run, a test only; `quick`: 150 episodes x 300 moves per run; "
-                  "`thesis`: 1500 x 300, Table 4.2).", ""]
+    lines += ["", f"The figures stand at the budget(s): **{', '.join(budgets) or 'none yet'}**. "
+                  "`smoke`: seconds per run, a test of the pipeline, not a result; `quick`: 150 episodes x "
+                  "300 moves per run; `thesis`: 1500 x 300 (Table 4.2). Each figure below names its own."]
+    if manifest.get("weights"):
+        lines += ["", "Kept weights of the headline policies "
+                      "(`policy, env = etnapatrol.study.load_kept_policy(path)`):", ""]
+        lines += [f"- [{w['file']}]({w['file']}): {w['experiment']}, {w['budget']} budget, seed {w['seed']}"
+                  for w in manifest["weights"].values()]
+    lines.append("")
     for nb in study.NOTEBOOKS:
         entries = [e for e in manifest["figures"].values() if e["notebook"] == nb]
         if not entries:

@@ -522,6 +522,34 @@ class StudyContext:
                               seeds=list(self.seeds if seeds is None else seeds), note=note)
         return Published(spec, entry, image, table)
 
+    def keep_weights(self, name: str, runs: Sequence[Any], which: str = "best") -> list[Path]:
+        """Save the greedy network of a headline setting's runs (the ``best``-reward weights, as
+        the thesis keeps) to ``results/weights/`` (a few MB, committed with the results) and list
+        them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back."""
+        import torch
+
+        folder = self.results_dir / "weights"
+        folder.mkdir(parents=True, exist_ok=True)
+        listing_path = self.results_dir / "records" / f"{self.notebook}.weights.json"
+        listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
+        out = []
+        for run in runs:
+            agent = run.load_agent(which)
+            target = folder / f"{name}-{self.budget}-seed{run.config.seed}-{which}.pt"
+            payload = {"format": KEPT_POLICY_FORMAT, "experiment": name, "run": run.hash, "weights": which,
+                       "run_config": run.config.to_dict(),
+                       "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
+            tmp = target.with_suffix(".pt.tmp")
+            torch.save(payload, tmp)
+            os.replace(tmp, target)
+            rel = str(target.relative_to(self.results_dir))
+            listing[target.name] = {"experiment": name, "run": run.hash, "budget": self.budget,
+                                    "seed": run.config.seed, "weights": which, "file": rel,
+                                    "bytes": target.stat().st_size}
+            out.append(target)
+        listing_path.write_text(json.dumps(listing, indent=2) + "\n", encoding="utf-8")
+        return out
+
     def show(self, fig_id: str) -> "Published | str":
         """A figure another notebook made (e.g. the Alps maps of notebook 01 in notebook 05),
         with its record; a note when it has not been made yet."""
@@ -531,6 +559,31 @@ class StudyContext:
         if entry is None or not image.exists():
             return f"Fig. {fig_id} is made by notebook {spec.notebook}; run it first."
         return Published(spec, entry, image)
+
+
+#: Format tag of the files :meth:`StudyContext.keep_weights` writes.
+KEPT_POLICY_FORMAT = "etnapatrol-kept-policy-1"
+
+
+def load_kept_policy(path: str | os.PathLike) -> Any:
+    """The greedy policy saved by :meth:`StudyContext.keep_weights` (``results/weights/*.pt``),
+    with the env it was trained on: returns ``(policy, env)``."""
+    import torch
+
+    from .agent import DQNAgent
+    from .training import RunConfig
+
+    data = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if not isinstance(data, dict) or data.get("format") != KEPT_POLICY_FORMAT:
+        raise ValueError(f"{path} is not a kept policy of etnapatrol.study (format {KEPT_POLICY_FORMAT}); "
+                         f"load run folders' agent.pt with DQNAgent.load instead")
+    config = RunConfig.from_dict(data["run_config"])
+    env = config.make_env()
+    agent = DQNAgent(env, config.agent_config(), seed=config.seed)
+    agent.q_net.load_state_dict(data["state_dict"])
+    policy = agent.policy("last")
+    policy.name = data["experiment"]
+    return policy, env
 
 
 def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
