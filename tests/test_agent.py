@@ -432,6 +432,16 @@ def test_options_train(overrides):
     assert np.isfinite(records[-1]["loss"])
 
 
+def test_bf16_target_copy_follows_every_target_update():
+    agent = DQNAgent(CounterEnv(), small(bf16=True, tau=0.5))
+    with torch.no_grad():
+        for p in agent.q_net.parameters():
+            p.add_(1.0)
+    agent._update_target()
+    for low, full in zip(agent._target_bf16.parameters(), agent.target_net.parameters()):
+        assert low.dtype == torch.bfloat16 and torch.equal(low, full.to(torch.bfloat16))
+
+
 # ---------------------------------------------------------------------------- known answers
 def test_learns_chain_q_values_from_value_iteration():
     q_star = chain_value_iteration(0.9)

@@ -113,7 +113,7 @@ def test_prioritized_sampling_is_proportional_with_importance_weights():
     memory = ReplayMemory(4, (1,), prioritized=True, alpha=1.0, beta=1.0, priority_eps=0.0)
     _add(memory, [0, 1, 2])
     memory.update_priorities(np.array([0, 1, 2]), np.array([1.0, 0.0, -3.0]))
-    assert memory._tree[1] == pytest.approx(4.0)  # root = sum of priorities
+    assert memory.priorities[:3].tolist() == [1.0, 0.0, 3.0]
     batch = memory.sample(4000, np.random.default_rng(0))
     counts = np.bincount(batch.indices, minlength=3) / 4000
     assert counts == pytest.approx([0.25, 0.0, 0.75], abs=0.02)
@@ -127,7 +127,7 @@ def test_prioritized_new_transitions_get_the_max_priority():
     _add(memory, [0])
     memory.update_priorities(np.array([0]), np.array([5.0]))
     _add(memory, [1])
-    assert memory._tree[memory._tree_leaves + 1] == pytest.approx(5.0)
+    assert memory.priorities[1] == pytest.approx(5.0)
 
 
 def test_state_dict_round_trip_continues_identically():
@@ -146,7 +146,7 @@ def test_state_dict_round_trip_continues_identically():
     a_obs, a_w = a.obs.copy(), a.weights.copy()
     b = copy.sample(16, np.random.default_rng(3))
     assert np.array_equal(a_obs, b.obs) and np.array_equal(a_w, b.weights)
-    assert np.array_equal(memory._tree, copy._tree)
+    assert np.array_equal(memory.priorities, copy.priorities)
 
 
 def test_invalid_arguments():

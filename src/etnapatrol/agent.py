@@ -121,7 +121,9 @@ class DQNConfig:
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     """Torch device; "auto" = cuda when available."""
     bf16: bool = False
-    """Run forward passes under torch.autocast(bfloat16) (AMX on this CPU); the loss is float32."""
+    """Gradient steps in bfloat16: torch.autocast for the online network, a bfloat16 copy of the
+    target network (refreshed at every target update); loss, Adam and weights stay float32, and
+    acting (a matrix-vector product, nothing to gain) stays float32. Uses AMX on this CPU."""
     torch_threads: int | None = None
     """torch.set_num_threads at construction (a process-wide setting); None = leave it."""
     adam_fused: bool | None = None
@@ -399,9 +401,9 @@ class QPolicy:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Q-values (B, n_actions) of a batch of observations, as float32 numpy."""
-        with torch.inference_mode(), _autocast(self.device, self.bf16):
+        with torch.inference_mode():
             q = self.network(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
-        return q.float().cpu().numpy()
+        return q.cpu().numpy()
 
     def predict(self, obs: Any, deterministic: bool = True, action_mask: Any = None):
         """Greedy action(s) for one observation or a batch, SB3 style: ``(action, None)``."""
@@ -494,15 +496,17 @@ class DQNAgent:
         # --- seeding block: one generator for exploration and sampling; torch only at init ---
         self.rng = np.random.default_rng(self.seed)
         self.predict_rng = np.random.default_rng([self.seed, 1])  # predict(deterministic=False)
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=[]):  # seeds the initialisation, leaves torch's global RNG alone
             torch.manual_seed(self.seed)
             self.q_net = self._build_network()
-        self.target_net = self._build_network()
+            self.target_net = self._build_network()
         self.target_net.load_state_dict(self.q_net.state_dict())
         self.target_net.requires_grad_(False)
         self.optimizer = _make_optimizer(self.q_net.parameters(), config, self.device)
         self._online_params = list(self.q_net.parameters())
         self._target_params = list(self.target_net.parameters())
+        self._target_bf16: QNetwork | None = None  # bf16 copy of the target network
+        self._refresh_target_copy()
 
         self.n_envs = 1
         self.env = None
@@ -572,10 +576,10 @@ class DQNAgent:
 
     # -------------------------------------------------------------- acting
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Online-network Q-values (B, n_actions) of a batch of observations."""
-        with torch.inference_mode(), _autocast(self.device, self.config.bf16):
+        """Online-network Q-values (B, n_actions) of a batch of observations (float32)."""
+        with torch.inference_mode():
             q = self.q_net(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
-        return q.float().cpu().numpy()
+        return q.cpu().numpy()
 
     def _explore_actions(self, obs: np.ndarray, epsilon: float) -> np.ndarray:
         # Two draws per env and step, always: the RNG stream does not depend on the Q-values.
@@ -719,7 +723,10 @@ class DQNAgent:
         ``discounts`` is 0 for terminated transitions (no bootstrap) and gamma^k otherwise
         (bootstrap through truncation)."""
         with torch.no_grad():
-            q_next_target = self.target_net(next_obs).float()
+            if self._target_bf16 is not None:
+                q_next_target = self._target_bf16(next_obs.to(torch.bfloat16)).float()
+            else:
+                q_next_target = self.target_net(next_obs).float()
             if self.config.target == "double":
                 # per-sample argmax of the online network (peer bug: one argmax for the batch)
                 best = self.q_net(next_obs).argmax(dim=1, keepdim=True)
@@ -766,6 +773,17 @@ class DQNAgent:
             torch._foreach_copy_(self._target_params, self._online_params)
         else:  # lerp(target, online, tau) = target + tau (online - target)
             torch._foreach_lerp_(self._target_params, self._online_params, self.config.tau)
+        self._refresh_target_copy()
+
+    @torch.no_grad()
+    def _refresh_target_copy(self) -> None:
+        """With bf16, keep a bfloat16 copy of theta^- so that no step casts the target weights."""
+        if not self.config.bf16:
+            return
+        if self._target_bf16 is None:
+            self._target_bf16 = copy.deepcopy(self.target_net).to(torch.bfloat16)
+        for low, full in zip(self._target_bf16.parameters(), self.target_net.parameters()):
+            low.copy_(full)
 
     # -------------------------------------------------------------- persistence
     def _state_dicts(self) -> dict[str, dict[str, torch.Tensor]]:
@@ -838,6 +856,7 @@ class DQNAgent:
             sds = data["state_dicts"]
             agent.q_net.load_state_dict(sds["online"])
             agent.target_net.load_state_dict(sds["target"])
+            agent._refresh_target_copy()
             agent._best_state = {k: v.to(agent.device) for k, v in sds["best"].items()}
             agent.episode, agent.env_steps = int(data["episode"]), int(data["env_steps"])
             agent.gradient_steps = int(data["gradient_steps"])
@@ -885,6 +904,7 @@ class DQNAgent:
         sds = state["state_dicts"]
         self.q_net.load_state_dict(sds["online"])
         self.target_net.load_state_dict(sds["target"])
+        self._refresh_target_copy()
         self._best_state = ({k: v.to(self.device).clone() for k, v in sds["best"].items()}
                             if extra["has_best"] else None)
         self.optimizer.load_state_dict(extra["optimizer"])

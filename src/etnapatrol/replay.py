@@ -12,9 +12,10 @@ Options:
   the observation ``k`` steps later, whether the episode *terminated* within those steps and the
   bootstrap discount ``gamma^k`` (``k <= n``; shorter at an episode end). A truncation ends the
   accumulation but still bootstraps (patrolling has no goal: the battery limit is a time limit).
-- ``prioritized=True``: proportional prioritized replay (Schaul et al. 2016) on a sum tree, with
-  vectorised stratified sampling and priority updates; importance weights ``(N P(i))^-beta``
-  normalised by their batch maximum.
+- ``prioritized=True``: proportional prioritized replay (Schaul et al. 2016): stratified
+  sampling by ``searchsorted`` on the cumulative priorities (one vectorised pass; at the thesis'
+  1000 transitions this is several times faster than walking a sum tree level by level in
+  numpy), importance weights ``(N P(i))^-beta`` normalised by their batch maximum.
 
 Observations are stored in the observation space's dtype: ``uint8`` images stay ``uint8`` (exact
 and 4x smaller), anything else is stored as ``float32``. Rewards are stored as ``float32``: a peer
@@ -103,8 +104,8 @@ class ReplayMemory:
         self._pending: list[list[tuple]] = [[] for _ in range(self.n_envs)]
         self._batch_size = 0
         if self.prioritized:
-            self._tree_leaves = 1 << max(0, (self.capacity - 1).bit_length())
-            self._tree = np.zeros(2 * self._tree_leaves, dtype=np.float64)
+            #: p_i^alpha of every slot (0 for empty slots)
+            self.priorities = np.zeros(self.capacity, dtype=np.float64)
             self.max_priority = 1.0
 
     def __len__(self) -> int:
@@ -175,8 +176,7 @@ class ReplayMemory:
         self.terminated[slots] = terminated
         self.discounts[slots] = discounts
         if self.prioritized:
-            written = (self.pos + np.arange(count)) % self.capacity
-            self._set_priorities(written, self.max_priority ** self.alpha)
+            self.priorities[slots] = self.max_priority ** self.alpha
         self.pos = (self.pos + count) % self.capacity
         self.size = min(self.size + count, self.capacity)
 
@@ -201,40 +201,25 @@ class ReplayMemory:
             indices = self._sample_proportional(batch_size, rng)
         else:
             indices = rng.integers(0, self.size, size=batch_size)
-        np.take(self.obs, indices, axis=0, out=self._b_obs)
-        np.take(self.next_obs, indices, axis=0, out=self._b_next_obs)
-        np.take(self.actions, indices, out=self._b_actions)
-        np.take(self.rewards, indices, out=self._b_rewards)
-        np.take(self.terminated, indices, out=self._b_terminated)
-        np.take(self.discounts, indices, out=self._b_discounts)
+        # mode="clip": the indices are valid by construction, and numpy's default mode="raise"
+        # with out= goes through a buffered copy that is about 3x slower
+        np.take(self.obs, indices, axis=0, out=self._b_obs, mode="clip")
+        np.take(self.next_obs, indices, axis=0, out=self._b_next_obs, mode="clip")
+        np.take(self.actions, indices, out=self._b_actions, mode="clip")
+        np.take(self.rewards, indices, out=self._b_rewards, mode="clip")
+        np.take(self.terminated, indices, out=self._b_terminated, mode="clip")
+        np.take(self.discounts, indices, out=self._b_discounts, mode="clip")
         return ReplaySample(self._b_obs, self._b_actions, self._b_rewards, self._b_next_obs,
                             self._b_terminated, self._b_discounts, indices, self._b_weights)
 
     # -------------------------------------------------------------- prioritized
-    def _set_priorities(self, slots: np.ndarray, values) -> None:
-        nodes = slots + self._tree_leaves
-        self._tree[nodes] = values
-        nodes = np.unique(nodes // 2)
-        while nodes[0] >= 1:
-            self._tree[nodes] = self._tree[2 * nodes] + self._tree[2 * nodes + 1]
-            if nodes[0] == 1:
-                break
-            nodes = np.unique(nodes // 2)
-
     def _sample_proportional(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
-        total = self._tree[1]
+        cumulative = np.cumsum(self.priorities[:self.size])
+        total = cumulative[-1]
         # stratified: one uniform draw in each of batch_size equal slices of the total priority
         mass = (np.arange(batch_size) + rng.random(batch_size)) * (total / batch_size)
-        mass = np.minimum(mass, total * (1.0 - 1e-12))
-        nodes = np.ones(batch_size, dtype=np.int64)
-        while nodes[0] < self._tree_leaves:
-            left = 2 * nodes
-            left_mass = self._tree[left]
-            go_right = mass >= left_mass
-            mass = np.where(go_right, mass - left_mass, mass)
-            nodes = left + go_right
-        indices = np.minimum(nodes - self._tree_leaves, self.size - 1)
-        probs = self._tree[indices + self._tree_leaves] / total
+        indices = np.minimum(np.searchsorted(cumulative, mass, side="right"), self.size - 1)
+        probs = self.priorities[indices] / total
         weights = (self.size * np.maximum(probs, 1e-12)) ** (-self.beta)
         self._b_weights[:] = weights / weights.max()
         return indices
@@ -246,7 +231,7 @@ class ReplayMemory:
         priorities = np.abs(np.asarray(td_errors, dtype=np.float64)) + self.priority_eps
         self.max_priority = max(self.max_priority, float(priorities.max()))
         # a slot sampled twice keeps the last error, as in the reference implementations
-        self._set_priorities(np.asarray(indices, dtype=np.int64), priorities ** self.alpha)
+        self.priorities[np.asarray(indices, dtype=np.int64)] = priorities ** self.alpha
 
     # ------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
@@ -264,7 +249,7 @@ class ReplayMemory:
                          for (o, a, r, no, t) in env_pending] for env_pending in self._pending],
         }
         if self.prioritized:
-            state["priorities"] = torch.from_numpy(self._tree[self._tree_leaves:self._tree_leaves + n].copy())
+            state["priorities"] = torch.from_numpy(self.priorities[:n].copy())
             state["max_priority"] = self.max_priority
         return state
 
@@ -280,7 +265,6 @@ class ReplayMemory:
         self._pending = [[(o.numpy().copy(), int(a), float(r), no.numpy().copy(), bool(t))
                           for (o, a, r, no, t) in env_pending] for env_pending in state["pending"]]
         if self.prioritized:
-            self._tree[:] = 0.0
-            if n:
-                self._set_priorities(np.arange(n), state["priorities"].numpy())
+            self.priorities[:] = 0.0
+            self.priorities[:n] = state["priorities"].numpy()
             self.max_priority = float(state["max_priority"])

@@ -1,0 +1,270 @@
+"""Milliseconds per environment step, *including* its gradient update, for the thesis network.
+
+    python benchmarks/bench_train.py [--rounds 5] [--threads 2] [--skip-sb3] [--skip-naive]
+    python benchmarks/bench_train.py --learning 60      # also: effect of bf16 on learning
+
+The thesis network (conv, size x1, 1,354,344 parameters) on the Etna rgb observation (3, 16, 15)
+(``PatrolEnv(map="etna", obs="rgb")``; a random Box env of that shape when the Etna map is not
+installed), Table 5.2 hyperparameters (memory 1000, lr 1e-4, gamma 0.99), batch 32 and 256:
+
+- ours: ``DQNAgent`` with the ``tuned`` preset (Double DQN, soft update once per episode),
+  fp32 and bf16 (``torch.autocast`` on the gradient step);
+- SB3: ``stable_baselines3.DQN`` with the same network (a custom features extractor for the
+  convolution, ``net_arch=[1024, 1024]``, ELU, no image normalisation), same memory, batch,
+  learning rate, Adam epsilon, one gradient step per env step, no gradient clipping in effect
+  (its max-target DQN does one forward pass fewer than our Double DQN);
+- naive: the thesis' way in PyTorch: one forward per chosen action with autograd on, a ``deque``
+  of tuples sampled with ``np.random.randint`` and stacked with ``np.array`` per field, default
+  (non-fused) Adam, the soft update as a Python loop over parameters.
+
+Every agent acts greedily with epsilon = 0.01 (a forward per step, the steady state of training)
+and learns on every step. The runs are interleaved in rounds of one 300-step episode each and the
+median round is reported, so that load from other processes hits all of them alike; the ratios
+within one run are the result to quote on a shared machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import copy
+import platform
+import statistics
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from gymnasium import spaces
+from torch import nn
+
+from etnapatrol.agent import DQNAgent, DQNConfig
+from etnapatrol.networks import build_q_network, count_parameters
+
+OBS_SHAPE = (3, 16, 15)
+EPISODE_STEPS = 300
+TARGETS_MS = {(32, "fp32"): 4.0, (256, "fp32"): 16.0, (32, "bf16"): 2.0, (256, "bf16"): 6.0}
+ADAM_EPS = 1e-7
+
+
+class RandomGridEnv(gym.Env):
+    """Stand-in with the Etna rgb observation's shape: random observations and rewards."""
+
+    def __init__(self, max_steps: int = EPISODE_STEPS):
+        self.observation_space = spaces.Box(0.0, 1.0, OBS_SHAPE, np.float32)
+        self.action_space = spaces.Discrete(8)
+        self.max_steps = max_steps
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.np_random.random(OBS_SHAPE, dtype=np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        obs = self.np_random.random(OBS_SHAPE, dtype=np.float32)
+        return obs, float(self.np_random.random() - 0.5), False, self.t >= self.max_steps, {}
+
+
+def make_env() -> tuple[gym.Env, str]:
+    try:
+        from etnapatrol.env import PatrolEnv
+
+        env = PatrolEnv(map="etna", obs="rgb", max_steps=EPISODE_STEPS)
+        return env, 'PatrolEnv(map="etna", obs="rgb")'
+    except Exception as error:  # no Etna map (or env) installed yet: same shapes, random content
+        return RandomGridEnv(), f"RandomGridEnv{OBS_SHAPE} (PatrolEnv etna unavailable: {type(error).__name__})"
+
+
+# ---------------------------------------------------------------------------- runners
+class Ours:
+    def __init__(self, batch_size: int, bf16: bool):
+        self.name = f"ours DDQN {'bf16' if bf16 else 'fp32'}"
+        env, _ = make_env()
+        cfg = DQNConfig.preset("tuned", batch_size=batch_size, bf16=bf16, epsilon_start=0.01,
+                               epsilon_floor=0.01, adam_eps=ADAM_EPS)
+        self.agent = DQNAgent(env, cfg, seed=0)
+        self.agent.learn(1)  # warm-up: fills the memory, learning starts within it
+
+    def episode(self) -> float:
+        start = time.perf_counter()
+        self.agent.learn(1)
+        return time.perf_counter() - start
+
+
+class SB3:
+    def __init__(self, batch_size: int):
+        from stable_baselines3 import DQN
+        from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+        class ThesisConv(BaseFeaturesExtractor):
+            """Conv2d(3 -> 8, 5x5, stride 2) ELU Flatten: the first layer of the thesis network."""
+
+            def __init__(self, observation_space):
+                super().__init__(observation_space, features_dim=8 * 6 * 6)
+                self.net = nn.Sequential(nn.Conv2d(3, 8, 5, 2), nn.ELU(), nn.Flatten())
+
+            def forward(self, obs):
+                return self.net(obs)
+
+        self.name = "SB3 DQN fp32"
+        env, _ = make_env()
+        self.model = DQN("MlpPolicy", env, learning_rate=1e-4, buffer_size=1000, batch_size=batch_size,
+                         learning_starts=batch_size, gamma=0.99, train_freq=1, gradient_steps=1,
+                         target_update_interval=EPISODE_STEPS, tau=1.0, exploration_initial_eps=0.01,
+                         exploration_final_eps=0.01, max_grad_norm=1e12, device="cpu", seed=0,
+                         policy_kwargs=dict(features_extractor_class=ThesisConv, net_arch=[1024, 1024],
+                                            activation_fn=nn.ELU, normalize_images=False,
+                                            optimizer_kwargs=dict(eps=ADAM_EPS)))
+        assert count_parameters(self.model.q_net) == 1_354_344
+        self.model.learn(EPISODE_STEPS)
+
+    def episode(self) -> float:
+        start = time.perf_counter()
+        self.model.learn(EPISODE_STEPS, reset_num_timesteps=False)
+        return time.perf_counter() - start
+
+
+class Naive:
+    """The thesis' loop, written the direct way in PyTorch (Double DQN, soft update per episode)."""
+
+    def __init__(self, batch_size: int, lr: float = 1e-4, gamma: float = 0.99, tau: float = 0.125):
+        self.name = "naive (thesis way)"
+        self.env, _ = make_env()
+        self.batch_size, self.gamma, self.tau = batch_size, gamma, tau
+        torch.manual_seed(0)
+        self.model = build_q_network("conv", OBS_SHAPE, 8)
+        self.target = copy.deepcopy(self.model)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=lr, eps=ADAM_EPS)
+        self.memory = collections.deque(maxlen=1000)
+        self.epsilon = 0.01
+        self.state, _ = self.env.reset(seed=0)
+        self.episode()  # warm-up
+
+    def take_action(self, state):
+        if np.random.rand() <= self.epsilon:
+            return np.random.randint(8)
+        q_values = self.model(torch.tensor(state[np.newaxis]))  # one forward per action, autograd on
+        return int(np.argmax(q_values.detach().numpy()[0]))
+
+    def training_step(self):
+        indices = np.random.randint(len(self.memory), size=self.batch_size)
+        batch = [self.memory[index] for index in indices]
+        states, actions, rewards, next_states, dones = [
+            np.array([experience[field] for experience in batch]) for field in range(5)]
+        states, next_states = torch.tensor(states), torch.tensor(next_states)
+        best = self.model(next_states).argmax(dim=1)
+        next_q = self.target(next_states).detach()[torch.arange(self.batch_size), best]
+        targets = torch.tensor(rewards, dtype=torch.float32) + \
+            self.gamma * torch.tensor(1.0 - dones, dtype=torch.float32) * next_q
+        q = self.model(states)[torch.arange(self.batch_size), torch.tensor(actions)]
+        loss = F.huber_loss(q, targets.detach())
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+
+    def episode(self) -> float:
+        start = time.perf_counter()
+        state, _ = self.env.reset()
+        for _ in range(EPISODE_STEPS):
+            action = self.take_action(state)
+            next_state, reward, terminated, truncated, _ = self.env.step(action)
+            self.memory.append((state, action, reward, next_state, terminated))
+            state = next_state
+            if len(self.memory) > self.batch_size:
+                self.training_step()
+            if terminated or truncated:
+                break
+        with torch.no_grad():
+            for p, t in zip(self.model.parameters(), self.target.parameters()):
+                t.copy_(self.tau * p + (1 - self.tau) * t)
+        return time.perf_counter() - start
+
+
+# ---------------------------------------------------------------------------- bf16 and learning
+def learning_comparison(episodes: int, seed: int = 0) -> None:
+    """Train the tuned DDQN fp32 and bf16 with the same seed; compare rewards and greedy metrics."""
+    print(f"\nbf16 effect on learning: tuned DDQN, {episodes} episodes x {EPISODE_STEPS} moves, seed {seed}")
+    print(f"{'precision':>9} | {'wall s':>7} | {'reward last 10':>14} | {'kappa last 10':>13} | "
+          f"{'best reward':>11} | {'greedy reward':>13} | {'greedy kappa':>12}")
+    for bf16 in (False, True):
+        env, _ = make_env()
+        cfg = DQNConfig.preset("tuned", bf16=bf16, epsilon_decay=(1 - 0.01) / (0.75 * episodes))
+        records = []
+        start = time.perf_counter()
+        agent = DQNAgent(env, cfg, seed=seed).learn(episodes, callback=lambda a, r: records.append(r))
+        wall = time.perf_counter() - start
+        policy = agent.policy("best")
+        obs, info = env.reset(seed=10_000)
+        total = 0.0
+        for _ in range(EPISODE_STEPS):
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs, env))
+            total += reward
+            if terminated or truncated:
+                break
+        last = records[-10:]
+        kappa = statistics.fmean(r.get("kappa", float("nan")) for r in last)
+        print(f"{'bf16' if bf16 else 'fp32':>9} | {wall:>7.0f} | "
+              f"{statistics.fmean(r['reward'] for r in last):>14.1f} | {kappa:>13.3f} | "
+              f"{agent.best_reward:>11.1f} | {total:>13.1f} | {info.get('kappa', float('nan')):>12.3f}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved 300-step episodes per agent")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
+    parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--skip-naive", action="store_true")
+    parser.add_argument("--learning", type=int, default=0, metavar="EPISODES",
+                        help="also train fp32 and bf16 for this many episodes and compare")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    _, env_name = make_env()
+
+    results: dict[tuple[int, str], float] = {}
+    for batch_size in args.batch_sizes:
+        runners = [Ours(batch_size, False), Ours(batch_size, True)]
+        if not args.skip_sb3:
+            runners.append(SB3(batch_size))
+        if not args.skip_naive:
+            runners.append(Naive(batch_size))
+        times = {r.name: [] for r in runners}
+        for _ in range(args.rounds):
+            for runner in runners:
+                times[runner.name].append(runner.episode())
+        for name, values in times.items():
+            results[(batch_size, name)] = 1000 * statistics.median(values) / EPISODE_STEPS
+
+    print(f"\nms per environment step including its gradient update; env {env_name}; thesis conv "
+          f"network x1 ({count_parameters(build_q_network('conv', OBS_SHAPE, 8)):,} parameters); "
+          f"{args.threads} torch thread(s); median of {args.rounds} interleaved rounds of "
+          f"{EPISODE_STEPS} steps; torch {torch.__version__}; {platform.processor() or platform.machine()}")
+    names = sorted({name for _, name in results}, key=lambda n: (not n.startswith("ours"), n))
+    print(f"{'agent':<20} | " + " | ".join(f"{'batch ' + str(b):>10}" for b in args.batch_sizes))
+    for name in names:
+        print(f"{name:<20} | " + " | ".join(f"{results.get((b, name), float('nan')):>10.2f}"
+                                             for b in args.batch_sizes))
+    print("\ntargets (issue 3) and ratios in this run:")
+    for batch_size in args.batch_sizes:
+        sb3 = results.get((batch_size, "SB3 DQN fp32"))
+        naive = results.get((batch_size, "naive (thesis way)"))
+        for precision in ("fp32", "bf16"):
+            ours = results[(batch_size, f"ours DDQN {precision}")]
+            target = TARGETS_MS.get((batch_size, precision))
+            line = f"  batch {batch_size:>3} {precision}: {ours:6.2f} ms (target <= {target} ms: " \
+                   f"{'met' if target and ours <= target else 'NOT met'})"
+            if sb3:
+                line += f"; SB3 / ours = {sb3 / ours:.2f}x"
+            if naive:
+                line += f"; naive / ours = {naive / ours:.2f}x"
+            print(line)
+    if args.learning:
+        learning_comparison(args.learning)
+    print("\ncommand: python benchmarks/bench_train.py " + " ".join(sys.argv[1:] if argv is None else argv))
+
+
+if __name__ == "__main__":
+    main()

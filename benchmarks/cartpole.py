@@ -1,0 +1,122 @@
+"""CartPole-v1: our Double DQN beside Stable-Baselines3's DQN with the RL Zoo configuration.
+
+    python benchmarks/cartpole.py [--seeds 0 1 2] [--steps 50000] [--eval-episodes 20] [--skip-sb3]
+
+Both train for ``--steps`` environment steps per seed (RL Zoo: 5e4) with one torch thread each,
+then play ``--eval-episodes`` greedy episodes on an env seeded apart from training. Printed:
+mean greedy return per seed and overall, wall time per run. Target (issue 3): our mean greedy
+return >= 475.
+
+RL Zoo ``hyperparams/dqn.yml`` CartPole-v1: lr 2.3e-3, batch 64, buffer 1e5, learning_starts
+1000, gamma 0.99, target_update_interval 10, train_freq 256 with gradient_steps 128,
+exploration_fraction 0.16 to final_eps 0.04, net_arch [256, 256].
+
+Ours uses the same numbers where the agents share a knob: the mlp of Table 5.1 size x0.25
+(256/256, ELU), lr 2.3e-3, batch 64, memory 1e5, learning_starts 1000, gamma 0.99, a hard target
+copy every 10 env steps, replay_ratio 0.5 (= 128 / 256, one update every other step instead of
+bursts of 128); what differs by design: the Double-DQN target (eq. 3.17), epsilon decayed per
+episode (thesis) from 1 to 0.04 over ``EPSILON_EPISODES`` episodes, no gradient clipping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from etnapatrol.agent import DQNAgent, DQNConfig
+
+RL_ZOO_CARTPOLE = dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000,
+                       learning_starts=1000, gamma=0.99, target_update_interval=10,
+                       train_freq=256, gradient_steps=128, exploration_fraction=0.16,
+                       exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[256, 256]))
+EPSILON_EPISODES = 100
+
+OUR_CONFIG = DQNConfig.preset(
+    "ddqn", network="mlp", network_size=0.25, learning_rate=2.3e-3, batch_size=64,
+    memory_size=100_000, learning_starts=1000, gamma=0.99, target_update="hard",
+    target_update_per="step", target_update_every=10, replay_ratio=0.5,
+    epsilon_decay=(1.0 - 0.04) / EPSILON_EPISODES, epsilon_floor=0.04, adam_eps=1e-8)
+
+
+def greedy_return(act, seed: int, episodes: int) -> float:
+    env = gym.make("CartPole-v1")
+    returns = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=10_000 + 100 * seed + k)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(act(obs))
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+def run_ours(seed: int, steps: int, episodes: int) -> tuple[float, float, float]:
+    start = time.perf_counter()
+    agent = DQNAgent(gym.make("CartPole-v1"), OUR_CONFIG, seed=seed)
+    agent.learn(10**9, callback=lambda a, record: a.env_steps < steps)
+    wall = time.perf_counter() - start
+    last = greedy_return(lambda o: agent.act(o, None), seed, episodes)
+    best_policy = agent.policy("best")
+    best = greedy_return(lambda o: best_policy.act(o, None), seed, episodes)
+    return last, best, wall
+
+
+def run_sb3(seed: int, steps: int, episodes: int) -> tuple[float, float]:
+    from stable_baselines3 import DQN
+
+    start = time.perf_counter()
+    model = DQN("MlpPolicy", gym.make("CartPole-v1"), seed=seed, device="cpu", verbose=0,
+                **RL_ZOO_CARTPOLE)
+    model.learn(total_timesteps=steps)
+    wall = time.perf_counter() - start
+    score = greedy_return(lambda o: int(model.predict(o, deterministic=True)[0]), seed, episodes)
+    return score, wall
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--steps", type=int, default=50_000)
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--skip-sb3", action="store_true")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    rows = []
+    for seed in args.seeds:
+        last, best, wall = run_ours(seed, args.steps, args.eval_episodes)
+        sb3_score, sb3_wall = (math_nan(), math_nan()) if args.skip_sb3 else run_sb3(seed, args.steps, args.eval_episodes)
+        rows.append((seed, last, best, wall, sb3_score, sb3_wall))
+        print(f"seed {seed}: ours last {last:.1f} best {best:.1f} ({wall:.0f} s)   "
+              f"SB3 {sb3_score:.1f} ({sb3_wall:.0f} s)", flush=True)
+
+    print()
+    print(f"CartPole-v1, {args.steps} env steps per run, greedy return over {args.eval_episodes} "
+          f"episodes, {args.threads} torch thread(s), {platform.processor() or platform.machine()}")
+    print(f"{'seed':>6} | {'ours DDQN (last)':>16} | {'ours (best ep.)':>15} | {'ours s':>7} | "
+          f"{'SB3 DQN (zoo)':>13} | {'SB3 s':>6}")
+    for seed, last, best, wall, sb3_score, sb3_wall in rows:
+        print(f"{seed:>6} | {last:>16.1f} | {best:>15.1f} | {wall:>7.1f} | {sb3_score:>13.1f} | {sb3_wall:>6.1f}")
+    mean = lambda k: statistics.fmean(r[k] for r in rows)  # noqa: E731
+    print(f"{'mean':>6} | {mean(1):>16.1f} | {mean(2):>15.1f} | {mean(3):>7.1f} | {mean(4):>13.1f} | {mean(5):>6.1f}")
+    verdict = "meets" if mean(1) >= 475 else "MISSES"
+    print(f"\nours (last weights) {verdict} the target mean greedy return >= 475")
+    print("command: python benchmarks/cartpole.py " + " ".join(sys.argv[1:] if argv is None else argv))
+
+
+def math_nan() -> float:
+    return float("nan")
+
+
+if __name__ == "__main__":
+    main()
