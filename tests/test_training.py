@@ -422,3 +422,16 @@ def test_vector_env_runs_checkpoint_when_no_sub_episode_is_in_flight(tmp_path, m
     ep = run.episodes
     assert ep["episode"].tolist() == [1, 2, 3, 4, 5, 6]
     assert ep["env_steps"].tolist() == [40, 40, 80, 80, 120, 120]  # two envs step together
+
+
+def test_a_budget_can_set_agent_fields():
+    cheap = Budget("cpu", episodes=150, max_steps=300, agent_overrides={"replay_ratio": 0.25, "bf16": True})
+    assert cheap.agent_overrides == (("bf16", True), ("replay_ratio", 0.25))
+    config = RunConfig.create(map=tiny_map(), preset="ddqn", budget=cheap)
+    scaled = config.agent_config()
+    assert (scaled.replay_ratio, scaled.bf16, scaled.epsilon_decay) == (0.25, True, pytest.approx(7e-3))
+    assert config.agent.replay_ratio == 1.0
+    assert RunConfig.from_dict(json.loads(json.dumps(config.to_dict()))).budget == cheap
+    assert config.run_hash() != config.replace(budget=Budget("cpu", 150, 300)).run_hash()
+    with pytest.raises(ValueError, match="unknown DQNConfig fields \\['replay_rate'\\]"):
+        RunConfig.create(map=tiny_map(), budget=Budget("x", 10, 10, agent_overrides={"replay_rate": 1}))

@@ -156,11 +156,16 @@ class Budget:
         name: the budget's name, recorded with the run (``thesis``, ``quick``, ``smoke`` or custom).
         episodes: number of training episodes (thesis Table 4.2: 1500).
         max_steps: moves per episode, the UAV's battery (thesis Table 4.2: 300).
+        agent_overrides: DQNConfig fields this budget sets on every run, as sorted (name, value)
+            pairs (a dict is accepted), applied after the scaling of :func:`scale_agent_config`;
+            e.g. ``{"bf16": True}`` or ``{"replay_ratio": 0.25}`` to make a CPU budget cheaper.
+            Empty for the named budgets: they run the thesis' algorithm unchanged.
     """
 
     name: str
     episodes: int
     max_steps: int
+    agent_overrides: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -170,6 +175,15 @@ class Budget:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"Budget {attr} must be a positive integer, got {value!r}")
             object.__setattr__(self, attr, int(value))
+        overrides = self.agent_overrides
+        pairs = overrides.items() if isinstance(overrides, Mapping) else overrides
+        try:
+            pairs = tuple(sorted((str(k), _jsonable(v, f"Budget.agent_overrides[{k}]")) for k, v in pairs))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"Budget agent_overrides must map DQNConfig field names to values, got {overrides!r} ({exc})"
+            ) from None
+        object.__setattr__(self, "agent_overrides", pairs)
 
     @property
     def scale(self) -> float:
@@ -192,7 +206,8 @@ class Budget:
         return max(1, round(int(interval_episodes) * self.scale))
 
     def __str__(self) -> str:
-        return f"{self.name} ({self.episodes} episodes x {self.max_steps} moves)"
+        extra = ", ".join(f"{k}={v!r}" for k, v in self.agent_overrides)
+        return f"{self.name} ({self.episodes} episodes x {self.max_steps} moves{', ' + extra if extra else ''})"
 
 
 #: The named budgets. ``quick``: ~45,000 environment steps per run (about 2 to 3 minutes at
@@ -410,6 +425,7 @@ class RunConfig:
             raise TypeError(f"RunConfig.agent must be a DQNConfig, a dict or a preset name, got {agent!r}")
         object.__setattr__(self, "agent", agent)
         object.__setattr__(self, "budget", get_budget(self.budget))
+        scale_agent_config(agent, self.budget)  # unknown budget overrides fail here
         for attr, low in (("seed", 0), ("num_envs", 1)):
             value = getattr(self, attr)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
@@ -527,11 +543,18 @@ def scale_agent_config(config: Any, budget: Budget) -> Any:
       budget keeps the thesis' number of hard copies (1500 / 100 = 15 in the ``dqn`` preset)
       instead of one; per-episode soft updates (C = 1) stay per episode, per-step periods stay.
 
-    The thesis budget (1500 episodes) leaves the config unchanged.
+    Then the budget's ``agent_overrides`` are set as given. The thesis budget (1500 episodes, no
+    overrides) leaves the config unchanged.
     """
-    if budget.episodes == REFERENCE_EPISODES:
-        return config
     names = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(k for k, _ in budget.agent_overrides if k not in names)
+    if unknown:
+        raise ValueError(
+            f"budget {budget.name!r} overrides unknown DQNConfig fields {unknown}; fields are {sorted(names)}"
+        )
+    overrides = {k: (tuple(v) if isinstance(v, list) else v) for k, v in budget.agent_overrides}
+    if budget.episodes == REFERENCE_EPISODES:
+        return dataclasses.replace(config, **overrides) if overrides else config
     changes: dict[str, Any] = {}
     decay_field = _first_present(names, ("epsilon_decay",))
     if decay_field is not None:
@@ -540,7 +563,7 @@ def scale_agent_config(config: Any, budget: Budget) -> Any:
         value = config.target_update_every
         if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value > 0:
             changes["target_update_every"] = budget.scaled_interval(value)
-    return dataclasses.replace(config, **changes)
+    return dataclasses.replace(config, **{**changes, **overrides})
 
 
 def _first_present(names: set[str], candidates: Iterable[str]) -> str | None:
