@@ -254,3 +254,20 @@ def test_gridmap_explorer_widgets_redraw():
     assert h_range.value == (0, 14)  # the Etna area's hue range in its metadata
     h_range.value = (0, 20)  # moving a slider runs the pipeline again without error
     box.children[1].children[0].value = 3
+
+
+def test_a_smaller_budget_never_overwrites_a_larger_ones_figure(tmp_path):
+    from etnapatrol import plotting
+
+    m = PatrolMap.from_arrays(np.ones((3, 3)), name="tiny")
+    quick = study.setup("01_gridmap", budget="quick", results_dir=tmp_path / "r", runs_dir=tmp_path / "runs")
+    quick.publish("4.1", plotting.grid_map(m), ours={"flyable cells": 9})
+    before = (tmp_path / "r" / "figures" / "fig4_1_gridmap.png").read_bytes()
+    smoke = study.setup("01_gridmap", budget="smoke", results_dir=tmp_path / "r", runs_dir=tmp_path / "runs")
+    shown = smoke.publish("4.1", plotting.grid_map(PatrolMap.from_arrays(np.ones((2, 2)), name="other")))
+    assert (tmp_path / "r" / "figures" / "fig4_1_gridmap.png").read_bytes() == before
+    assert study.read_records(tmp_path / "r")["4.1"]["budget"] == "quick"
+    assert (tmp_path / "r" / "executed" / "scratch-smoke" / "figures" / "fig4_1_gridmap.png").exists()
+    assert "Kept the quick-budget result" in shown.markdown()
+    study.setup("01_gridmap", budget="thesis", results_dir=tmp_path / "r").publish("4.1", plotting.grid_map(m))
+    assert study.read_records(tmp_path / "r")["4.1"]["budget"] == "thesis"  # a larger budget replaces it

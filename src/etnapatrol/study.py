@@ -72,6 +72,8 @@ NOTEBOOKS: tuple[str, ...] = (
 )
 
 BUDGET_NAMES = ("smoke", "quick", "thesis")
+#: Larger budgets rank higher: a figure made at a smaller budget never replaces one of a larger.
+BUDGET_RANK = {"smoke": 0, "quick": 1, "thesis": 2}
 
 
 # --------------------------------------------------------------------------------------------
@@ -509,16 +511,22 @@ class StudyContext:
             raise ValueError(f"figure {fig_id} belongs to notebook {spec.notebook}, not {self.notebook}")
         from . import plotting
 
+        if (table is None) if spec.is_table else (figure is None):
+            raise ValueError(f"{fig_id} is a {'table: pass table=plotting.Table(...)' if spec.is_table else 'figure: pass the matplotlib Figure'}")
+        root = self.results_dir
+        kept = read_records(root, spec.notebook).get(fig_id)
+        if kept is not None and BUDGET_RANK.get(kept.get("budget"), 1) > BUDGET_RANK.get(self.budget, 1):
+            # Never overwrite a result of a larger budget (a notebook run as it is in JupyterLab
+            # is at the smoke budget): this one goes to the git-ignored scratch folder.
+            root = self.results_dir / "executed" / f"scratch-{self.budget}"
+            note = (f"{note + ' ' if note else ''}Kept the {kept['budget']}-budget result in "
+                    f"{spec.relpath()}; this {self.budget}-budget one is in {root.relative_to(self.results_dir)}/.")
         if spec.is_table:
-            if table is None:
-                raise ValueError(f"{fig_id} is a table: pass table=plotting.Table(...)")
-            plotting.write_table(table, self.tables_dir / spec.file)
-            image = self.tables_dir / f"{spec.file}.png"
+            plotting.write_table(table, root / "tables" / spec.file)
+            image = root / "tables" / f"{spec.file}.png"
         else:
-            if figure is None:
-                raise ValueError(f"{fig_id} is a figure: pass the matplotlib Figure")
-            image = plotting.save_figure(figure, self.figures_dir / spec.file)
-        entry = record_figure(fig_id, self.results_dir, ours=ours, budget=self.budget,
+            image = plotting.save_figure(figure, root / "figures" / spec.file)
+        entry = record_figure(fig_id, root, ours=ours, budget=self.budget,
                               seeds=list(self.seeds if seeds is None else seeds), note=note)
         return Published(spec, entry, image, table)
 
@@ -528,10 +536,17 @@ class StudyContext:
         them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back."""
         import torch
 
-        folder = self.results_dir / "weights"
-        folder.mkdir(parents=True, exist_ok=True)
-        listing_path = self.results_dir / "records" / f"{self.notebook}.weights.json"
+        root = self.results_dir
+        listing_path = root / "records" / f"{self.notebook}.weights.json"
         listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
+        if any(w["experiment"] == name and BUDGET_RANK.get(w["budget"], 1) > BUDGET_RANK.get(self.budget, 1)
+               for w in listing.values()):  # keep the larger budget's weights (see publish)
+            root = self.results_dir / "executed" / f"scratch-{self.budget}"
+            listing_path = root / "records" / f"{self.notebook}.weights.json"
+            listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
+        folder = root / "weights"
+        folder.mkdir(parents=True, exist_ok=True)
+        listing_path.parent.mkdir(parents=True, exist_ok=True)
         out = []
         for run in runs:
             agent = run.load_agent(which)
@@ -542,7 +557,7 @@ class StudyContext:
             tmp = target.with_suffix(".pt.tmp")
             torch.save(payload, tmp)
             os.replace(tmp, target)
-            rel = str(target.relative_to(self.results_dir))
+            rel = str(target.relative_to(root))
             listing[target.name] = {"experiment": name, "run": run.hash, "budget": self.budget,
                                     "seed": run.config.seed, "weights": which, "file": rel,
                                     "bytes": target.stat().st_size}
