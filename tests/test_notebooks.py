@@ -56,12 +56,13 @@ def test_hygiene(name):
 
 @pytest.mark.parametrize("name", study.NOTEBOOKS)
 def test_notebooks_hold_no_logic_of_their_own(name):
-    """After the parameters, only library calls: no function, class or loop statements."""
+    """After the parameters, only library calls: no functions, classes, loops or comprehensions."""
     for cell in _read(name).cells:
         if cell.cell_type != "code":
             continue
         for node in ast.walk(ast.parse(cell.source)):
-            assert not isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.For, ast.While, ast.With)), \
+            assert not isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.Lambda, ast.For, ast.While, ast.With,
+                                         ast.ListComp, ast.DictComp, ast.SetComp, ast.GeneratorExp)), \
                 f"{name}: move this logic into etnapatrol.study:\n{cell.source}"
         for node in ast.parse(cell.source).body:
             if isinstance(node, (ast.Import, ast.ImportFrom)):

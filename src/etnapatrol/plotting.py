@@ -41,6 +41,7 @@ __all__ = [
     "Table",
     "binary_vs_grid",
     "episode_panels",
+    "figure_png",
     "grid_map",
     "gridmap_pipeline",
     "heatmap_panels",
@@ -95,6 +96,13 @@ def save_figure(fig: Figure, path: str | os.PathLike, *, dpi: int = 120) -> Path
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, metadata={"Software": None})
     return path
+
+
+def figure_png(fig: Figure, *, dpi: int = 100) -> bytes:
+    """The figure as PNG bytes (for widgets and HTML)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
+    return buffer.getvalue()
 
 
 def _colour(i: int) -> str:

@@ -923,7 +923,7 @@ def gridmap_explorer(patrol_map: Any):
     """JupyterLab widgets (ipywidgets) that move the first HSV range, the median kernel and the
     cell size of a map's pipeline and redraw the four stages (Fig. 4.4). Returns the widget box."""
     import ipywidgets as widgets
-    from IPython.display import display
+    from IPython.display import Image, display
 
     from . import plotting
     from .maps import MapError
@@ -951,7 +951,9 @@ def gridmap_explorer(patrol_map: Any):
             except MapError as exc:
                 print(exc)
                 return
-            display(plotting.gridmap_pipeline(result, ranges, median_ksize=int(ksize.value)))
+            # A PNG, not the Figure: shows whatever matplotlib backend the kernel runs.
+            display(Image(data=plotting.figure_png(plotting.gridmap_pipeline(result, ranges,
+                                                                             median_ksize=int(ksize.value)))))
 
     for w in (*sliders, ksize, cell):
         w.observe(redraw, names="value")
@@ -1311,3 +1313,89 @@ def sb3_training_cost(run: SB3Run) -> dict[str, float]:
     done = json.loads((run.path / "done.json").read_text(encoding="utf-8"))
     ep = run.episodes
     return {"wall_time_s": float(done["wall_time_s"]), "env_steps": float(ep["env_steps"][-1]) if len(ep["env_steps"]) else 0.0}
+
+
+# --------------------------------------------------------------------------------------------
+# Groupings the notebooks show together
+# --------------------------------------------------------------------------------------------
+
+
+def training_numbers_of(curves: Mapping[str, Sequence[Any]]) -> dict[str, Any]:
+    """:func:`training_numbers` of every label of a learning-curve figure, in one dict."""
+    out: dict[str, Any] = {}
+    for label, runs in curves.items():
+        out.update(training_numbers(label, list(runs) if isinstance(runs, (list, tuple)) else [runs]))
+    return out
+
+
+def reward_sweep_runs(runs: Mapping[str, Sequence[Any]]) -> dict[str, Sequence[Any]]:
+    """label -> runs of the reward-parameter sweeps (beyond the thesis), nominal once per parameter."""
+    return {label: r for s in REWARD_SWEEPS.values() for label, r in sweep_runs(s, runs).items()}
+
+
+def reward_sweep_results(runs: Mapping[str, Sequence[Any]], n_episodes: int) -> dict[str, list[Any]]:
+    """label -> evaluation results of the reward-parameter sweeps; the shared nominal run is
+    evaluated once and shown under each parameter's label."""
+    cache: dict[str, list[Any]] = {}
+    out: dict[str, list[Any]] = {}
+    for sweep in REWARD_SWEEPS.values():
+        for value, name in sweep.points:
+            if name not in cache:
+                cache[name] = evaluate_runs(runs[name], n_episodes, label=_point_label(sweep, value))
+            out[_point_label(sweep, value)] = cache[name]
+    return out
+
+
+def network_size_layers(map: str = "etna") -> dict[str, list[Any]]:
+    """``"x2"`` ... ``"x0.1"`` -> the layers of the Table 5.1 networks (Fig. 5.25)."""
+    return {f"x{s:g}": network_layers("rgb", s, map) for s, _ in SWEEPS["network_size"].points}
+
+
+def maps_comparison(drl: Mapping[str, Sequence[Any]], classical: Mapping[str, Mapping[str, Any]],
+                    drl_label: str = "tuned DDQN") -> dict[str, Any]:
+    """``"<policy>, <map>"`` -> results, the DRL policy first on each map (notebook 06)."""
+    out: dict[str, Any] = {}
+    for map_name in drl:
+        out[f"{drl_label}, {map_name}"] = drl[map_name]
+        for name, res in classical.get(map_name, {}).items():
+            out[f"{name}, {map_name}"] = res
+    return out
+
+
+def cost_rows(runs: Mapping[str, Sequence[Any]], drl: Mapping[str, Sequence[Any]],
+              classical: Mapping[str, Mapping[str, Any]], drl_label: str = "tuned DDQN") -> list[tuple]:
+    """Rows of :func:`cost_table`: the DRL policy with its training cost, then each baseline (no training)."""
+    rows: list[tuple] = [(drl_label, m, training_cost(runs[f"tuned_{m}"]), drl[m]) for m in drl]
+    rows += [(name, m, None, [res]) for m in classical for name, res in classical[m].items()]
+    return rows
+
+
+def network_numbers_of(layers: Mapping[str, Sequence[Any]]) -> dict[str, int]:
+    """``"<label>: parameters"`` of each network of a diagram."""
+    return {f"{label}: parameters": int(sum(layer.params for layer in ls)) for label, ls in layers.items()}
+
+
+def mean_fields(results: Mapping[str, Any], name: str = "final_interest") -> dict[str, np.ndarray]:
+    """:func:`mean_field` of each label."""
+    return {label: mean_field(res, name) for label, res in results.items()}
+
+
+def table_column(table: Any, column: str) -> dict[str, Any]:
+    """``"<first cells of a row>"`` -> the row's value in ``column`` (a table's numbers for the record)."""
+    j = list(table.columns).index(column)
+    return {", ".join(str(v) for v in row[:2]) + f": {column}": row[j] for row in table.rows}
+
+
+def train_sb3_all(env_kwargs: Mapping[str, Any], budget: Any, seeds: Sequence[int],
+                  runs_dir: str | os.PathLike) -> dict[str, list[SB3Run]]:
+    """``"PPO"``, ``"A2C"`` -> their runs, one per seed (:func:`train_sb3`)."""
+    return {algo.upper(): [train_sb3(algo, env_kwargs, budget, s, runs_dir) for s in seeds]
+            for algo in SB3_ALGORITHMS}
+
+
+def evaluate_sb3(runs: Mapping[str, Sequence[SB3Run]], n_episodes: int, seed: int = 0) -> dict[str, list[Any]]:
+    """Each SB3 run's deterministic policy over ``n_episodes`` seeded episodes (SPEC §3)."""
+    from .evaluation import evaluate_policy
+
+    return {label: [evaluate_policy(r.policy(), r.make_env(), n_episodes=n_episodes, seed=seed) for r in rs]
+            for label, rs in runs.items()}
