@@ -1150,11 +1150,22 @@ def train(
         return run
 
     env, agent = prepare(run_config)  # validates before the folder is touched
+    try:
+        _train_locked(run, run_config, agent, resume=resume, progress=progress,
+                      checkpoint_every=checkpoint_every, force=force)
+    finally:
+        _close_env(env)
+    return run
+
+
+def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, progress: bool,
+                  checkpoint_every: int, force: bool) -> None:
+    run_dir, run_hash = run.path, run.hash
     run_dir.mkdir(parents=True, exist_ok=True)
     with _run_lock(run_dir):
         checkpoint_path = run_dir / CHECKPOINT_FILE
         if run.is_done and not force:  # finished by another process while we prepared
-            return run
+            return
         if force or not resume or not checkpoint_path.exists():
             _start_fresh(run_dir, run_config, run_hash)
             rows, filtered, wall_offset = 0, None, 0.0
@@ -1181,9 +1192,7 @@ def train(
             if remaining > 0:
                 agent.learn(remaining, callback=log)
             if log.last_checkpoint_rows != log.rows or not checkpoint_path.exists():
-                log.checkpoint(agent)
-            else:
-                _save_weights(agent, run_dir)
+                log.checkpoint(agent)  # the final state (agent.pt too)
         finally:
             log.close()
             if bar is not None:
@@ -1201,8 +1210,6 @@ def train(
                 "finished": _now(),
             },
         )
-    _close_env(env)
-    return run
 
 
 def _close_env(env: Any) -> None:
