@@ -306,13 +306,20 @@ class Experiment:
     env: tuple[tuple[str, Any], ...] = ()
 
     def run_config(self, budget: Any, seed: int = 0) -> Any:
-        from .training import RunConfig
+        from .training import RunConfig, get_budget
 
+        agent = {**BUDGET_AGENT_OVERRIDES.get(get_budget(budget).name, {}), **dict(self.agent)}
         return RunConfig.create(map=self.map, preset=self.preset, obs=self.obs, relevance=self.relevance,
-                                budget=budget, seed=int(seed), agent=dict(self.agent), **dict(self.env))
+                                budget=budget, seed=int(seed), agent=agent, **dict(self.env))
 
     def run_configs(self, budget: Any, seeds: Sequence[int]) -> list[Any]:
         return [self.run_config(budget, s) for s in seeds]
+
+
+#: DQNConfig fields every run of the study takes at a budget, before the experiment's own
+#: (e.g. ``{"quick": {"bf16": True}}`` for the AMX speed-up, or a ``replay_ratio`` below the
+#: thesis' 1). Empty: every budget trains the thesis' algorithm, only shorter (SPEC §5).
+BUDGET_AGENT_OVERRIDES: dict[str, dict[str, Any]] = {}
 
 
 def _exp(name, label, preset="ddqn", obs="rgb", relevance="interest", map="etna", agent=None, env=None):
