@@ -271,3 +271,10 @@ def test_a_smaller_budget_never_overwrites_a_larger_ones_figure(tmp_path):
     assert "Kept the quick-budget result" in shown.markdown()
     study.setup("01_gridmap", budget="thesis", results_dir=tmp_path / "r").publish("4.1", plotting.grid_map(m))
     assert study.read_records(tmp_path / "r")["4.1"]["budget"] == "thesis"  # a larger budget replaces it
+
+
+def test_budget_agent_overrides_apply_to_every_run_of_that_budget(monkeypatch):
+    monkeypatch.setitem(study.BUDGET_AGENT_OVERRIDES, "smoke", {"bf16": True, "batch_size": 64})
+    smoke = study.EXPERIMENTS["ddqn_batch_size_32"].run_config("smoke", 0).agent
+    assert smoke.bf16 and smoke.batch_size == 32  # the experiment's own value wins
+    assert not study.EXPERIMENTS["ddqn_batch_size_32"].run_config("quick", 0).agent.bf16
