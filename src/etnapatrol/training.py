@@ -46,7 +46,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterable, Iterator, Mapping
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -562,18 +562,13 @@ def scale_agent_config(config: Any, budget: Budget) -> Any:
     if budget.episodes == REFERENCE_EPISODES:
         return dataclasses.replace(config, **overrides) if overrides else config
     changes: dict[str, Any] = {}
-    decay_field = _first_present(names, ("epsilon_decay",))
-    if decay_field is not None:
-        changes[decay_field] = budget.scaled_decay(getattr(config, decay_field))
+    if "epsilon_decay" in names:
+        changes["epsilon_decay"] = budget.scaled_decay(config.epsilon_decay)
     if getattr(config, "target_update_per", "episode") == "episode" and "target_update_every" in names:
         value = config.target_update_every
         if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value > 0:
             changes["target_update_every"] = budget.scaled_interval(value)
     return dataclasses.replace(config, **{**changes, **overrides})
-
-
-def _first_present(names: set[str], candidates: Iterable[str]) -> str | None:
-    return next((c for c in candidates if c in names), None)
 
 
 def _map_label(map_value: Any) -> str:
@@ -1450,7 +1445,7 @@ def list_runs(runs_dir: str | os.PathLike = "runs") -> list[dict[str, Any]]:
 
 def format_runs_table(rows: list[Mapping[str, Any]]) -> str:
     """``list_runs`` rows as an aligned text table."""
-    header = ["hash", "map", "preset", "obs", "relevance", "budget", "seed", "episodes", "status", "best_reward"]
+    header = list(RUN_TABLE_COLUMNS)
     table = [header]
     for r in rows:
         if r.get("status") == "invalid":
