@@ -72,7 +72,7 @@ def test_train_then_list_then_evaluate(capsys, tmp_path):
     code, out, err = run_cli(capsys, "train", *TINY, "--out", str(out_dir))
     assert code == 0, err
     (run_dir,) = out_dir.iterdir()
-    assert f"run {run_dir.name}" in out and "episodes      3/3" in out
+    assert f"run {run_dir.name}" in out and "episodes              3/3" in out
 
     # asking again is a cache hit: same folder, no new episodes
     mtime = (run_dir / "episodes.csv").stat().st_mtime_ns

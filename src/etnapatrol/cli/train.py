@@ -271,14 +271,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
     done = run.done_info or {}
     episodes = run.episodes
     print(f"run {run.hash}: {run.config.describe()}")
-    print(f"  folder        {run.path}")
-    print(f"  episodes      {len(episodes['reward'])}/{run.config.budget.episodes}")
+    lines = [("folder", str(run.path)),
+             ("episodes", f"{len(episodes['reward'])}/{run.config.budget.episodes}")]
     if len(episodes["reward"]):
-        print(f"  best reward   {done.get('best_reward', float('nan')):.3f}")
-        print(f"  final filtered reward {episodes['filtered_reward'][-1]:.3f}")
-        print(f"  final kappa   {episodes['kappa'][-1]:.3f}")
+        lines += [("best reward", f"{done.get('best_reward', float('nan')):.3f}"),
+                  ("final filtered reward", f"{episodes['filtered_reward'][-1]:.3f}"),
+                  ("final kappa", f"{episodes['kappa'][-1]:.3f}")]
     if "wall_time" in done:
-        print(f"  wall time     {done['wall_time']:.1f} s")
+        lines.append(("wall time", f"{done['wall_time']:.1f} s"))
+    for label, value in lines:
+        print(f"  {label:<22}{value}")
     return 0
 
 
