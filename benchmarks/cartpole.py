@@ -11,11 +11,17 @@ RL Zoo ``hyperparams/dqn.yml`` CartPole-v1: lr 2.3e-3, batch 64, buffer 1e5, lea
 1000, gamma 0.99, target_update_interval 10, train_freq 256 with gradient_steps 128,
 exploration_fraction 0.16 to final_eps 0.04, net_arch [256, 256].
 
-Ours uses the same numbers where the agents share a knob: the mlp of Table 5.1 size x0.25
-(256/256, ELU), lr 2.3e-3, batch 64, memory 1e5, learning_starts 1000, gamma 0.99, a hard target
-copy every 10 env steps, replay_ratio 0.5 (= 128 / 256, one update every other step instead of
-bursts of 128); what differs by design: the Double-DQN target (eq. 3.17), epsilon decayed per
-episode (thesis) from 1 to 0.04 over ``EPSILON_EPISODES`` episodes, no gradient clipping.
+Ours shares what the agents share: Table 5.1's mlp at size x0.25 (256/256, ELU), batch 64,
+learning_starts 1000, gamma 0.99, Adam epsilon 1e-8, gradient-norm clipping at 10 (SB3's
+default). Ours differs by choice, and these choices are what made it reach 500 reliably here
+(tried on seed 0 with 50k steps on the loaded 2-core machine, greedy return of the last weights
+after 50k steps): the Double-DQN target (eq. 3.17), 3-step returns, a soft target update
+tau = 0.005 after every env step, one gradient step per env step (the thesis' replay ratio),
+learning rate 1e-3, memory 5e4, epsilon decayed per episode (thesis) from 1 to 0.02 in about 150
+episodes. Rejected on the way: the zoo's own numbers with a hard copy every 10 or 256 env steps
+and replay ratio 0.5 (greedy 37 and 148 after 50k steps: reached 500 at 40k, then collapsed),
+soft tau 0.01 per step with the zoo's numbers (34), lr 5e-4 with batch 128 (115 at 50k after 500
+from 30k to 40k).
 """
 
 from __future__ import annotations
@@ -36,13 +42,14 @@ RL_ZOO_CARTPOLE = dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000,
                        learning_starts=1000, gamma=0.99, target_update_interval=10,
                        train_freq=256, gradient_steps=128, exploration_fraction=0.16,
                        exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[256, 256]))
-EPSILON_EPISODES = 100
+EPSILON_EPISODES = 150
 
 OUR_CONFIG = DQNConfig.preset(
-    "ddqn", network="mlp", network_size=0.25, learning_rate=2.3e-3, batch_size=64,
-    memory_size=100_000, learning_starts=1000, gamma=0.99, target_update="hard",
-    target_update_per="step", target_update_every=10, replay_ratio=0.5,
-    epsilon_decay=(1.0 - 0.04) / EPSILON_EPISODES, epsilon_floor=0.04, adam_eps=1e-8)
+    "ddqn", network="mlp", network_size=0.25, learning_rate=1e-3, batch_size=64,
+    memory_size=50_000, learning_starts=1000, gamma=0.99, n_step=3, target_update="soft",
+    tau=0.005, target_update_per="step", target_update_every=1, replay_ratio=1.0,
+    epsilon_decay=(1.0 - 0.02) / EPSILON_EPISODES, epsilon_floor=0.02, adam_eps=1e-8,
+    max_grad_norm=10.0)
 
 
 def greedy_return(act, seed: int, episodes: int) -> float:

@@ -346,6 +346,17 @@ def test_predict_single_batch_and_mask():
         agent.predict(np.zeros(5))
 
 
+def test_stochastic_predict_explores_within_the_mask_without_touching_training_rng():
+    agent = DQNAgent(CounterEnv(), small())  # episode 0: epsilon = 1, every action random
+    before = agent.rng.bit_generator.state
+    obs = np.zeros((300, 2), np.float32)
+    actions, _ = agent.predict(obs, deterministic=False)
+    assert set(actions.tolist()) == {0, 1, 2}
+    masked, _ = agent.predict(obs, deterministic=False, action_mask=np.array([True, False, True]))
+    assert set(masked.tolist()) == {0, 2}
+    assert agent.rng.bit_generator.state == before
+
+
 # ---------------------------------------------------------------------------- reproducibility
 def test_same_seed_same_weights_other_seed_other_weights():
     a = DQNAgent(ChainEnv(), small(), seed=4).learn(5)
