@@ -340,15 +340,23 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
                       "(`policy, env = etnapatrol.study.load_kept_policy(path)`):", ""]
         lines += [f"- [{w['file']}]({w['file']}): {w['experiment']}, {w['budget']} budget, seed {w['seed']}"
                   for w in manifest["weights"].values()]
-    lines.append("")
+    versions = manifest.get("versions") or {}
+    lines += ["", "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v), ""]
+    headline = [(e, q, t, o) for e in manifest["figures"].values() if e.get("thesis") and e.get("budget")
+                for q, t, o in study.comparison_rows(e) if t]
+    if headline:
+        lines += ["## The thesis' numbers beside ours", "",
+                  "| figure | quantity | thesis | ours | budget |", "|---|---|---|---|---|"]
+        lines += [f"| [{_title(e['id'])}](#{_anchor(e)}) | {q} | {t} | {o} | {e['budget']} |"
+                  for e, q, t, o in headline]
+        lines.append("")
     for nb in study.NOTEBOOKS:
         entries = [e for e in manifest["figures"].values() if e["notebook"] == nb]
         if not entries:
             continue
         lines += [f"## {nb}", ""]
         for e in entries:
-            title = f"Table {e['id'][5:]}" if e["id"].startswith("table") else (
-                f"Fig. {e['id']}" if not e["id"].startswith("beyond") else e["id"])
+            title = _title(e["id"])
             lines += [f"### {title}: {e['caption']}", ""]
             if not e.get("exists") or not e.get("budget"):
                 lines += ["*not made yet*", ""]
@@ -371,6 +379,20 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
     path = results / README_FILE
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def _title(fig_id: str) -> str:
+    if fig_id.startswith("table"):
+        return f"Table {fig_id[5:]}"
+    return fig_id if fig_id.startswith("beyond") else f"Fig. {fig_id}"
+
+
+def _anchor(entry: Mapping[str, Any]) -> str:
+    """The GitHub anchor of a figure's heading in the README."""
+    import re
+
+    text = f"{_title(entry['id'])}: {entry['caption']}".lower()
+    return re.sub(r"[^a-z0-9 _-]", "", text).replace(" ", "-")
 
 
 def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - the CLI is etnapatrol reproduce
