@@ -647,7 +647,7 @@ class DQNAgent:
         learn_start = time.perf_counter()
         wall_offset = self._wall_time
         self._episode_start[:] = learn_start
-        stop = self.episode >= end_episode
+        stop, stopped = self.episode >= end_episode, False
         while not stop:
             obs = collector.observe(None if self._env_seeded else self.seed)
             self._env_seeded = True
@@ -678,17 +678,16 @@ class DQNAgent:
                     self.env_steps // cfg.target_update_every > steps_before // cfg.target_update_every:
                 self._update_target()
 
+            # (with a vector env, every episode that ended in this step is booked, even past
+            # end_episode, so that no episode's reward leaks into the next)
             for row, info in final_infos.items():
                 self.episode += 1
                 now = time.perf_counter()
                 self._wall_time = wall_offset + now - learn_start
                 record = self._end_episode(row, info, epsilon, now)
-                if callback is not None and callback(self, record) is False:
-                    stop = True
-                if self.episode >= end_episode:
-                    stop = True
-                if stop:
-                    break
+                if callback is not None and not stopped and callback(self, record) is False:
+                    stopped = True
+            stop = stopped or self.episode >= end_episode
         self._wall_time = wall_offset + time.perf_counter() - learn_start
         return self
 
