@@ -64,6 +64,8 @@ def test_manifest_and_readme_from_records(tmp_path):
     assert "![Fig. 5.18](figures/fig5_18_dqn_vs_ddqn_merit.png)" in readme
     assert "| DDQN: kappa (max) | 0.91 | 0.875 |" in readme
     assert "Budget **quick**" in readme and "*not made yet*" in readme
+    assert "| [Fig. 5.18](#fig-518-figures-of-merit-comparison-for-dqn-and-ddqn-algorithms-with-300-moves-patrolling) " \
+           "| DDQN: kappa (max) | 0.91 | 0.875 | quick |" in readme  # the headline table links the figure
 
 
 def test_cli_registers_reproduce_and_reports_user_errors(capsys):

@@ -182,7 +182,9 @@ _FIGURE_LIST: list[FigureSpec] = [
     _fig("5.15", "fig5_15_dqn_vs_ddqn_training.png", _NB3,
          "Comparison for training results between DQN and DDQN algorithms.",
          "DDQN reward about 700 at the end, improving more or less monotonically; DQN forgets after "
-         "episode 500", numbers={"DDQN: final filtered reward": "~700"}),
+         "episode 500 (700 is more than 300 moves x r_max = 1 can give under the reward law of 4.2.1, "
+         "so the thesis' reward scale must differ from its text)",
+         numbers={"DDQN: final filtered reward": "~700"}),
     _fig("5.16", "fig5_16_best_test_ddqn.png", _NB3,
          "Result of best found test with 300 moves using training 3: (a) the RGB input, (b) visited "
          "cells in gray, (c) the matrix R as an interpolated heat map."),
