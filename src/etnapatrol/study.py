@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "BUDGET_AGENT_OVERRIDES",
     "BUDGET_NAMES",
     "EXPERIMENTS",
     "Experiment",
@@ -44,20 +45,27 @@ __all__ = [
     "FigureSpec",
     "NOTEBOOKS",
     "NOTEBOOK_EXPERIMENTS",
+    "REWARD_SWEEPS",
     "SWEEPS",
     "StudyContext",
     "Sweep",
     "THESIS_FIGURE_IDS",
     "best_test",
     "eval_episodes",
+    "evaluate_baselines",
     "evaluate_runs",
     "figures_of",
+    "gridmap_explorer",
+    "gridmap_stages",
+    "load_kept_policy",
     "merit_numbers",
     "pooled_summary",
     "preferred_directions",
     "read_records",
     "record_figure",
+    "replay_episode",
     "setup",
+    "train_sb3",
     "training_numbers",
 ]
 
@@ -466,13 +474,21 @@ class StudyContext:
     """
 
     notebook: str
+    """The notebook's name (one of :data:`NOTEBOOKS`); it may publish only its own figures."""
     budget: str
+    """Training budget of every run (``smoke``, ``quick``, ``thesis``; SPEC §5)."""
     seeds: tuple[int, ...]
+    """Training seeds; each experiment trains one run per seed."""
     results_dir: Path
+    """Where ``figures/``, ``tables/``, ``records/`` and ``weights/`` go."""
     runs_dir: Path
+    """The run cache shared by all notebooks (:mod:`etnapatrol.training`)."""
     workers: int = 1
+    """Parallel training processes, one torch thread each."""
     device: str = "cpu"
+    """Torch device of the agents (``cpu``, ``cuda``, ``auto``); not ``cpu`` changes the run hashes."""
     progress: bool = False
+    """Show tqdm progress bars while training (off under papermill)."""
 
     @property
     def figures_dir(self) -> Path:
@@ -655,9 +671,6 @@ def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, w
             policy.name = label
         results.append(evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked))
     return results
-
-
-EXPERIMENT_LABELS: dict[str, str] = {e.name: e.label for e in EXPERIMENTS.values()}
 
 
 def pooled_summary(results: Sequence[Any], metric: str) -> dict[str, float]:
