@@ -78,3 +78,5 @@ def test_cli_registers_reproduce_and_reports_user_errors(capsys):
         parser.parse_args(["reproduce", "--budget", "medium"])
     with pytest.raises(SystemExit):
         parser.parse_args(["reproduce", "--seeds", "a,b"])
+    assert main(["reproduce", "--budget", "smoke", "--notebooks-dir", "/nonexistent"]) == 2
+    assert "--notebooks-dir" in capsys.readouterr().err

@@ -110,7 +110,8 @@ def check_parameters(notebook_path: str | os.PathLike, parameters: Mapping[str, 
 
     path = Path(notebook_path)
     if not path.exists():
-        raise ReproduceError(f"no notebook at {path}")
+        raise ReproduceError(f"no notebook at {path}: run etnapatrol reproduce from a source checkout (the "
+                             f"notebooks are not installed with the package) or pass --notebooks-dir")
     declared = papermill.inspect_notebook(str(path))
     if not declared:
         raise ReproduceError(f"{path.name} has no cell tagged 'parameters'; tag the cell that sets budget, seeds, "
@@ -213,7 +214,7 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
             try:
                 papermill.execute_notebook(str(path), str(out), parameters=params, kernel_name=KERNEL_NAME,
                                            cwd=str(nb_dir), execution_timeout=timeout, progress_bar=False,
-                                           log_output=False, request_save_on_cell_execute=False)
+                                           log_output=False, request_save_on_cell_execute=True)
             except Exception as exc:  # noqa: BLE001 - reported in the manifest, then re-raised
                 done.append(NotebookRun(name, out, time.perf_counter() - start, "failed", _short_error(exc)))
                 say(f"[reproduce] {name} FAILED after {done[-1].wall_time_s:.0f} s: {done[-1].error}")

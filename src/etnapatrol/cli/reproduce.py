@@ -48,6 +48,8 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=_positive, default=1, help="parallel training processes (default 1)")
     p.add_argument("--results-dir", default="results", help="where figures, tables and the manifest go")
     p.add_argument("--runs-dir", default=None, help="the run cache (default: <results-dir>/../runs)")
+    p.add_argument("--notebooks-dir", default=None,
+                   help="folder of the study notebooks (default: notebooks/ of the source checkout)")
     p.add_argument("--seeds", type=_seeds, default=None,
                    help="training seeds for every notebook (default: each notebook's own)")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"), help="torch device")
@@ -60,7 +62,8 @@ def _run(args: argparse.Namespace) -> int:
     from etnapatrol.reproduce import reproduce
 
     manifest = reproduce(args.budget, only=args.only, workers=args.workers, results_dir=args.results_dir,
-                         runs_dir=args.runs_dir, seeds=args.seeds, device=args.device,
+                         runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
+                         device=args.device,
                          cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,
                          log=lambda msg: print(msg, file=sys.stderr))
     made = len(manifest["figures"]) - len(manifest["missing"])
