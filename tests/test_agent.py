@@ -90,6 +90,26 @@ class CounterEnv(gym.Env):
                 end and self.episode_id % 2 == 0, end and self.episode_id % 2 == 1, info)
 
 
+class RingEnv(gym.Env):
+    """A walk on a ring of 5 cells, one-hot obs, random start from np_random, reward 1 for
+    stepping clockwise from cell 0, always 6 moves: the env's only state between episodes is its
+    RNG, and sub-envs of a vector env all end together."""
+
+    def __init__(self):
+        self.observation_space = spaces.Box(0.0, 1.0, (5,), np.float32)
+        self.action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s, self.t = int(self.np_random.integers(5)), 0
+        return np.eye(5, dtype=np.float32)[self.s], {}
+
+    def step(self, action):
+        reward = float(action == 1 and self.s == 0)
+        self.s, self.t = (self.s + (1 if action == 1 else -1)) % 5, self.t + 1
+        return np.eye(5, dtype=np.float32)[self.s], reward, False, self.t >= 6, {}
+
+
 def small(**overrides):
     values = dict(network_size=0.1, batch_size=8, memory_size=200, epsilon_decay=0.1)
     values.update(overrides)
@@ -389,6 +409,48 @@ def test_resume_from_checkpoint_is_bit_identical(overrides):
     assert straight.rng.bit_generator.state == resumed.rng.bit_generator.state
     sa, sb = straight.optimizer.state_dict()["state"], resumed.optimizer.state_dict()["state"]
     assert all(torch.equal(sa[k]["exp_avg_sq"], sb[k]["exp_avg_sq"]) for k in sa)
+
+
+def test_vector_env_resume_is_bit_identical_when_all_episodes_end_together():
+    def envs():
+        return gym.vector.SyncVectorEnv([RingEnv for _ in range(3)])
+
+    states = {}
+
+    def keep(agent, record):
+        if agent.episode == 6:
+            states["6"] = _roundtrip(agent.checkpoint_state())
+
+    straight = DQNAgent(envs(), small(), seed=3).learn(12, callback=keep)
+    resumed = DQNAgent(envs(), small(), seed=3).restore_checkpoint(states["6"]).learn(6)
+    assert straight.episode == resumed.episode == 12
+    assert same(weights(straight.q_net), weights(resumed.q_net))
+    assert np.array_equal(straight.memory.obs, resumed.memory.obs)
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_patrol_env_resume_is_bit_identical(vector):
+    from etnapatrol.env import PatrolEnv, PatrolVectorEnv
+    from etnapatrol.maps import PatrolMap
+
+    grid = PatrolMap.from_arrays(np.ones((6, 7), bool), name="open-6x7")
+
+    def make():
+        if vector:
+            return PatrolVectorEnv(3, map=grid, obs="rgb", max_steps=10)
+        return PatrolEnv(map=grid, obs="rgb", max_steps=10)
+
+    cfg = DQNConfig.preset("tuned", network_size=0.1, batch_size=8, memory_size=200, epsilon_decay=0.1)
+    states = {}
+
+    def keep(agent, record):
+        if agent.episode == 6:
+            states["6"] = _roundtrip(agent.checkpoint_state())
+
+    straight = DQNAgent(make(), cfg, seed=1).learn(12, callback=keep)
+    resumed = DQNAgent(make(), cfg, seed=1).restore_checkpoint(states["6"]).learn(6)
+    assert same(weights(straight.q_net), weights(resumed.q_net))
+    assert np.array_equal(straight.memory.obs, resumed.memory.obs)
 
 
 def test_save_load_round_trip(tmp_path):

@@ -328,11 +328,14 @@ class _VectorEnvCollector:
 
     def rng_generators(self) -> list[np.random.Generator]:
         generators = []
-        for sub_env in getattr(self.env, "envs", []):
+        for sub_env in getattr(self.env, "envs", []):  # SyncVectorEnv
             generators.append(sub_env.unwrapped.np_random)
         base = self.env.unwrapped
-        if hasattr(base, "np_random"):
-            generators.append(base.np_random)
+        # a numpy-batched env with one generator per sub-env (PatrolVectorEnv keeps them in _rngs)
+        generators.extend(getattr(base, "rngs", None) or getattr(base, "_rngs", None) or [])
+        own = getattr(base, "np_random", None)
+        if isinstance(own, np.random.Generator):  # (SyncVectorEnv's is the tuple of its envs')
+            generators.append(own)
         return generators
 
 
@@ -652,7 +655,12 @@ class DQNAgent:
             obs = collector.observe(None if self._env_seeded else self.seed)
             self._env_seeded = True
             epsilon = self.epsilon
-            actions = self._explore_actions(obs, epsilon)
+            if collector.vector and collector.autoreset.all():
+                # a step that only resets every env (next-step autoreset) ignores the actions:
+                # draw nothing, so that a run resumed with a fresh reset replays the same stream
+                actions = np.zeros(collector.n_envs, dtype=np.int64)
+            else:
+                actions = self._explore_actions(obs, epsilon)
             next_obs, rewards, terminated, truncated, valid, final_infos = collector.step(
                 actions + self.action_start)
             n_valid = int(valid.sum())
@@ -872,8 +880,9 @@ class DQNAgent:
         only (``torch.save`` it; ``torch.load(weights_only=True)`` reads it back).
 
         Resuming from a state taken between episodes (in the learn callback or after ``learn``)
-        on a single env gives results bit-identical to an uninterrupted run; a vector env is
-        reset on restore (its sub-episodes in flight are not part of the state).
+        gives results bit-identical to an uninterrupted run: on a single env always, on a vector
+        env when the state is taken at a step where every sub-env ended its episode (the env is
+        reset on restore; sub-episodes in flight are not part of the state).
         """
         env_rngs = [g.bit_generator.state for g in self._collector.rng_generators()] \
             if self._collector is not None else []
