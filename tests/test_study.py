@@ -278,3 +278,12 @@ def test_budget_agent_overrides_apply_to_every_run_of_that_budget(monkeypatch):
     smoke = study.EXPERIMENTS["ddqn_batch_size_32"].run_config("smoke", 0).agent
     assert smoke.bf16 and smoke.batch_size == 32  # the experiment's own value wins
     assert not study.EXPERIMENTS["ddqn_batch_size_32"].run_config("quick", 0).agent.bf16
+
+
+def test_drl_vs_baselines_note_reads_the_intervals():
+    drl = {"etna": [_result([0.80, 0.82, 0.84, 0.81], [70, 72, 74, 71])]}
+    classical = {"etna": {"tour": _result([1.0, 1.0, 1.0, 1.0], [58, 59, 58, 59]),
+                          "random": _result([0.6, 0.62, 0.58, 0.6], [70, 71, 69, 70])}}
+    note = study.drl_vs_baselines_note(drl, classical)
+    assert "best classical policy (tour) at kappa 1.00" in note
+    assert "worse in kappa and worse in T_eff" in note

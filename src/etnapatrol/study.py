@@ -1421,3 +1421,31 @@ def evaluate_sb3(runs: Mapping[str, Sequence[SB3Run]], n_episodes: int, seed: in
 
     return {label: [evaluate_policy(r.policy(), r.make_env(), n_episodes=n_episodes, seed=seed) for r in rs]
             for label, rs in runs.items()}
+
+
+def drl_vs_baselines_note(drl: Mapping[str, Sequence[Any]], classical: Mapping[str, Mapping[str, Any]],
+                          drl_label: str = "tuned DDQN") -> str:
+    """One sentence per map, from the data: the best classical policy (highest kappa, then lowest
+    T_eff) against the DRL policy, and whether their 95% intervals separate them."""
+    sentences = []
+    for map_name, results in drl.items():
+        ours_k, ours_t = pooled_summary(results, "kappa"), pooled_summary(results, "t_eff")
+        scored = []
+        for name, res in classical.get(map_name, {}).items():
+            scored.append((pooled_summary([res], "kappa"), pooled_summary([res], "t_eff"), name))
+        if not scored:
+            continue
+        best_k, best_t, best = max(scored, key=lambda x: (round(x[0]["mean"], 3), -x[1]["mean"]))
+
+        def compare(a, b, higher_is_better):
+            if a["ci_low"] > b["ci_high"]:
+                return "better" if higher_is_better else "worse"
+            if a["ci_high"] < b["ci_low"]:
+                return "worse" if higher_is_better else "better"
+            return "not distinguishable"
+
+        sentences.append(
+            f"{map_name}: {drl_label} kappa {ours_k['mean']:.2f} and T_eff {ours_t['mean']:.1f} against the best "
+            f"classical policy ({best}) at kappa {best_k['mean']:.2f} and T_eff {best_t['mean']:.1f}; the DDQN is "
+            f"{compare(ours_k, best_k, True)} in kappa and {compare(ours_t, best_t, False)} in T_eff (95% intervals).")
+    return " ".join(sentences)
