@@ -80,3 +80,16 @@ def test_cli_registers_reproduce_and_reports_user_errors(capsys):
         parser.parse_args(["reproduce", "--seeds", "a,b"])
     assert main(["reproduce", "--budget", "smoke", "--notebooks-dir", "/nonexistent"]) == 2
     assert "--notebooks-dir" in capsys.readouterr().err
+
+
+def test_dry_run_plan(tmp_path, capsys):
+    rows = reproduce.plan("smoke", only=["03", "06"], runs_dir=tmp_path)
+    assert [(r["experiment"], r["seed"]) for r in rows] == [
+        ("dqn_interest", 0), ("ddqn_interest", 0),
+        ("tuned_etna", 0), ("tuned_etna", 1), ("tuned_etna", 2),  # 06's own default seeds
+        ("tuned_alps", 0), ("tuned_alps", 1), ("tuned_alps", 2)]
+    assert not any(r["cached"] for r in rows) and rows[0]["env_steps"] == 4 * 30
+    assert reproduce.format_plan(rows).endswith("8 runs, 8 to train (960 environment steps; plus the SB3 runs of 06_beyond)")
+    assert main(["reproduce", "--budget", "smoke", "--only", "05", "--dry-run", "--runs-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "tuned_alps" in out and "2 runs, 2 to train" in out

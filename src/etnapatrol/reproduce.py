@@ -15,6 +15,7 @@ merges them with the commit, package versions and the notebooks' wall times.
 
 from __future__ import annotations
 
+import ast
 import difflib
 import json
 import os
@@ -37,6 +38,8 @@ __all__ = [
     "ReproduceError",
     "check_parameters",
     "default_notebooks_dir",
+    "format_plan",
+    "plan",
     "reproduce",
     "select_notebooks",
     "write_manifest",
@@ -231,6 +234,46 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
         raise RuntimeError(f"notebook {done[-1].name} failed: {done[-1].error}; executed copy with the "
                            f"traceback: {done[-1].executed}") from failure
     return manifest
+
+
+def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Sequence[int] | None = None,
+         runs_dir: str | os.PathLike = "runs", notebooks_dir: str | os.PathLike | None = None) -> list[dict[str, Any]]:
+    """What a reproduce would train, without running anything: per notebook, each experiment's
+    runs (hash, seed, cached or not) and the environment steps still to train. A notebook's own
+    default seeds are read from its ``parameters`` cell unless ``seeds`` is given."""
+    import papermill
+
+    from .training import Run, get_budget
+
+    b = get_budget(budget)
+    nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
+    rows = []
+    for name in select_notebooks(only):
+        declared = papermill.inspect_notebook(str(nb_dir / f"{name}.ipynb"))
+        nb_seeds = list(seeds) if seeds is not None else list(ast.literal_eval(declared["seeds"]["default"]))
+        for experiment, configs in study.notebook_run_configs(name, b, nb_seeds).items():
+            for config in configs:
+                h = config.run_hash()
+                done = Run(Path(runs_dir) / h, config).is_done
+                rows.append({"notebook": name, "experiment": experiment, "seed": config.seed, "hash": h,
+                             "cached": done, "env_steps": 0 if done else b.episodes * b.max_steps})
+    return rows
+
+
+def format_plan(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The plan as text: one line per run, shared runs once, and the totals."""
+    seen: set[str] = set()
+    lines = []
+    for r in rows:
+        shared = r["hash"] in seen
+        seen.add(r["hash"])
+        state = "shared" if shared else ("cached" if r["cached"] else "train")
+        lines.append(f"{r['notebook']:<26} {r['experiment']:<28} seed {r['seed']:<3} {r['hash']}  {state}")
+    to_train = {r["hash"]: r for r in rows if not r["cached"]}
+    steps = sum(r["env_steps"] for r in to_train.values())
+    lines.append(f"{len(seen)} runs, {len(to_train)} to train ({steps:,} environment steps; plus the SB3 runs "
+                 f"of 06_beyond)")
+    return "\n".join(lines)
 
 
 def _short_error(exc: BaseException) -> str:

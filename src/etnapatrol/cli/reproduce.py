@@ -55,12 +55,19 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"), help="torch device")
     p.add_argument("--cell-timeout", type=_positive, default=None,
                    help="seconds a notebook cell may run (default: by budget)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="list the training runs it would make (cached or not) and stop")
     p.set_defaults(handler=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from etnapatrol.reproduce import reproduce
+    from etnapatrol.reproduce import format_plan, plan, reproduce
 
+    if args.dry_run:
+        runs_dir = args.runs_dir or str(__import__("pathlib").Path(args.results_dir).resolve().parent / "runs")
+        print(format_plan(plan(args.budget, only=args.only, seeds=args.seeds, runs_dir=runs_dir,
+                               notebooks_dir=args.notebooks_dir)))
+        return 0
     manifest = reproduce(args.budget, only=args.only, workers=args.workers, results_dir=args.results_dir,
                          runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
                          device=args.device,
