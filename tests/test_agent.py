@@ -174,6 +174,8 @@ def test_unknown_preset_or_field():
     (dict(learning_starts=10), "learning_starts"),
     (dict(replay_ratio=0), "replay_ratio"),
     (dict(n_step=0), "n_step"),
+    (dict(learning_rate_final=-1.0, learning_rate_decay_steps=10), "learning_rate_final"),
+    (dict(learning_rate_final=0.0), "learning_rate_decay_steps"),
 ])
 def test_impossible_values_raise_naming_the_field(overrides, words):
     with pytest.raises(ValueError, match=words):
@@ -277,6 +279,18 @@ def test_soft_update_per_step_runs_every_n_env_steps():
     agent._update_target = lambda: calls.append(agent.env_steps)
     agent.learn(5)
     assert calls == list(range(4, agent.env_steps + 1, 4))
+
+
+def test_linear_learning_rate_decay_by_env_steps():
+    agent = DQNAgent(CounterEnv(), small(learning_rate=1e-3, learning_rate_final=2e-4,
+                                         learning_rate_decay_steps=10))
+    agent.learn(2)
+    batch = agent.memory.sample(8, agent.rng)
+    for env_steps, expected in [(0, 1e-3), (5, 6e-4), (10, 2e-4), (50, 2e-4)]:
+        agent.env_steps = env_steps
+        agent._train_on_batch(batch)
+        assert agent.optimizer.param_groups[0]["lr"] == pytest.approx(expected)
+    assert DQNAgent(CounterEnv(), small()).optimizer.param_groups[0]["lr"] == 1e-3  # constant
 
 
 # ---------------------------------------------------------------------------- the loop

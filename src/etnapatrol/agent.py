@@ -77,6 +77,11 @@ class DQNConfig:
     """Discount factor gamma (Table 4.2)."""
     learning_rate: float = 1e-3
     """Adam learning rate alpha (Table 4.2: 1e-3; Table 5.2: 1e-4)."""
+    learning_rate_final: float | None = None
+    """None = constant learning rate (thesis); else it falls linearly from ``learning_rate`` to
+    this value over ``learning_rate_decay_steps`` env steps, then stays there."""
+    learning_rate_decay_steps: int = 0
+    """Length in env steps of the learning-rate decay (with ``learning_rate_final``)."""
     batch_size: int = 256
     """Transitions per gradient step (Table 4.2: 256; Table 5.2: 32)."""
     memory_size: int = 1000
@@ -177,6 +182,11 @@ class DQNConfig:
              f"a batch cannot be larger than the replay memory (memory_size={self.memory_size}); "
              f"lower batch_size or raise memory_size")
         need(self.learning_rate > 0, "learning_rate", "the learning rate must be positive (thesis 1e-3)")
+        need(self.learning_rate_final is None or self.learning_rate_final >= 0, "learning_rate_final",
+             "use None (constant) or a non-negative final learning rate")
+        need(_is_int(self.learning_rate_decay_steps) and self.learning_rate_decay_steps >= 0 and
+             (self.learning_rate_final is None or self.learning_rate_decay_steps >= 1),
+             "learning_rate_decay_steps", "use a positive number of env steps with learning_rate_final")
         need(0.0 <= self.gamma <= 1.0, "gamma", "the discount must lie in [0, 1] (thesis 0.99)")
         need(0.0 < self.tau <= 1.0, "tau", "the soft-update rate must lie in (0, 1] (thesis 0.125)")
         need(_is_int(self.target_update_every) and self.target_update_every >= 1,
@@ -750,6 +760,11 @@ class DQNAgent:
         """Huber loss (eq. 3.16) of Q(s, a) against the TD target, one Adam step."""
         cfg = self.config
         dev = self.device
+        if cfg.learning_rate_final is not None:
+            fraction = min(1.0, self.env_steps / cfg.learning_rate_decay_steps)
+            learning_rate = cfg.learning_rate + fraction * (cfg.learning_rate_final - cfg.learning_rate)
+            for group in self.optimizer.param_groups:
+                group["lr"] = learning_rate
         obs = torch.from_numpy(batch.obs).to(dev, torch.float32)
         next_obs = torch.from_numpy(batch.next_obs).to(dev, torch.float32)
         actions = torch.from_numpy(batch.actions).to(dev)
