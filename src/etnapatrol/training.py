@@ -216,14 +216,6 @@ class Budget:
         return f"{self.name} ({self.episodes} episodes x {self.max_steps} moves{', ' + extra if extra else ''})"
 
 
-#: The named budgets. ``quick``: ~45,000 environment steps per run (about 2 to 3 minutes at
-#: ~3 ms per step with the nominal conv net), so the study's ~26 runs take about half an hour on
-#: 2 cores with 2 workers; moves stay at 300 so the metrics compare with the thesis'.
-BUDGETS: dict[str, Budget] = {
-    "thesis": Budget("thesis", episodes=1500, max_steps=300),
-    "quick": Budget("quick", episodes=150, max_steps=300),
-    "smoke": Budget("smoke", episodes=4, max_steps=30),
-}
 
 
 def get_budget(budget: str | Budget | Mapping[str, Any]) -> Budget:
@@ -346,6 +338,19 @@ def _jsonable(value: Any, where: str) -> Any:
         f"{where} = {value!r} cannot be stored in a run config (JSON); "
         "use numbers, strings, lists or a PatrolMap"
     )
+
+
+#: The named budgets. ``thesis`` is Table 4.2, faithful (fp32). ``quick`` must fit the whole study
+#: (28 runs, most at the nominal batch of 256, one with the x2 network) in well under an hour on
+#: 2 cores with 2 workers: one gradient step at batch 256 costs ~8 ms in bf16 against ~25 ms in
+#: fp32 on one core here, so ``quick`` trains 60 episodes (18,000 steps, epsilon still reaching
+#: its floor at the same fraction of training) with bf16 matrix products. Moves stay at 300 so
+#: that the metrics compare with the thesis'. ``smoke`` is plumbing only (no gradient step).
+BUDGETS: dict[str, Budget] = {
+    "thesis": Budget("thesis", episodes=1500, max_steps=300),
+    "quick": Budget("quick", episodes=60, max_steps=300, agent_overrides={"bf16": True}),
+    "smoke": Budget("smoke", episodes=4, max_steps=30),
+}
 
 
 def _field_types(cls: type) -> dict[str, Any]:
