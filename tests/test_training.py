@@ -66,9 +66,11 @@ def test_named_budgets_follow_spec():
     assert (BUDGETS["thesis"].episodes, BUDGETS["thesis"].max_steps) == (1500, 300)
     # quick keeps the thesis' 300 moves, so its metrics compare with the thesis'
     assert BUDGETS["quick"].max_steps == 300
-    # and fits 28 runs in under 45 minutes on 2 cores: short, with bf16 matrix products
-    assert BUDGETS["quick"].episodes * BUDGETS["quick"].max_steps <= 20_000
-    assert dict(BUDGETS["quick"].agent_overrides) == {"bf16": True}
+    # and fits 28 runs in under 45 minutes on 2 cores: few gradient steps, in bf16
+    quick = BUDGETS["quick"]
+    overrides = dict(quick.agent_overrides)
+    assert quick.episodes * quick.max_steps * overrides["replay_ratio"] <= 6_000
+    assert overrides["bf16"] is True
     assert BUDGETS["thesis"].agent_overrides == ()  # the thesis budget stays faithful (fp32)
     assert BUDGETS["smoke"].episodes * BUDGETS["smoke"].max_steps <= 200
     assert get_budget("smoke") is BUDGETS["smoke"]
