@@ -303,7 +303,7 @@ def test_make_map_takeoff_given_named_and_off_the_area(tmp_path):
     assert make_map(path, tmp_path / "a", takeoff=(1, 1), **kw).takeoff == (1, 1)
     with pytest.raises(MapError, match=r"take-off cell \(0, 2\) is not on the area.*nearest flyable cell is \(0, 1\)"):
         make_map(path, tmp_path / "b", takeoff=(0, 2), **kw)
-    with pytest.raises(MapError, match=r"take-off cell \(5, 0\) is off the 2 x 3 grid"):
+    with pytest.raises(MapError, match=r"take-off cell \(5, 0\) is off the grid of 2 rows x 3 columns"):
         make_map(path, tmp_path / "c", takeoff=(5, 0), **kw)
     # a place 25 m east, 5 m south of the NW corner lies in the non-flyable cell (0, 2): nearest is (0, 1)
     from etnapatrol.maps import metres_to_latlon

@@ -38,34 +38,31 @@ class PatrolPolicy(Protocol):
     def act(self, obs, env, action_mask=None) -> int: ...
 
 
-class RandomLegalWalk:
-    """A uniformly random legal move. Its generator is drawn from the env's at each reset, so an
-    episode is fully determined by the seed of ``env.reset``."""
-
-    name = "random"
+class _SeededPolicy:
+    """A policy with its own generator, drawn from the env's at each reset, so that an episode is
+    fully determined by the seed of ``env.reset``."""
 
     def __init__(self):
         self._rng = np.random.default_rng(0)
 
     def reset(self, env) -> None:
         self._rng = np.random.default_rng(env.np_random.integers(2**63))
+
+
+class RandomLegalWalk(_SeededPolicy):
+    """A uniformly random legal move."""
+
+    name = "random"
 
     def act(self, obs, env, action_mask=None) -> int:
         legal = np.flatnonzero(env.action_masks())
         return int(self._rng.choice(legal)) if legal.size else 0
 
 
-class GreedyPolicy:
-    """The legal move of highest immediate reward (ties broken at random, seeded like
-    :class:`RandomLegalWalk`)."""
+class GreedyPolicy(_SeededPolicy):
+    """The legal move of highest immediate reward (ties broken at random)."""
 
     name = "greedy"
-
-    def __init__(self):
-        self._rng = np.random.default_rng(0)
-
-    def reset(self, env) -> None:
-        self._rng = np.random.default_rng(env.np_random.integers(2**63))
 
     def act(self, obs, env, action_mask=None) -> int:
         rewards = np.where(env.action_masks(), env.preview_rewards(), -np.inf)

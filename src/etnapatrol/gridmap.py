@@ -58,6 +58,7 @@ from .maps import (
     METADATA_FILE,
     MapError,
     PatrolMap,
+    _check_takeoff,
     _nearest_flyable,
     default_takeoff,
     latlon_to_metres,
@@ -476,18 +477,7 @@ def _resolve_takeoff(takeoff, grid, places, anchor, cell_size_m) -> tuple[tuple[
         east, south = latlon_to_metres(anchor["lat"], anchor["lon"], place["lat"], place["lon"])
         cell = _nearest_flyable(grid, south / cell_size_m - 0.5, east / cell_size_m - 0.5)
         return cell, f"the flyable cell whose centre is nearest to {takeoff!r}"
-    try:
-        row, col = (int(v) for v in takeoff)
-    except (TypeError, ValueError):
-        raise MapError(f"takeoff must be None, a place name or (row, col); got {takeoff!r}") from None
-    h, w = grid.shape
-    if not (0 <= row < h and 0 <= col < w):
-        raise MapError(f"take-off cell ({row}, {col}) is off the {h} x {w} grid; rows are 0..{h - 1}, "
-                       f"columns 0..{w - 1}")
-    if not grid[row, col]:
-        raise MapError(f"take-off cell ({row}, {col}) is not on the area (not flyable); the nearest flyable "
-                       f"cell is {_nearest_flyable(grid, row, col)}")
-    return (row, col), "given"
+    return _check_takeoff(takeoff, grid, where="takeoff"), "given"
 
 
 def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_size_m: float,
