@@ -2,6 +2,7 @@
 
     python benchmarks/bench_train.py [--rounds 5] [--threads 2] [--skip-sb3] [--skip-naive]
     python benchmarks/bench_train.py --learning 60      # also: effect of bf16 on learning
+    python benchmarks/bench_train.py --learning 60 --no-timing
 
 The thesis network (conv, size x1, 1,354,344 parameters) on the Etna rgb observation (3, 16, 15)
 (``PatrolEnv(map="etna", obs="rgb")``; a random Box env of that shape when the Etna map is not
@@ -220,10 +221,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--skip-naive", action="store_true")
     parser.add_argument("--learning", type=int, default=0, metavar="EPISODES",
                         help="also train fp32 and bf16 for this many episodes and compare")
+    parser.add_argument("--no-timing", action="store_true", help="only the --learning comparison")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     _, env_name = make_env()
 
+    if args.no_timing:
+        args.batch_sizes = []
     results: dict[tuple[int, str], float] = {}
     for batch_size in args.batch_sizes:
         runners = [Ours(batch_size, False), Ours(batch_size, True)]
@@ -238,6 +242,14 @@ def main(argv: list[str] | None = None) -> None:
         for name, values in times.items():
             results[(batch_size, name)] = 1000 * statistics.median(values) / EPISODE_STEPS
 
+    if args.batch_sizes:
+        print_timings(args, env_name, results)
+    if args.learning:
+        learning_comparison(args.learning)
+    print("\ncommand: python benchmarks/bench_train.py " + " ".join(sys.argv[1:] if argv is None else argv))
+
+
+def print_timings(args, env_name: str, results: dict[tuple[int, str], float]) -> None:
     print(f"\nms per environment step including its gradient update; env {env_name}; thesis conv "
           f"network x1 ({count_parameters(build_q_network('conv', OBS_SHAPE, 8)):,} parameters); "
           f"{args.threads} torch thread(s); median of {args.rounds} interleaved rounds of "
@@ -261,9 +273,6 @@ def main(argv: list[str] | None = None) -> None:
             if naive:
                 line += f"; naive / ours = {naive / ours:.2f}x"
             print(line)
-    if args.learning:
-        learning_comparison(args.learning)
-    print("\ncommand: python benchmarks/bench_train.py " + " ".join(sys.argv[1:] if argv is None else argv))
 
 
 if __name__ == "__main__":
