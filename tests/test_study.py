@@ -207,7 +207,10 @@ def test_tables():
     tuned = study.tuned_table("quick")
     row = {r[0]: r for r in tuned.rows}
     assert row["Batch Size"][1:3] == [32, 32]
-    assert float(row["epsilon-decay"][3]) == pytest.approx(2e-3 * 1500 / 150)  # scaled to 150 episodes
+    from etnapatrol.training import BUDGETS
+
+    # the decay is scaled to the quick budget's episodes (SPEC §5)
+    assert float(row["epsilon-decay"][3]) == pytest.approx(2e-3 * 1500 / BUDGETS["quick"].episodes)
 
 
 def test_gridmap_stages_reproduce_the_shipped_maps():
