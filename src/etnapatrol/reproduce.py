@@ -376,9 +376,12 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
     if missing:
         lines += ["", f"Not made yet: {', '.join(missing)}."]
     budgets = sorted({str(e.get('budget')) for e in manifest["figures"].values() if e.get("budget")})
+    from .training import BUDGETS
+
     lines += ["", f"The figures stand at the budget(s): **{', '.join(budgets) or 'none yet'}**. "
-                  "`smoke`: seconds per run, a test of the pipeline, not a result; `quick`: 150 episodes x "
-                  "300 moves per run; `thesis`: 1500 x 300 (Table 4.2). Each figure below names its own."]
+                  f"`smoke`: seconds per run, a test of the pipeline, not a result; `quick`: {BUDGETS['quick']} "
+                  f"per run, a fast pass that is not the thesis' algorithm budget; `thesis`: {BUDGETS['thesis']} "
+                  "(Table 4.2). Each figure below names its own."]
     if manifest.get("weights"):
         lines += ["", "Kept weights of the headline policies "
                       "(`policy, env = etnapatrol.study.load_kept_policy(path)`):", ""]
