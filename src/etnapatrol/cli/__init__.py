@@ -16,6 +16,21 @@ class UserError(Exception):
     """An error in what the user asked for; its message says what is wrong and how to fix it."""
 
 
+def int_at_least(minimum: int):
+    """An argparse ``type``: a whole number >= ``minimum``, with a message naming the problem."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected a number >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="etnapatrol",

@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import int_at_least
+
 __all__ = ["register"]
 
 
@@ -27,14 +29,7 @@ def _seeds(text: str) -> list[int]:
     return seeds
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+_positive = int_at_least(1)
 
 
 def register(subparsers) -> None:

@@ -24,6 +24,8 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
+from . import int_at_least
+
 __all__ = ["register", "parse_set_options", "UsageError"]
 
 _BUDGET_NAMES = ("thesis", "quick", "smoke")
@@ -369,24 +371,8 @@ def _cmd_runs_help(parser: argparse.ArgumentParser) -> Any:
 # --------------------------------------------------------------------------------------------
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value}")
-    return value
+_positive_int = int_at_least(1)
+_non_negative_int = int_at_least(0)
 
 
 def _set_handler(parser: argparse.ArgumentParser, handler: Any) -> None:
