@@ -69,7 +69,7 @@ def test_named_budgets_follow_spec():
     # and fits 28 runs in under 45 minutes on 2 cores: few gradient steps, in bf16
     quick = BUDGETS["quick"]
     overrides = dict(quick.agent_overrides)
-    assert quick.episodes * quick.max_steps * overrides["replay_ratio"] <= 6_000
+    assert quick.episodes * quick.max_steps * overrides["replay_ratio"] <= 4_800
     assert overrides["bf16"] is True
     assert BUDGETS["thesis"].agent_overrides == ()  # the thesis budget stays faithful (fp32)
     assert BUDGETS["smoke"].episodes * BUDGETS["smoke"].max_steps <= 200

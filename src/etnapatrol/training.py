@@ -343,15 +343,16 @@ def _jsonable(value: Any, where: str) -> Any:
 #: The named budgets. ``thesis`` is Table 4.2, faithful (fp32, one gradient step per move).
 #: ``quick`` must fit the whole study (28 runs, most at the nominal batch of 256, one with the x2
 #: network) in under 45 minutes on 2 cores with 2 workers. Measured here, one worker thread: a
-#: gradient step of the nominal network at batch 256 costs ~26 ms even in bf16, so at one step
+#: gradient step of the nominal network at batch 256 costs ~28 ms even in bf16, so at one step
 #: per move the study would take ~110 minutes at only 60 episodes. ``quick`` therefore trains 80
 #: episodes of 300 moves (epsilon reaching its floor at the same fraction of training) with one
-#: gradient step every 4 moves (``replay_ratio=0.25``) and bf16 products: a deliberate departure
-#: from SPEC §4 for speed, recorded in every run's config and hash. ``smoke`` is plumbing only
-#: (it ends before the memory holds a batch, so no gradient step is taken).
+#: gradient step every 5 moves (``replay_ratio=0.2``: 4,800 steps a run) and bf16 products: a
+#: deliberate departure from SPEC §4 for speed, recorded in every run's config and hash. (At
+#: ``replay_ratio=0.25`` a fresh-clone ``make reproduce`` took 53 minutes.) ``smoke`` is plumbing
+#: only (it ends before the memory holds a batch, so no gradient step is taken).
 BUDGETS: dict[str, Budget] = {
     "thesis": Budget("thesis", episodes=1500, max_steps=300),
-    "quick": Budget("quick", episodes=80, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.25}),
+    "quick": Budget("quick", episodes=80, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.2}),
     "smoke": Budget("smoke", episodes=4, max_steps=30),
 }
 
