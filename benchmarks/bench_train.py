@@ -1,8 +1,8 @@
 """Milliseconds per environment step, *including* its gradient update, for the thesis network.
 
     python benchmarks/bench_train.py [--rounds 5] [--threads 2] [--skip-sb3] [--skip-naive]
-    python benchmarks/bench_train.py --learning 60      # also: effect of bf16 on learning
-    python benchmarks/bench_train.py --learning 60 --no-timing
+    python benchmarks/bench_train.py --learning          # also: effect of bf16 on learning
+    python benchmarks/bench_train.py --learning --no-timing --workers 2 [--learning-seeds 0 1 2]
 
 The thesis network (conv, size x1, 1,354,344 parameters) on the Etna rgb observation (3, 16, 15)
 (``PatrolEnv(map="etna", obs="rgb")``; a random Box env of that shape when the Etna map is not
@@ -185,31 +185,36 @@ class Naive:
 
 
 # ---------------------------------------------------------------------------- bf16 and learning
-def learning_comparison(episodes: int, seed: int = 0) -> None:
-    """Train the tuned DDQN fp32 and bf16 with the same seed; compare rewards and greedy metrics."""
-    print(f"\nbf16 effect on learning: tuned DDQN, {episodes} episodes x {EPISODE_STEPS} moves, seed {seed}")
-    print(f"{'precision':>9} | {'wall s':>7} | {'reward last 10':>14} | {'kappa last 10':>13} | "
-          f"{'best reward':>11} | {'greedy reward':>13} | {'greedy kappa':>12}")
-    for bf16 in (False, True):
-        env, _ = make_env()
-        cfg = DQNConfig.preset("tuned", bf16=bf16, epsilon_decay=(1 - 0.01) / (0.75 * episodes))
-        records = []
-        start = time.perf_counter()
-        agent = DQNAgent(env, cfg, seed=seed).learn(episodes, callback=lambda a, r: records.append(r))
-        wall = time.perf_counter() - start
-        policy = agent.policy("best")
-        obs, info = env.reset(seed=10_000)
-        total = 0.0
-        for _ in range(EPISODE_STEPS):
-            obs, reward, terminated, truncated, info = env.step(policy.act(obs, env))
-            total += reward
-            if terminated or truncated:
-                break
-        last = records[-10:]
-        kappa = statistics.fmean(r.get("kappa", float("nan")) for r in last)
-        print(f"{'bf16' if bf16 else 'fp32':>9} | {wall:>7.0f} | "
-              f"{statistics.fmean(r['reward'] for r in last):>14.1f} | {kappa:>13.3f} | "
-              f"{agent.best_reward:>11.1f} | {total:>13.1f} | {info.get('kappa', float('nan')):>12.3f}")
+def learning_comparison(seeds: list[int], runs_dir: str, workers: int, eval_episodes: int = 20) -> None:
+    """Effect of bf16 on learning where the study uses it: the ``quick`` budget's tuned DDQN on Etna
+    (rgb, interest), as committed (bf16) and the same runs in fp32, over ``seeds``; the best
+    weights of each run flown greedily over ``eval_episodes`` seeded episodes.
+
+    The bf16 runs are the study's own ``tuned_etna`` runs (same hash: reused from ``runs_dir`` when
+    ``make reproduce`` has trained them); the fp32 ones differ only by ``bf16=False``.
+    """
+    from etnapatrol import study
+    from etnapatrol.training import BUDGETS, Budget, RunConfig, train_many
+
+    quick = BUDGETS["quick"]
+    fp32 = Budget(f"{quick.name}-fp32", quick.episodes, quick.max_steps,
+                  agent_overrides={**dict(quick.agent_overrides), "bf16": False})
+    print(f"\nbf16 effect on learning: tuned DDQN, Etna, rgb, interest; budget {quick} and the same in fp32; "
+          f"seeds {seeds}; best weights, {eval_episodes} greedy episodes each; runs in {runs_dir}")
+    print(f"{'precision':>9} | {'train s/run':>11} | {'best reward':>11} | {'final filtered':>14} | "
+          f"{'kappa (95% CI over episodes)':>30} | {'T_eff (95% CI)':>22}")
+    for label, budget in (("fp32", fp32), ("bf16", quick)):
+        configs = [RunConfig.create(map="etna", preset="tuned", obs="rgb", relevance="interest",
+                                    budget=budget, seed=s) for s in seeds]
+        runs = train_many(configs, runs_dir, workers=workers, progress=False)
+        results = study.evaluate_runs(runs, eval_episodes, label=label)
+        kappa, t_eff = study.pooled_summary(results, "kappa"), study.pooled_summary(results, "t_eff")
+        wall = statistics.fmean(float(r.episodes["wall_time"][-1]) for r in runs)
+        best = statistics.fmean(float(np.max(r.episodes["reward"])) for r in runs)
+        final = statistics.fmean(float(r.episodes["filtered_reward"][-1]) for r in runs)
+        print(f"{label:>9} | {wall:>11.0f} | {best:>11.1f} | {final:>14.1f} | "
+              f"{kappa['mean']:>10.3f} [{kappa['ci_low']:.3f}, {kappa['ci_high']:.3f}]     | "
+              f"{t_eff['mean']:>7.1f} [{t_eff['ci_low']:.1f}, {t_eff['ci_high']:.1f}]")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -219,8 +224,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
     parser.add_argument("--skip-sb3", action="store_true")
     parser.add_argument("--skip-naive", action="store_true")
-    parser.add_argument("--learning", type=int, default=0, metavar="EPISODES",
-                        help="also train fp32 and bf16 for this many episodes and compare")
+    parser.add_argument("--learning", action="store_true",
+                        help="also compare learning in fp32 and bf16 at the quick budget (trains runs)")
+    parser.add_argument("--learning-seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--runs-dir", default="runs", help="run cache of the --learning runs")
+    parser.add_argument("--workers", type=int, default=1, help="parallel --learning runs")
     parser.add_argument("--no-timing", action="store_true", help="only the --learning comparison")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -245,7 +253,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.batch_sizes:
         print_timings(args, env_name, results)
     if args.learning:
-        learning_comparison(args.learning)
+        learning_comparison(args.learning_seeds, args.runs_dir, args.workers)
     print("\ncommand: python benchmarks/bench_train.py " + " ".join(sys.argv[1:] if argv is None else argv))
 
 
