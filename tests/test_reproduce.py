@@ -93,3 +93,25 @@ def test_dry_run_plan(tmp_path, capsys):
     assert main(["reproduce", "--budget", "smoke", "--only", "05", "--dry-run", "--runs-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "tuned_alps" in out and "2 runs, 2 to train" in out
+
+
+def test_the_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "manifest.json").write_text("{}\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    clean = reproduce._git_commit(tmp_path)
+    assert clean is not None and not clean.endswith("-dirty")
+    # what reproduce itself writes does not make the commit dirty...
+    (tmp_path / "results" / "manifest.json").write_text('{"written": 1}\n')
+    assert reproduce._git_commit(tmp_path) == clean
+    # ...a change of the code does
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert reproduce._git_commit(tmp_path) == clean + "-dirty"

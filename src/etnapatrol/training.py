@@ -710,7 +710,9 @@ def _git_commit() -> dict[str, Any] | None:
         if commit.returncode != 0:
             return None
         status = subprocess.run(
-            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            # results/ is written by reproduce while it trains: not a change of the code
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
+             ":(top,exclude)results"],
             capture_output=True,
             text=True,
             timeout=10,
