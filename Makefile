@@ -6,7 +6,7 @@ BUDGET ?= quick
 WORKERS ?= 2
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test test-fast reproduce reproduce-smoke benchmarks lock strip clean-venv
+.PHONY: setup test test-fast reproduce reproduce-smoke benchmarks lab-check lock strip clean-venv
 
 # The venv is rebuilt only when environment.lock or pyproject.toml change (idempotent).
 $(STAMP): environment.lock pyproject.toml
@@ -35,6 +35,10 @@ benchmarks: setup
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_replay.py
 	$(PY) benchmarks/bench_train.py
+
+# open and run every notebook as they are through a JupyterLab server (see scripts/lab_check.py)
+lab-check: setup
+	$(PY) scripts/lab_check.py
 
 # Regenerate the hashed lock from requirements.in (needs network access to the package index).
 lock:
