@@ -212,3 +212,15 @@ def test_copies_and_pickles_stay_validated_and_read_only():
 def test_direct_construction_defaults_the_takeoff():
     m = PatrolMap("direct", PLUS, PLUS * 10.0, np.zeros((3, 3), bool), cell_size_m=np.int64(100))
     assert m.takeoff == (1, 1) and m.cell_size_m == 100.0 and type(m.cell_size_m) is float
+
+
+def test_the_package_carries_the_shipped_maps_for_a_wheel_install(tmp_path):
+    """src/etnapatrol/data/maps is a link to maps/, packaged by pyproject's package-data: an
+    installed wheel (no repository beside it) loads the same maps."""
+    import etnapatrol
+
+    packaged = Path(etnapatrol.__file__).resolve().parent / "data" / "maps"
+    assert packaged.resolve() == maps_dir().resolve()
+    assert sorted(p.name for p in packaged.iterdir() if (p / "grid.csv").exists()) == list_maps()
+    pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    assert '"data/maps/*/*"' in pyproject
