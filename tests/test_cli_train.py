@@ -96,9 +96,20 @@ def test_train_then_list_then_evaluate(capsys, tmp_path):
     assert len(data["episodes"]["kappa"]) == 3
     assert max(data["episodes"]["illegal_moves"]) == 0  # the mask allows legal moves only
 
+    picture = tmp_path / "curves.png"
+    code, out, err = run_cli(capsys, "runs", "plot", run_dir.name[:6], "--dir", str(out_dir), "-o", str(picture),
+                             "--metrics", "reward", "illegal_moves")
+    assert code == 0, err
+    assert "3/3 episodes" in out and "illegal_moves" in out and str(picture) in out
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, out, err = run_cli(capsys, "runs", "plot", run_dir.name, "--dir", str(out_dir))
+    assert code == 0 and (run_dir / "training.png").is_file()
+
 
 def test_evaluate_and_list_errors(capsys, tmp_path):
     code, out, err = run_cli(capsys, "evaluate", "abc123", "--dir", str(tmp_path))
     assert code == 2 and "no run 'abc123'" in err and "Traceback" not in err
     code, out, err = run_cli(capsys, "runs", "list", "--dir", str(tmp_path / "none"))
     assert code == 0 and "no runs under" in out
+    code, out, err = run_cli(capsys, "runs", "plot", "abc123", "--dir", str(tmp_path))
+    assert code == 2 and "no run 'abc123'" in err and "Traceback" not in err

@@ -1,9 +1,10 @@
-"""``etnapatrol train``, ``etnapatrol evaluate`` and ``etnapatrol runs list``.
+"""``etnapatrol train``, ``etnapatrol evaluate``, ``etnapatrol runs list`` and ``etnapatrol runs plot``.
 
     etnapatrol train --map etna --preset ddqn --obs rgb --relevance interest --budget quick \\
         --seed 0 --out runs [--num-envs N] [--set learning_rate=1e-4 --set recovery_rate=0.1 ...]
     etnapatrol evaluate RUN --episodes 20 [--masked] [--which best|last] [--json FILE]
     etnapatrol runs list [--dir runs]
+    etnapatrol runs plot RUN [-o FILE] [--dir runs]
 
 ``--set key=value`` sets any DQNConfig field or environment parameter, parsed to its type
 (``agent.key=`` / ``env.key=`` when a name is both). Every input is checked, and the env and agent
@@ -358,6 +359,29 @@ def _cmd_runs_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_runs_plot(args: argparse.Namespace) -> int:
+    from etnapatrol import plotting
+    from etnapatrol.training import Run
+
+    user_errors = _user_errors()
+    try:
+        run = Run.open(args.run, args.dir)
+        episodes = run.episodes
+    except user_errors as exc:
+        return _error("runs plot", exc)
+    done = len(episodes["reward"])
+    if done == 0:
+        return _error("runs plot", f"run {run.hash} has no finished episode yet; plot it once one has ended")
+    total = run.config.budget.episodes
+    title = f"{run.config.describe()}: {done}/{total} episodes"
+    figure = plotting.learning_curves({run.hash: run}, metrics=tuple(args.metrics), title=title)
+    path = plotting.save_figure(figure, args.output or (run.path / "training.png"))
+    last = {m: float(episodes[m][-1]) for m in args.metrics}
+    print(f"run {run.hash}: {done}/{total} episodes; last " +
+          ", ".join(f"{m} {v:.3f}" for m, v in last.items()) + f"; written to {path}")
+    return 0
+
+
 def _cmd_runs_help(parser: argparse.ArgumentParser) -> Any:
     def handler(args: argparse.Namespace) -> int:
         parser.print_help(sys.stderr)
@@ -420,9 +444,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
     _set_handler(p, _cmd_evaluate)
 
-    runs = subparsers.add_parser("runs", help="list the training runs")
-    runs_sub = runs.add_subparsers(dest="runs_command", metavar="{list}")
+    runs = subparsers.add_parser("runs", help="list the training runs, plot one")
+    runs_sub = runs.add_subparsers(dest="runs_command", metavar="{list,plot}")
     p = runs_sub.add_parser("list", help="one line per run: hash, map, preset, obs, budget, seed, status")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     _set_handler(p, _cmd_runs_list)
+    p = runs_sub.add_parser("plot", help="learning curves of a run, finished or still training (PNG)")
+    p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
+    p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
+    p.add_argument("-o", "--output", default=None, metavar="FILE",
+                   help="PNG to write (default: training.png in the run folder)")
+    p.add_argument("--metrics", nargs="+", default=["reward", "kappa", "t_eff"],
+                   choices=["reward", "kappa", "t_eff", "t_mean", "coverage", "illegal_moves", "loss", "epsilon"],
+                   help="episode columns to draw (default: reward kappa t_eff)")
+    _set_handler(p, _cmd_runs_plot)
     _set_handler(runs, _cmd_runs_help(runs))
