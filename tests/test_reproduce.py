@@ -115,3 +115,10 @@ def test_the_commit_is_dirty_for_code_changes_not_for_results(tmp_path):
     # ...a change of the code does
     (tmp_path / "code.py").write_text("x = 2\n")
     assert reproduce._git_commit(tmp_path) == clean + "-dirty"
+
+
+def test_a_manifest_rewritten_without_notebook_runs_keeps_the_commit_they_ran_at(tmp_path):
+    (tmp_path / "manifest.json").write_text(json.dumps({"commit": "abc1234", "notebooks": {}}))
+    manifest = reproduce.write_manifest(tmp_path)
+    assert manifest["commit"] == "abc1234"
+    assert json.loads((tmp_path / "manifest.json").read_text())["commit"] == "abc1234"
