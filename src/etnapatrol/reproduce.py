@@ -20,7 +20,6 @@ import difflib
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -38,6 +37,7 @@ __all__ = [
     "ReproduceError",
     "check_parameters",
     "default_notebooks_dir",
+    "default_runs_dir",
     "format_plan",
     "plan",
     "reproduce",
@@ -165,6 +165,11 @@ def notebook_parameters(notebook: str, *, budget: str, results_dir: Path, runs_d
     return params
 
 
+def default_runs_dir(results_dir: str | os.PathLike) -> Path:
+    """The run cache beside the results folder: ``<results_dir>/../runs``."""
+    return Path(results_dir).resolve().parent / "runs"
+
+
 def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, workers: int = 1,
               results_dir: str | os.PathLike = "results", runs_dir: str | os.PathLike | None = None,
               notebooks_dir: str | os.PathLike | None = None, seeds: Sequence[int] | None = None,
@@ -190,7 +195,7 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ReproduceError(f"--workers must be a positive integer, got {workers!r}")
     results = Path(results_dir).resolve()
-    runs = Path(runs_dir).resolve() if runs_dir else results.parent / "runs"
+    runs = Path(runs_dir).resolve() if runs_dir else default_runs_dir(results)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
     names = select_notebooks(only)
     timeout = CELL_TIMEOUTS.get(budget) if cell_timeout == "budget" else cell_timeout
@@ -283,16 +288,11 @@ def _short_error(exc: BaseException) -> str:
 
 
 def _git_commit(root: Path) -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        # results/ is what reproduce writes: its changes do not make the code dirty
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
-                                ":(top,exclude)results"], cwd=root, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if out.returncode != 0:
-        return None
-    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    """``<commit>`` or ``<commit>-dirty`` of the checkout at ``root`` (results/ does not count)."""
+    from .training import _git_commit as git_state
+
+    state = git_state(root)
+    return None if state is None else state["commit"] + ("-dirty" if state["dirty"] else "")
 
 
 def _versions() -> dict[str, str | None]:

@@ -347,9 +347,10 @@ def _jsonable(value: Any, where: str) -> Any:
 #: per move the study would take ~110 minutes at only 60 episodes. ``quick`` therefore trains 80
 #: episodes of 300 moves (epsilon reaching its floor at the same fraction of training) with one
 #: gradient step every 5 moves (``replay_ratio=0.2``: 4,800 steps a run) and bf16 products: a
-#: deliberate departure from SPEC §4 for speed, recorded in every run's config and hash. (At
-#: ``replay_ratio=0.25`` a fresh-clone ``make reproduce`` took 53 minutes.) ``smoke`` is plumbing
-#: only (it ends before the memory holds a batch, so no gradient step is taken).
+#: deliberate departure from SPEC §4 for speed, recorded in every run's config and hash. A
+#: fresh-clone ``make reproduce`` takes 39 minutes with it (53 at ``replay_ratio=0.25``, a timing
+#: that shared the cores with another run). ``smoke`` is plumbing only (it ends before the memory
+#: holds a batch, so no gradient step is taken).
 BUDGETS: dict[str, Budget] = {
     "thesis": Budget("thesis", episodes=1500, max_steps=300),
     "quick": Budget("quick", episodes=80, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.2}),
@@ -700,18 +701,19 @@ def _package_versions() -> dict[str, str | None]:
     return versions
 
 
-def _git_commit() -> dict[str, Any] | None:
-    """The commit of the repository holding this package (None outside a git checkout)."""
-    here = Path(__file__).resolve().parent
+def _git_commit(where: str | os.PathLike | None = None) -> dict[str, Any] | None:
+    """The commit of the repository holding ``where`` (default: this package) and whether its code
+    is dirty; None outside a git checkout. Changes under ``results/`` (written by reproduce while
+    it runs) do not count as dirty."""
+    where = Path(where) if where is not None else Path(__file__).resolve().parent
     try:
         commit = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
         )
         if commit.returncode != 0:
             return None
         status = subprocess.run(
-            # results/ is written by reproduce while it trains: not a change of the code
-            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
+            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
              ":(top,exclude)results"],
             capture_output=True,
             text=True,

@@ -56,10 +56,10 @@ def register(subparsers) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from etnapatrol.reproduce import format_plan, plan, reproduce
+    from etnapatrol.reproduce import default_runs_dir, format_plan, plan, reproduce
 
     if args.dry_run:
-        runs_dir = args.runs_dir or str(__import__("pathlib").Path(args.results_dir).resolve().parent / "runs")
+        runs_dir = args.runs_dir or default_runs_dir(args.results_dir)
         print(format_plan(plan(args.budget, only=args.only, seeds=args.seeds, runs_dir=runs_dir,
                                notebooks_dir=args.notebooks_dir)))
         return 0
