@@ -407,7 +407,9 @@ def _roundtrip(state):
     return torch.load(buffer, weights_only=True)
 
 
-@pytest.mark.parametrize("overrides", [{}, dict(n_step=3, prioritized=True, dueling=True, target="max")])
+@pytest.mark.parametrize("overrides", [{}, dict(n_step=3, prioritized=True, dueling=True, target="max"),
+                                       # checkpointed with target values in the cache
+                                       dict(target_update="hard", target_update_every=2)])
 def test_resume_from_checkpoint_is_bit_identical(overrides):
     cfg = small(**overrides)
     straight = DQNAgent(ChainEnv(), cfg, seed=3).learn(6)

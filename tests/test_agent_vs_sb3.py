@@ -1,7 +1,9 @@
 """One gradient step of our max-target (DQN, eq. 3.13) update equals Stable-Baselines3's
 ``DQN.train(gradient_steps=1)`` on the same weights and batch: same Huber loss, Adam, target.
 
-SB3 clips the gradient norm (default 10): set it out of reach, as the thesis does not clip.
+Both of our steps are checked: the written-out one (``fused_update=True``, the default) and the
+autograd one. SB3 clips the gradient norm (default 10): set it out of reach, as the thesis does
+not clip.
 SB3 has no double target; that one is checked against hand-computed values in test_agent.py.
 """
 
@@ -33,7 +35,7 @@ def _batch(rng):
     return obs, actions, rewards, next_obs, dones
 
 
-def _models():
+def _models(fused_update=True):
     env = gym.make("CartPole-v1")
     theirs = sb3.DQN("MlpPolicy", env, learning_rate=LR, gamma=GAMMA, batch_size=BATCH,
                      learning_starts=0, max_grad_norm=1e12, seed=0, device="cpu",
@@ -41,7 +43,8 @@ def _models():
                                         optimizer_kwargs=dict(eps=ADAM_EPS)))
     theirs.set_logger(Logger(folder=None, output_formats=[]))
     cfg = DQNConfig.preset("dqn", network="mlp", network_size=0.1, learning_rate=LR, gamma=GAMMA,
-                           batch_size=BATCH, adam_eps=ADAM_EPS, max_grad_norm=None)
+                           batch_size=BATCH, adam_eps=ADAM_EPS, max_grad_norm=None,
+                           fused_update=fused_update)
     ours = DQNAgent(env, cfg, seed=0)
     # a target network different from the online one, so that a mix-up would show
     with torch.no_grad():
@@ -56,8 +59,10 @@ def _models():
     return theirs, ours
 
 
-def test_max_target_update_equals_sb3_dqn_train():
-    theirs, ours = _models()
+@pytest.mark.parametrize("fused_update", [True, False])
+def test_max_target_update_equals_sb3_dqn_train(fused_update):
+    theirs, ours = _models(fused_update)
+    assert (ours._fused is not None) == fused_update
     rng = np.random.default_rng(0)
     for _ in range(3):  # three consecutive steps: Adam moments and bias correction too
         obs, actions, rewards, next_obs, dones = _batch(rng)

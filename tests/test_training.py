@@ -130,6 +130,17 @@ def test_run_config_round_trips_and_hashes_what_matters():
     assert explicit.run_hash() == config.run_hash()
 
 
+def test_step_implementation_fields_keep_older_hashes():
+    """fused_update and target_cache came after runs were cached: at their defaults they leave a
+    run's hash as it was (a config dict without them); set otherwise, they make a new run."""
+    config = tiny_config()
+    agent = dataclasses.asdict(config.agent)
+    older = {k: v for k, v in agent.items() if k not in ("fused_update", "target_cache")}
+    assert RunConfig(env=config.env, agent=older, budget=TINY).run_hash() == config.run_hash()
+    assert tiny_config(fused_update=False).run_hash() != config.run_hash()
+    assert tiny_config(target_cache=False).run_hash() != config.run_hash()
+
+
 def test_a_changed_map_is_a_new_run():
     config = tiny_config()
     other = tiny_map()

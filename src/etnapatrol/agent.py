@@ -43,6 +43,7 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
+from .fused import FusedQUpdate
 from .networks import QNetwork, build_q_network, check_network_input, layer_sizes
 from .replay import ReplayMemory, ReplaySample
 
@@ -133,6 +134,14 @@ class DQNConfig:
     """torch.set_num_threads at construction (a process-wide setting); None = leave it."""
     adam_fused: bool | None = None
     """Adam(fused=True); None = fused where this torch supports it on the device."""
+    fused_update: bool = True
+    """The gradient step written out layer by layer (:class:`etnapatrol.fused.FusedQUpdate`: one
+    forward for s and s', no autograd graph), for the conv and mlp networks without a dueling
+    head; the autograd step otherwise. Same update to float32 rounding."""
+    target_cache: bool = True
+    """Keep Q(s', . ; theta^-) per replay slot between target updates (:class:`TargetQCache`):
+    the same targets, without evaluating the target network on rows it has seen. Off by itself
+    when the target network changes at every step."""
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "DQNConfig":
@@ -212,6 +221,8 @@ class DQNConfig:
         need(self.per_eps > 0, "per_eps", "use a small positive number")
         need(_is_int(self.conv_padding) and self.conv_padding >= 0, "conv_padding",
              "use a non-negative integer")
+        for flag in ("bf16", "fused_update", "target_cache", "dueling", "prioritized"):
+            need(isinstance(getattr(self, flag), (bool, np.bool_)), flag, "use True or False")
         need(self.torch_threads is None or (_is_int(self.torch_threads) and self.torch_threads >= 1),
              "torch_threads", "use None or a positive integer")
         layer_sizes(self.network_size)  # raises with the list of Table 5.1 sizes
@@ -396,6 +407,71 @@ def _make_optimizer(params, config: DQNConfig, device: torch.device) -> torch.op
         return torch.optim.Adam(params, **kwargs)
 
 
+class TargetQCache:
+    """Q(s', . ; theta^-) of every replay slot, computed once per target network.
+
+    The target network changes only at a target update (once per episode in the presets), while
+    each gradient step evaluates it on a batch of next observations drawn from a memory of
+    ``memory_size`` transitions: over an episode, every slot is drawn many times with the same
+    weights. The cache keeps the values per slot, forgets a slot when the memory overwrites it and
+    everything at a target update. When a batch needs a slot it lacks, it evaluates *every* slot
+    it lacks in one forward pass, as long as they are at most ``eager_rows``: the whole memory
+    after a target update, then the few new transitions since the last pass (a forward of a few
+    rows costs about what one row costs: the weights are read either way). A larger memory
+    evaluates only the batch's missing rows. The target values are those of the uncached computation (same
+    weights, same inputs, to float32 rounding); the cache is part of the checkpoint, so that a
+    resumed run evaluates the same rows.
+    """
+
+    def __init__(self, capacity: int, n_actions: int, device: torch.device,
+                 eager_rows: int = 1024) -> None:
+        self.eager_rows = int(eager_rows)
+        self.values = torch.zeros((capacity, n_actions), dtype=torch.float32, device=device)
+        self.valid = np.zeros(capacity, dtype=bool)
+        self.writes_seen = 0  # memory.writes when the cache last looked at the memory
+        self.hits = 0  #: batch rows served from the cache
+        self.evaluated = 0  #: slots evaluated
+
+    def clear(self) -> None:
+        """Forget every value (the target network changed)."""
+        self.valid[:] = False
+
+    def lookup(self, memory: ReplayMemory, batch: ReplaySample,
+               evaluate: Callable[[np.ndarray], torch.Tensor]) -> torch.Tensor:
+        """Q-values (B, n_actions) of the next observations of ``batch`` (slots ``batch.indices``
+        of ``memory``); ``evaluate(next_obs)`` computes missing ones (the memory's, in a batch)."""
+        if memory.writes != self.writes_seen:
+            self.valid[memory.slots_written_since(self.writes_seen)] = False
+            self.writes_seen = memory.writes
+        indices = batch.indices
+        missing = ~self.valid[indices]
+        if missing.any():
+            slots = np.flatnonzero(~self.valid[:len(memory)])
+            if len(slots) <= self.eager_rows:
+                next_obs = memory.next_obs[slots]
+            else:
+                slots, first = np.unique(indices[missing], return_index=True)
+                next_obs = batch.next_obs[np.flatnonzero(missing)[first]]
+            self.values[torch.from_numpy(slots)] = evaluate(next_obs).float()
+            self.valid[slots] = True
+            self.evaluated += len(slots)
+        self.hits += int(len(indices) - missing.sum())
+        return self.values[torch.from_numpy(indices)]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"values": self.values.cpu().clone(), "valid": torch.from_numpy(self.valid.copy()),
+                "writes_seen": self.writes_seen}
+
+    def load_state_dict(self, state: Mapping[str, Any] | None) -> None:
+        """Restore a :meth:`state_dict`; ``None`` (a checkpoint without one) starts empty."""
+        if state is None or tuple(state["values"].shape) != tuple(self.values.shape):
+            self.clear()
+            return
+        self.values.copy_(state["values"])
+        self.valid[:] = state["valid"].numpy()
+        self.writes_seen = int(state["writes_seen"])
+
+
 # ---------------------------------------------------------------------------- policies
 class QPolicy:
     """Greedy policy of a fixed Q-network: the shared ``PatrolPolicy`` interface
@@ -517,6 +593,9 @@ class DQNAgent:
         self.target_net.requires_grad_(False)
         self.optimizer = _make_optimizer(self.q_net.parameters(), config, self.device)
         self._online_params = list(self.q_net.parameters())
+        self._fused = (FusedQUpdate(self.q_net, self.optimizer,
+                                    torch.bfloat16 if config.bf16 else torch.float32)
+                       if config.fused_update and FusedQUpdate.supports(self.q_net) else None)
         self._target_params = list(self.target_net.parameters())
         self._target_bf16: QNetwork | None = None  # bf16 copy of the target network
         self._refresh_target_copy()
@@ -558,6 +637,10 @@ class DQNAgent:
                                    n_step=cfg.n_step, gamma=cfg.gamma, n_envs=n_envs,
                                    prioritized=cfg.prioritized, alpha=cfg.per_alpha,
                                    beta=cfg.per_beta, priority_eps=cfg.per_eps)
+        # a target network that changes at every step would never serve a cached row
+        every_step = cfg.target_update_per == "step" and cfg.target_update_every == 1
+        self._target_cache = (None if every_step or not cfg.target_cache
+                              else TargetQCache(cfg.memory_size, self.n_actions, self.device))
 
     def set_env(self, env: gym.Env | gym.vector.VectorEnv) -> None:
         """Attach an environment with the same spaces (needed by :meth:`learn`)."""
@@ -591,7 +674,8 @@ class DQNAgent:
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Online-network Q-values (B, n_actions) of a batch of observations (float32)."""
         with torch.inference_mode():
-            q = self.q_net(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
+            obs = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+            q = self.q_net(obs) if self._fused is None else self._fused.q_values(obs)
         return q.cpu().numpy()
 
     def _explore_actions(self, obs: np.ndarray, epsilon: float) -> np.ndarray:
@@ -734,16 +818,22 @@ class DQNAgent:
         self._episode_start[row] = now
         return record
 
-    def _td_target(self, rewards, next_obs, discounts) -> torch.Tensor:
+    @torch.no_grad()
+    def _target_q(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """Q(s', . ; theta^-) in float32 (through the bfloat16 copy in bf16 mode)."""
+        if self._target_bf16 is not None:
+            return self._target_bf16(next_obs.to(torch.bfloat16)).float()
+        return self.target_net(next_obs).float()
+
+    def _td_target(self, rewards, next_obs, discounts, q_next_target=None) -> torch.Tensor:
         """y = r + gamma^k Q_target(s', a*) with a* from eq. 3.13 (max) or eq. 3.17 (double).
 
         ``discounts`` is 0 for terminated transitions (no bootstrap) and gamma^k otherwise
-        (bootstrap through truncation)."""
+        (bootstrap through truncation). ``q_next_target``: Q(s', . ; theta^-) when already known
+        (from the :class:`TargetQCache`), else computed here."""
         with torch.no_grad():
-            if self._target_bf16 is not None:
-                q_next_target = self._target_bf16(next_obs.to(torch.bfloat16)).float()
-            else:
-                q_next_target = self.target_net(next_obs).float()
+            if q_next_target is None:
+                q_next_target = self._target_q(next_obs)
             if self.config.target == "double":
                 # per-sample argmax of the online network (peer bug: one argmax for the batch)
                 best = self.q_net(next_obs).argmax(dim=1, keepdim=True)
@@ -754,9 +844,18 @@ class DQNAgent:
 
     def _gradient_step(self) -> torch.Tensor:
         """One Adam step on the Huber loss of a sampled batch; returns the loss (detached)."""
-        return self._train_on_batch(self.memory.sample(self.config.batch_size, self.rng))
+        batch = self.memory.sample(self.config.batch_size, self.rng)
+        q_next_target = None
+        if self._target_cache is not None:
+            q_next_target = self._target_cache.lookup(self.memory, batch, self._evaluate_target)
+        return self._train_on_batch(batch, q_next_target)
 
-    def _train_on_batch(self, batch: ReplaySample) -> torch.Tensor:
+    def _evaluate_target(self, next_obs: np.ndarray) -> torch.Tensor:
+        with _autocast(self.device, self.config.bf16):
+            return self._target_q(torch.from_numpy(next_obs).to(self.device, torch.float32))
+
+    def _train_on_batch(self, batch: ReplaySample, q_next_target: torch.Tensor | None = None
+                        ) -> torch.Tensor:
         """Huber loss (eq. 3.16) of Q(s, a) against the TD target, one Adam step."""
         cfg = self.config
         dev = self.device
@@ -770,8 +869,21 @@ class DQNAgent:
         actions = torch.from_numpy(batch.actions).to(dev)
         rewards = torch.from_numpy(batch.rewards).to(dev)
         discounts = torch.from_numpy(batch.discounts).to(dev)
+        if self._fused is not None:
+            if q_next_target is None:
+                with _autocast(dev, cfg.bf16):
+                    q_next_target = self._target_q(next_obs)
+            loss, error = self._fused.step(
+                obs, actions, rewards, discounts, next_obs, q_next_target,
+                double=cfg.target == "double", huber_delta=cfg.huber_delta,
+                weights=torch.from_numpy(batch.weights).to(dev) if cfg.prioritized else None,
+                max_grad_norm=cfg.max_grad_norm)
+            if cfg.prioritized:
+                self.memory.update_priorities(batch.indices, error.cpu().numpy())
+            self.gradient_steps += 1
+            return loss
         with _autocast(dev, cfg.bf16):
-            target = self._td_target(rewards, next_obs, discounts)
+            target = self._td_target(rewards, next_obs, discounts, q_next_target)
             q = self.q_net(obs).float().gather(1, actions.unsqueeze(1)).squeeze(1)
         if cfg.prioritized:
             weights = torch.from_numpy(batch.weights).to(dev)
@@ -796,6 +908,8 @@ class DQNAgent:
         else:  # lerp(target, online, tau) = target + tau (online - target)
             torch._foreach_lerp_(self._target_params, self._online_params, self.config.tau)
         self._refresh_target_copy()
+        if self._target_cache is not None:
+            self._target_cache.clear()
 
     @torch.no_grad()
     def _refresh_target_copy(self) -> None:
@@ -912,6 +1026,7 @@ class DQNAgent:
                 "env_needs_reset": True if self._collector is None else bool(self._collector.needs_reset),
                 "update_credit": self._update_credit, "wall_time": self._wall_time,
                 "has_best": self._best_state is not None,
+                "target_cache": None if self._target_cache is None else self._target_cache.state_dict(),
             },
         }
 
@@ -932,6 +1047,8 @@ class DQNAgent:
                             if extra["has_best"] else None)
         self.optimizer.load_state_dict(extra["optimizer"])
         self.memory.load_state_dict(extra["memory"])
+        if self._target_cache is not None:
+            self._target_cache.load_state_dict(extra.get("target_cache"))
         self.rng.bit_generator.state = extra["rng"]
         self.predict_rng.bit_generator.state = extra["predict_rng"]
         self.episode, self.env_steps = int(state["episode"]), int(state["env_steps"])

@@ -101,6 +101,7 @@ class ReplayMemory:
         self.discounts = np.zeros(self.capacity, dtype=np.float32)
         self.pos = 0  # next slot to write
         self.size = 0  # filled slots
+        self.writes = 0  # transitions written so far: the last ``k`` writes fill the ``k`` slots before pos
         self._pending: list[list[tuple]] = [[] for _ in range(self.n_envs)]
         self._batch_size = 0
         if self.prioritized:
@@ -179,6 +180,15 @@ class ReplayMemory:
             self.priorities[slots] = self.max_priority ** self.alpha
         self.pos = (self.pos + count) % self.capacity
         self.size = min(self.size + count, self.capacity)
+        self.writes += count
+
+    def slots_written_since(self, writes: int) -> np.ndarray | slice:
+        """Slots (over)written after the memory had made ``writes`` writes (all when more than a
+        capacity ago): what a per-slot cache kept since then must forget."""
+        new = self.writes - int(writes)
+        if new >= self.capacity:
+            return slice(None)
+        return (self.pos - new + np.arange(new)) % self.capacity
 
     # ----------------------------------------------------------------- sampling
     def _allocate_batch(self, batch_size: int) -> None:
@@ -238,7 +248,7 @@ class ReplayMemory:
         """Everything needed to continue exactly, as tensors and Python scalars."""
         n = self.size
         state = {
-            "capacity": self.capacity, "pos": self.pos, "size": n,
+            "capacity": self.capacity, "pos": self.pos, "size": n, "writes": self.writes,
             "obs": torch.from_numpy(self.obs[:n].copy()),
             "next_obs": torch.from_numpy(self.next_obs[:n].copy()),
             "actions": torch.from_numpy(self.actions[:n].copy()),
@@ -260,6 +270,7 @@ class ReplayMemory:
                              f"{self.capacity}; build the memory with the same config")
         n = int(state["size"])
         self.pos, self.size = int(state["pos"]), n
+        self.writes = int(state.get("writes", n))  # (older checkpoints lack it: a cache only loses its hits)
         for name in ("obs", "next_obs", "actions", "rewards", "terminated", "discounts"):
             getattr(self, name)[:n] = state[name].numpy()
         self._pending = [[(o.numpy().copy(), int(a), float(r), no.numpy().copy(), bool(t))

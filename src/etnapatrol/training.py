@@ -116,6 +116,10 @@ AGENT_FILE = "agent.pt"
 WEIGHTS = ("best", "last")
 _CHECKPOINT_FORMAT = 1
 _HASH_LENGTH = 12
+#: Agent fields added after runs were first cached, with their defaults: they enter a run's hash
+#: only when set to something else, so that every run cached before them keeps its hash. Both
+#: choose *how* the gradient step is computed (the same update to float32 rounding).
+_HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True}
 
 
 class CheckpointError(RuntimeError):
@@ -530,9 +534,13 @@ class RunConfig:
     def hash_payload(self) -> dict[str, Any]:
         """What the hash covers: the config, plus a digest of the map's cells and interest.
 
-        A map is named by its folder; its digest makes a changed map file a new run.
+        A map is named by its folder; its digest makes a changed map file a new run. Agent fields
+        of ``_HASH_NEUTRAL_DEFAULTS`` at their default are left out (older runs keep their hash).
         """
         payload = self.to_dict()
+        for name, default in _HASH_NEUTRAL_DEFAULTS.items():
+            if payload["agent"].get(name, default) == default:
+                payload["agent"].pop(name, None)
         payload["map_digest"] = _map_digest(self.env.get("map", "etna"))
         return payload
 
