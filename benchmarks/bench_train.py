@@ -1,6 +1,6 @@
 """Milliseconds per environment step, *including* its gradient update, for the thesis network.
 
-    python benchmarks/bench_train.py [--rounds 5] [--threads 2] [--skip-sb3] [--skip-naive]
+    python benchmarks/bench_train.py [--rounds 5] [--threads 2] [--skip-sb3] [--skip-naive] [--skip-autograd]
     python benchmarks/bench_train.py --learning          # also: effect of bf16 on learning
     python benchmarks/bench_train.py --learning --no-timing --workers 2 [--learning-seeds 0 1 2]
 
@@ -9,7 +9,11 @@ The thesis network (conv, size x1, 1,354,344 parameters) on the Etna rgb observa
 installed), Table 5.2 hyperparameters (memory 1000, lr 1e-4, gamma 0.99), batch 32 and 256:
 
 - ours: ``DQNAgent`` with the ``tuned`` preset (Double DQN, soft update once per episode),
-  fp32 and bf16 (``torch.autocast`` on the gradient step);
+  fp32 and bf16, as it trains by default: the gradient step written out layer by layer
+  (``etnapatrol.fused.FusedQUpdate``) and the target values cached per replay slot between target
+  updates (``TargetQCache``);
+- ours, autograd: the same agent with ``fused_update=False, target_cache=False``, the step as it
+  was before those two (autograd, ``torch.autocast`` in bf16): the before/after ratio in one run;
 - SB3: ``stable_baselines3.DQN`` with the same network (a custom features extractor for the
   convolution, ``net_arch=[1024, 1024]``, ELU, no image normalisation), same memory, batch,
   learning rate, Adam epsilon, one gradient step per env step, no gradient clipping in effect
@@ -81,11 +85,12 @@ def make_env() -> tuple[gym.Env, str]:
 
 # ---------------------------------------------------------------------------- runners
 class Ours:
-    def __init__(self, batch_size: int, bf16: bool):
-        self.name = f"ours DDQN {'bf16' if bf16 else 'fp32'}"
+    def __init__(self, batch_size: int, bf16: bool, autograd: bool = False):
+        self.name = f"ours DDQN {'bf16' if bf16 else 'fp32'}{' autograd' if autograd else ''}"
         env, _ = make_env()
         cfg = DQNConfig.preset("tuned", batch_size=batch_size, bf16=bf16, epsilon_start=0.01,
-                               epsilon_floor=0.01, adam_eps=ADAM_EPS)
+                               epsilon_floor=0.01, adam_eps=ADAM_EPS, fused_update=not autograd,
+                               target_cache=not autograd)
         self.agent = DQNAgent(env, cfg, seed=0)
         self.agent.learn(1)  # warm-up: fills the memory, learning starts within it
 
@@ -224,6 +229,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
     parser.add_argument("--skip-sb3", action="store_true")
     parser.add_argument("--skip-naive", action="store_true")
+    parser.add_argument("--skip-autograd", action="store_true",
+                        help="leave out our agent with the autograd step and no target cache")
     parser.add_argument("--learning", action="store_true",
                         help="also compare learning in fp32 and bf16 at the quick budget (trains runs)")
     parser.add_argument("--learning-seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -239,6 +246,8 @@ def main(argv: list[str] | None = None) -> None:
     results: dict[tuple[int, str], float] = {}
     for batch_size in args.batch_sizes:
         runners = [Ours(batch_size, False), Ours(batch_size, True)]
+        if not args.skip_autograd:
+            runners += [Ours(batch_size, False, autograd=True), Ours(batch_size, True, autograd=True)]
         if not args.skip_sb3:
             runners.append(SB3(batch_size))
         if not args.skip_naive:
@@ -263,9 +272,9 @@ def print_timings(args, env_name: str, results: dict[tuple[int, str], float]) ->
           f"{args.threads} torch thread(s); median of {args.rounds} interleaved rounds of "
           f"{EPISODE_STEPS} steps; torch {torch.__version__}; {platform.processor() or platform.machine()}")
     names = sorted({name for _, name in results}, key=lambda n: (not n.startswith("ours"), n))
-    print(f"{'agent':<20} | " + " | ".join(f"{'batch ' + str(b):>10}" for b in args.batch_sizes))
+    print(f"{'agent':<24} | " + " | ".join(f"{'batch ' + str(b):>10}" for b in args.batch_sizes))
     for name in names:
-        print(f"{name:<20} | " + " | ".join(f"{results.get((b, name), float('nan')):>10.2f}"
+        print(f"{name:<24} | " + " | ".join(f"{results.get((b, name), float('nan')):>10.2f}"
                                              for b in args.batch_sizes))
     print("\ntargets (issue 3) and ratios in this run:")
     for batch_size in args.batch_sizes:
@@ -273,11 +282,16 @@ def print_timings(args, env_name: str, results: dict[tuple[int, str], float]) ->
         naive = results.get((batch_size, "naive (thesis way)"))
         for precision in ("fp32", "bf16"):
             ours = results[(batch_size, f"ours DDQN {precision}")]
+            before = results.get((batch_size, f"ours DDQN {precision} autograd"))
             target = TARGETS_MS.get((batch_size, precision))
             line = f"  batch {batch_size:>3} {precision}: {ours:6.2f} ms (target <= {target} ms: " \
                    f"{'met' if target and ours <= target else 'NOT met'})"
+            if before:
+                line += f"; autograd / ours = {before / ours:.2f}x"
             if sb3:
                 line += f"; SB3 / ours = {sb3 / ours:.2f}x"
+                if precision == "bf16" or batch_size == 32:  # where the issue asks for 1.5x
+                    line += f" (>= 1.5x: {'met' if sb3 / ours >= 1.5 else 'NOT met'})"
             if naive:
                 line += f"; naive / ours = {naive / ours:.2f}x"
             print(line)
