@@ -23,6 +23,11 @@ through termination; target update per episode (or per step); the weights of the
 Works with any Gymnasium environment with a ``Box`` observation and ``Discrete`` actions, and
 with a Gymnasium ``VectorEnv`` (gymnasium 1.x next-step or same-step autoreset: the transition
 that crosses an auto-reset never enters the memory).
+
+Two ways of computing the same update faster, on by default: :class:`TargetQCache` keeps the
+target network's values per replay slot between target updates (``target_cache``), and
+:class:`etnapatrol.fused.FusedQUpdate` writes the gradient step out layer by layer for the plain
+conv and mlp networks (``fused_update``; a dueling head keeps autograd).
 """
 
 from __future__ import annotations
@@ -127,9 +132,11 @@ class DQNConfig:
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     """Torch device; "auto" = cuda when available."""
     bf16: bool = False
-    """Gradient steps in bfloat16: torch.autocast for the online network, a bfloat16 copy of the
-    target network (refreshed at every target update); loss, Adam and weights stay float32, and
-    acting (a matrix-vector product, nothing to gain) stays float32. Uses AMX on this CPU."""
+    """Gradient steps in bfloat16: the products of the written-out step run on bfloat16 copies of
+    the online weights (torch.autocast in the autograd step), a bfloat16 copy of the target
+    network is refreshed at every target update; loss, gradients, Adam and weights stay float32,
+    and acting (a matrix-vector product, nothing to gain) stays float32. Uses AMX on this CPU:
+    1.6x at batch 256, nothing at batch 32 (benchmarks/bench_train.py)."""
     torch_threads: int | None = None
     """torch.set_num_threads at construction (a process-wide setting); None = leave it."""
     adam_fused: bool | None = None
