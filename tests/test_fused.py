@@ -165,6 +165,7 @@ def test_target_cache_gives_the_uncached_run(overrides):
     assert uncached._target_cache is None
     cache = cached._target_cache
     assert cache.hits > cache.evaluated > 0  # it served rows, and it evaluated some
+    assert cache.n_valid == int(cache.valid.sum())
     for a, b in zip(cached.q_net.parameters(), uncached.q_net.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
@@ -209,6 +210,7 @@ def test_target_cache_forgets_overwritten_slots_and_target_updates(eager_rows):
     memory.add(np.full((1, 2), -1.0, np.float32), [0], [0.0], np.full((1, 2), -5.0, np.float32), [0], [0])
     values = cache.lookup(memory, _sample(memory, [0, 1]), evaluate)
     assert values[0].tolist() == [-5.0, -5.0] and calls[-1] == 1
+    assert cache.n_valid == int(cache.valid.sum()) == (8 if eager_rows else 3)
     # a target update forgets everything
     cache.clear()
     values = cache.lookup(memory, _sample(memory, [1]), lambda x: evaluate(x, 2.0))

@@ -435,6 +435,7 @@ class TargetQCache:
         self.eager_rows = int(eager_rows)
         self.values = torch.zeros((capacity, n_actions), dtype=torch.float32, device=device)
         self.valid = np.zeros(capacity, dtype=bool)
+        self.n_valid = 0  # valid.sum(), kept so that a large memory is not scanned at every step
         self.writes_seen = 0  # memory.writes when the cache last looked at the memory
         self.hits = 0  #: batch rows served from the cache
         self.evaluated = 0  #: slots evaluated
@@ -442,25 +443,29 @@ class TargetQCache:
     def clear(self) -> None:
         """Forget every value (the target network changed)."""
         self.valid[:] = False
+        self.n_valid = 0
 
     def lookup(self, memory: ReplayMemory, batch: ReplaySample,
                evaluate: Callable[[np.ndarray], torch.Tensor]) -> torch.Tensor:
         """Q-values (B, n_actions) of the next observations of ``batch`` (slots ``batch.indices``
         of ``memory``); ``evaluate(next_obs)`` computes missing ones (the memory's, in a batch)."""
         if memory.writes != self.writes_seen:
-            self.valid[memory.slots_written_since(self.writes_seen)] = False
+            stale = memory.slots_written_since(self.writes_seen)
+            self.n_valid -= int(np.count_nonzero(self.valid[stale]))
+            self.valid[stale] = False
             self.writes_seen = memory.writes
         indices = batch.indices
         missing = ~self.valid[indices]
         if missing.any():
-            slots = np.flatnonzero(~self.valid[:len(memory)])
-            if len(slots) <= self.eager_rows:
+            if len(memory) - self.n_valid <= self.eager_rows:
+                slots = np.flatnonzero(~self.valid[:len(memory)])
                 next_obs = memory.next_obs[slots]
             else:
                 slots, first = np.unique(indices[missing], return_index=True)
                 next_obs = batch.next_obs[np.flatnonzero(missing)[first]]
             self.values[torch.from_numpy(slots)] = evaluate(next_obs).float()
             self.valid[slots] = True
+            self.n_valid += len(slots)
             self.evaluated += len(slots)
         self.hits += int(len(indices) - missing.sum())
         return self.values[torch.from_numpy(indices)]
@@ -476,6 +481,7 @@ class TargetQCache:
             return
         self.values.copy_(state["values"])
         self.valid[:] = state["valid"].numpy()
+        self.n_valid = int(np.count_nonzero(self.valid))
         self.writes_seen = int(state["writes_seen"])
 
 
