@@ -352,8 +352,9 @@ def _jsonable(value: Any, where: str) -> Any:
 #: episodes of 300 moves (epsilon reaching its floor at the same fraction of training) with one
 #: gradient step every 5 moves (``replay_ratio=0.2``: 4,800 steps a run) and bf16 products: a
 #: deliberate departure from SPEC §4 for speed, recorded in every run's config and hash. A
-#: fresh-clone ``make reproduce`` takes 39 minutes with it (53 at ``replay_ratio=0.25``, a timing
-#: that shared the cores with another run). ``smoke`` is plumbing only (it ends before the memory
+#: fresh-clone ``make reproduce`` took 39 minutes with it (53 at ``replay_ratio=0.25``, a timing
+#: that shared the cores with another run), and 25 minutes since the fused step and the target
+#: cache (commit 638f3be). ``smoke`` is plumbing only (it ends before the memory
 #: holds a batch, so no gradient step is taken).
 BUDGETS: dict[str, Budget] = {
     "thesis": Budget("thesis", episodes=1500, max_steps=300),
