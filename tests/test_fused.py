@@ -4,8 +4,7 @@
   autograd step, for the conv and mlp networks, both targets, prioritized weights, gradient
   clipping, another Huber threshold, and in bf16 against float32;
 - :class:`etnapatrol.agent.TargetQCache` (target values kept per replay slot) against evaluating
-  the target network on every batch, including slots the memory overwrites and target updates;
-- :class:`etnapatrol.networks.ELU` against ``torch.nn.functional.elu``.
+  the target network on every batch, including slots the memory overwrites and target updates.
 """
 
 import copy
@@ -14,12 +13,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 from gymnasium import spaces
 
 from etnapatrol.agent import DQNAgent, DQNConfig, TargetQCache
 from etnapatrol.fused import FusedQUpdate
-from etnapatrol.networks import ELU, build_q_network
+from etnapatrol.networks import build_q_network
 from etnapatrol.replay import ReplayMemory, ReplaySample
 
 
@@ -230,22 +228,3 @@ def test_target_cache_travels_in_the_checkpoint_and_old_checkpoints_load():
     older = DQNAgent(ImageEnv(), cfg, seed=0).restore_checkpoint(state)
     assert not older._target_cache.valid.any()
     older.learn(2)  # and it trains on
-
-
-# ---------------------------------------------------------------------------- ELU
-def test_elu_module_equals_torch_elu():
-    x = (torch.randn(300, 64, dtype=torch.float64) * 3).float()
-    x[0, :4] = torch.tensor([0.0, -0.0, float("inf"), -float("inf")])
-    x.requires_grad_(True)
-    ours, theirs = ELU()(x), F.elu(x)
-    finite = torch.isfinite(theirs)
-    torch.testing.assert_close(ours[finite], theirs[finite], rtol=1e-6, atol=1e-7)
-    assert ours[0, 2] == float("inf") and ours[0, 3] == -1.0
-    g = torch.randn_like(x)
-    torch.testing.assert_close(torch.autograd.grad(ours, x, g)[0], torch.autograd.grad(theirs, x, g)[0],
-                               rtol=1e-6, atol=1e-6)
-    assert torch.autograd.gradcheck(lambda t: ELU()(t.float()).double(),
-                                    torch.randn(20, dtype=torch.float64, requires_grad=True),
-                                    eps=1e-3, atol=1e-3)
-    low = x.detach().bfloat16()
-    torch.testing.assert_close(ELU()(low), F.elu(low))  # other dtypes: torch's own ELU

@@ -13,8 +13,9 @@ step can do what autograd cannot:
 - **No graph.** Activations are kept by hand for the rows that need them; the backward is the
   chain rule of each layer (``dW = g^T h``, ``db = sum g``, ``g <- g W``, ELU' = 1 where the
   output is positive, else output + 1); gradients land in preallocated tensors that Adam reads.
-- **ELU from exp.** ``max(exp(min(x, 0)) - 1, x)``: torch's ELU kernel evaluates ``expm1``, which
-  is not vectorised on this CPU (see :class:`etnapatrol.networks.ELU`).
+- **ELU in place** on each fresh layer output (torch's own ELU, so that the values are those of
+  ``nn.ELU`` bit for bit: an ELU from the vectorised ``exp``, 3 to 6% faster here, changed the
+  rounding enough to turn one CartPole seed from 500 to 140, see benchmarks/cartpole.py).
 - **bf16** (``dtype=torch.bfloat16``): the linear layers' products run on bfloat16 copies of
   their weights, made once per step (AMX on this CPU); the small convolution stays float32
   (oneDNN's bfloat16 convolution of this size is slower than its float32 one); the loss, the
@@ -79,11 +80,8 @@ def _layers(network: nn.Module) -> list[_Layer] | None:
 
 
 def _elu(z: torch.Tensor) -> torch.Tensor:
-    """ELU (alpha 1) of a fresh tensor ``z``, in place for float32."""
-    if z.dtype != torch.float32:
-        return F.elu(z)
-    low = torch.clamp(z, max=0.0).exp_().sub_(1.0)
-    return torch.maximum(low, z, out=low)
+    """ELU (alpha 1) of a fresh tensor ``z``, in place."""
+    return F.elu(z, inplace=True)
 
 
 def _elu_grad_(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:

@@ -38,7 +38,6 @@ __all__ = [
     "NETWORK_KINDS",
     "QNetwork",
     "DuelingHead",
-    "ELU",
     "LayerInfo",
     "layer_sizes",
     "infer_network_kind",
@@ -122,38 +121,6 @@ def check_network_input(kind: str, obs_shape: Sequence[int], conv_padding: int =
     return kind
 
 
-class _ELUFunction(torch.autograd.Function):
-    """ELU (alpha = 1) from the vectorised ``exp``: ``max(exp(min(x, 0)) - 1, x)``.
-
-    torch's own ELU kernel evaluates ``expm1``, which is not vectorised on this CPU: it costs 5 to
-    6 times an ``exp`` over the same tensor (0.61 against 0.09 ms on 513 x 1024 floats). The
-    backward reuses the output: dELU/dx = 1 where y > 0, else exp(x) = y + 1.
-    """
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        y = torch.clamp(x, max=0.0).exp_().sub_(1.0)
-        torch.maximum(y, x, out=y)  # exp(x) - 1 >= x everywhere; equal to x only at x = 0
-        ctx.save_for_backward(y)
-        return y
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
-        (y,) = ctx.saved_tensors
-        return torch.clamp(y, max=0.0).add_(1.0).mul_(grad)
-
-
-class ELU(nn.ELU):
-    """``nn.ELU`` (same module, same state) computed by :class:`_ELUFunction` for float32 input
-    with alpha = 1; ``F.elu`` otherwise (other dtypes keep its float32 internal precision).
-    The two agree to float32 rounding (about 1e-7 absolute)."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dtype == torch.float32 and self.alpha == 1.0 and not self.inplace:
-            return _ELUFunction.apply(x)
-        return super().forward(x)
-
-
 class DuelingHead(nn.Module):
     """Dueling head: Q(s, a) = V(s) + A(s, a) - mean_a A(s, a) (Wang et al. 2016)."""
 
@@ -219,15 +186,15 @@ def build_q_network(kind: str, obs_shape: Sequence[int], n_actions: int, size: f
         body = nn.Sequential()
         body.add_module("conv", nn.Conv2d(channels, filters, CONV_KERNEL_SIZE, CONV_STRIDE,
                                           padding=conv_padding))
-        body.add_module("conv_elu", ELU())
+        body.add_module("conv_elu", nn.ELU())
         body.add_module("flatten", nn.Flatten())
         body.add_module("fc1", nn.Linear(flat, hidden1))
     else:
         body = nn.Sequential()
         body.add_module("fc1", nn.Linear(obs_shape[0], hidden1))
-    body.add_module("fc1_elu", ELU())
+    body.add_module("fc1_elu", nn.ELU())
     body.add_module("fc2", nn.Linear(hidden1, hidden2))
-    body.add_module("fc2_elu", ELU())
+    body.add_module("fc2_elu", nn.ELU())
     head = DuelingHead(hidden2, n_actions) if dueling else nn.Linear(hidden2, n_actions)
     return QNetwork(body, head, kind, obs_shape, n_actions)
 
