@@ -353,8 +353,8 @@ def _jsonable(value: Any, where: str) -> Any:
 #: gradient step every 5 moves (``replay_ratio=0.2``: 4,800 steps a run) and bf16 products: a
 #: deliberate departure from SPEC §4 for speed, recorded in every run's config and hash. A
 #: fresh-clone ``make reproduce`` took 39 minutes with it (53 at ``replay_ratio=0.25``, a timing
-#: that shared the cores with another run), and 25 minutes since the fused step and the target
-#: cache (commit 638f3be). ``smoke`` is plumbing only (it ends before the memory
+#: that shared the cores with another run), and 25 to 28 minutes since the fused step and the
+#: target cache (commits 638f3be, 6da707e). ``smoke`` is plumbing only (it ends before the memory
 #: holds a batch, so no gradient step is taken).
 BUDGETS: dict[str, Budget] = {
     "thesis": Budget("thesis", episodes=1500, max_steps=300),
