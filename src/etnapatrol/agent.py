@@ -48,7 +48,7 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
-from .fused import FusedQUpdate
+from .fused import FusedQUpdate, td_target
 from .networks import QNetwork, build_q_network, check_network_input, layer_sizes
 from .replay import ReplayMemory, ReplaySample
 
@@ -847,13 +847,8 @@ class DQNAgent:
         with torch.no_grad():
             if q_next_target is None:
                 q_next_target = self._target_q(next_obs)
-            if self.config.target == "double":
-                # per-sample argmax of the online network (peer bug: one argmax for the batch)
-                best = self.q_net(next_obs).argmax(dim=1, keepdim=True)
-                q_next = q_next_target.gather(1, best).squeeze(1)
-            else:
-                q_next = q_next_target.max(dim=1).values
-            return rewards + discounts * q_next
+            online = self.q_net(next_obs) if self.config.target == "double" else None
+            return td_target(rewards, discounts, q_next_target, online)
 
     def _gradient_step(self) -> torch.Tensor:
         """One Adam step on the Huber loss of a sampled batch; returns the loss (detached)."""
@@ -863,9 +858,10 @@ class DQNAgent:
             q_next_target = self._target_cache.lookup(self.memory, batch, self._evaluate_target)
         return self._train_on_batch(batch, q_next_target)
 
-    def _evaluate_target(self, next_obs: np.ndarray) -> torch.Tensor:
+    def _evaluate_target(self, next_obs: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """Q(s', . ; theta^-) of a batch (numpy or tensor), under autocast in bf16 mode."""
         with _autocast(self.device, self.config.bf16):
-            return self._target_q(torch.from_numpy(next_obs).to(self.device, torch.float32))
+            return self._target_q(torch.as_tensor(next_obs, dtype=torch.float32, device=self.device))
 
     def _train_on_batch(self, batch: ReplaySample, q_next_target: torch.Tensor | None = None
                         ) -> torch.Tensor:
@@ -884,8 +880,7 @@ class DQNAgent:
         discounts = torch.from_numpy(batch.discounts).to(dev)
         if self._fused is not None:
             if q_next_target is None:
-                with _autocast(dev, cfg.bf16):
-                    q_next_target = self._target_q(next_obs)
+                q_next_target = self._evaluate_target(next_obs)
             loss, error = self._fused.step(
                 obs, actions, rewards, discounts, next_obs, q_next_target,
                 double=cfg.target == "double", huber_delta=cfg.huber_delta,

@@ -36,7 +36,20 @@ from torch import nn
 
 from .networks import QNetwork
 
-__all__ = ["FusedQUpdate"]
+__all__ = ["FusedQUpdate", "td_target"]
+
+
+def td_target(rewards: torch.Tensor, discounts: torch.Tensor, q_next_target: torch.Tensor,
+              q_next_online: torch.Tensor | None = None) -> torch.Tensor:
+    """y = r + gamma^k Q(s', a*; theta^-): a* = argmax of ``q_next_online`` per sample (Double
+    DQN, eq. 3.17; a peer bug takes one argmax for the batch), or the max of the target values
+    when it is None (eq. 3.13). ``discounts`` is 0 where the episode terminated."""
+    if q_next_online is not None:
+        best = q_next_online.argmax(dim=1, keepdim=True)
+        q_next = q_next_target.gather(1, best).squeeze(1)
+    else:
+        q_next = q_next_target.max(dim=1).values
+    return rewards + discounts * q_next
 
 
 @dataclass
@@ -205,12 +218,7 @@ class FusedQUpdate:
             x = torch.cat([obs, next_obs]) if double else obs
             q_all, inputs, outputs = self._forward(x, low, batch)
             q_all = q_all.float()
-            if double:
-                best = q_all[batch:].argmax(dim=1, keepdim=True)
-                q_next = q_next_target.gather(1, best).squeeze(1)
-            else:
-                q_next = q_next_target.max(dim=1).values
-            target = rewards + discounts * q_next
+            target = td_target(rewards, discounts, q_next_target, q_all[batch:] if double else None)
             index = actions.unsqueeze(1)
             q = q_all[:batch].gather(1, index).squeeze(1)
             error = q - target
