@@ -91,6 +91,53 @@ def test_five_visits_empty_a_cell_and_floor():
     assert env.absolute_interest().min() < 0  # the ancestor does not floor R_abs
 
 
+def test_ancestor_reward_law_by_hand():
+    """SPEC §2: r = (5.505 / 255) (dR - 255) + 5, clipped to [-6, 5]."""
+    interest = np.array([[255, 128, 255, 255]])
+    env = corridor(interest=interest, preset="ancestor")
+    env.reset(seed=0)
+    _, r, *_ = env.step(E)  # R(1) = 128; R(0) = S * R_abs = 0.1 * (255 - 0.2 * 255) after the reset's visit
+    assert r == pytest.approx(5.505 / 255 * (128 - 0.1 * 204 - 255) + 5)
+    env.reset(seed=0)
+    _, r, *_ = env.step(N)
+    assert r == -10.0
+
+
+def test_relevance_reward_by_hand():
+    """reward="relevance": the line read at R(p'), not at the gradient."""
+    interest = np.array([[255, 102, 255, 255]])
+    env = corridor(interest=interest, reward="relevance", r_min=0.0)
+    env.reset(seed=0)
+    _, r, *_ = env.step(E)  # R(1) = 102: 0 + 1 * 102 / 255, whatever R(0) is
+    assert r == pytest.approx(0.4)
+    _, r, *_ = env.step(E)
+    assert r == pytest.approx(1.0)
+    _, r, *_ = env.step(W)  # the cell just left: r_min
+    assert r == pytest.approx(0.0)
+
+
+def test_ego_observation_by_hand():
+    grid = np.array([[1, 1, 0], [1, 1, 1]], bool)
+    interest = np.array([[255, 128, 0], [64, 191, 255]])
+    m = PatrolMap.from_arrays(grid, interest=interest, takeoff=(0, 0))
+    env = PatrolEnv(map=m, obs="ego", start="takeoff")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape == (4, 3, 5)
+    # The drone at (0, 0) sits at the centre (1, 2): the map fills rows 1..2, columns 2..4.
+    np.testing.assert_array_equal(obs[0], [[0, 0, 0, 0, 0], [0, 0, 1, 1, 0], [0, 0, 1, 1, 1]])
+    np.testing.assert_array_equal(obs[1], [[0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 0]])
+    np.testing.assert_allclose(obs[3, 1:, 2:], [[204 / 255, 128 / 255, 0], [64 / 255, 191 / 255, 1]], atol=1e-6)
+    obs, *_ = env.step(SE)  # now at (1, 1): the map shifts up-left by one row and one column
+    np.testing.assert_array_equal(obs[0], [[0, 1, 1, 0, 0], [0, 1, 1, 1, 0], [0, 0, 0, 0, 0]])
+    np.testing.assert_array_equal(obs[1, 0:2, 1:4], [[1, 0, 0], [0, 1, 0]])
+    # R/255 beside the channels observation's, shifted
+    channels = PatrolEnv(map=m, obs="channels", start="takeoff")
+    channels.reset(seed=0)
+    ch, *_ = channels.step(SE)
+    np.testing.assert_allclose(obs[2, 0:2, 1:4], ch[3], atol=1e-6)
+    np.testing.assert_allclose(obs[3, 0:2, 1:4], ch[4], atol=1e-6)
+
+
 def test_terminate_on_illegal():
     env = corridor(terminate_on_illegal=True)
     env.reset(seed=0)
@@ -111,6 +158,8 @@ def test_neighbour_table_respects_mask_and_edges():
     {"preset": "ancestor"},
     {"first_visit_reward": "max", "backtrack_reward": "gradient", "recovery_rate": 0.13, "s_reset": 0.3},
     {"visit_decay": 0.5, "r_max": 2.0, "r_min": -1.0, "illegal_penalty": 3.0},
+    {"reward": "relevance", "r_min": 0.0},
+    {"reward": "relevance", "zero_reward": -0.2, "backtrack_reward": "gradient"},
 ])
 def test_kernels_match_the_reference_model(params):
     rng = np.random.default_rng(len(params))

@@ -22,7 +22,7 @@ def small_map():
     return PatrolMap.from_arrays(grid, interest=interest, name="small", takeoff=(3, 3))
 
 
-@pytest.mark.parametrize("obs", ["rgb", "position", "channels"])
+@pytest.mark.parametrize("obs", ["rgb", "position", "channels", "ego"])
 def test_gymnasium_check_env_without_warnings(small_map, obs):
     env = gymnasium.make("etnapatrol/Patrol-v0", map=small_map, obs=obs, render_mode="rgb_array")
     with warnings.catch_warnings():
@@ -38,6 +38,7 @@ def test_sb3_check_env_without_warnings(small_map):
         sb3_check_env(PatrolEnv(map=small_map, obs="position"))
         sb3_check_env(SB3ImageObservation(PatrolEnv(map=small_map, obs="rgb")))
         sb3_check_env(SB3ImageObservation(PatrolEnv(map=small_map, obs="channels")))
+        sb3_check_env(SB3ImageObservation(PatrolEnv(map=small_map, obs="ego")))
 
 
 def test_registered_on_import_and_with_module_prefix():
@@ -67,7 +68,7 @@ def test_seeded_reset_is_reproducible(small_map):
     assert len(set(starts[0])) > 1  # random starts differ between seeds
 
 
-@pytest.mark.parametrize("obs", ["rgb", "position"])
+@pytest.mark.parametrize("obs", ["rgb", "position", "ego"])
 def test_vector_env_matches_sync_vector_env(small_map, obs):
     n, kwargs = 4, dict(map=small_map, obs=obs, max_steps=25)
     ours = PatrolVectorEnv(n, **kwargs)

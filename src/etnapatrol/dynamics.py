@@ -35,6 +35,8 @@ ACTION_DELTAS = np.array(
     [(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)], dtype=np.int64
 )
 N_ACTIONS = 8
+#: The ancestor's reward at a zero gradient: r = (5.505 / 255) (dR - 255) + 5 at dR = 0 (SPEC §2).
+ANCESTOR_ZERO_REWARD = 5.0 - 5.505
 RUNNING_METRICS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
 
 
@@ -63,7 +65,17 @@ class PatrolParams:
     r_max: float = 1.0
     """Reward of the largest interest gradient (an unvisited cell of interest 255; thesis 4.2.1)."""
     r_min: float = -0.5
-    """Reward of a zero gradient and of moving back to the cell just left (Table 4.1)."""
+    """Lowest reward of a legal move: a zero or negative gradient and moving back to the cell just
+    left (Table 4.1)."""
+    zero_reward: float | None = None
+    """Reward of a zero gradient (of an empty cell under ``reward="relevance"``); None = ``r_min``
+    (thesis 4.2.1: 0 -> -0.5). The reward is the line through (0, zero_reward) and
+    (interest_scale, r_max), clipped to [r_min, r_max]; the ancestor's law,
+    r = (5.505 / 255) (dR - 255) + 5 clipped to [-6, 5], is ``zero_reward=-0.505``."""
+    reward: Literal["gradient", "relevance"] = "gradient"
+    """What the reward line is read at: "gradient" = R(p') - R(p), the thesis' law (eqs. 4.3-4.4);
+    "relevance" = R(p'), the relevance the move collects (beyond the thesis: it does not pay for
+    leaving a rich cell, so it is aligned with coverage and with revisiting relevant cells)."""
     illegal_penalty: float = 5.0
     """C_illegal in eq. 4.4: an illegal move is rewarded -C_illegal (five times a new cell, thesis 4.2)."""
     first_visit_reward: Literal["gradient", "max"] = "gradient"
@@ -81,7 +93,7 @@ class PatrolParams:
         presets = {
             "thesis": {},
             "ancestor": dict(s_reset=0.1, decay_cell="left", decay_floor=False,
-                             r_max=5.0, r_min=-6.0, illegal_penalty=10.0),
+                             r_max=5.0, r_min=-6.0, zero_reward=ANCESTOR_ZERO_REWARD, illegal_penalty=10.0),
         }
         if name not in presets:
             raise ValueError(f"unknown dynamics preset {name!r}: choose one of {sorted(presets)}")
@@ -106,6 +118,10 @@ class PatrolParams:
             raise bad("decay_cell", 'use "entered" or "left"')
         if not self.r_max > self.r_min:
             raise bad("r_max", f"r_max must be larger than r_min={self.r_min}")
+        if self.zero_reward is not None and not self.zero_reward < self.r_max:
+            raise bad("zero_reward", f"a zero gradient must earn less than r_max={self.r_max}")
+        if self.reward not in ("gradient", "relevance"):
+            raise bad("reward", 'use "gradient" (thesis) or "relevance"')
         if self.illegal_penalty < 0:
             raise bad("illegal_penalty", "it is the size of a penalty: use a value >= 0")
         if self.first_visit_reward not in ("gradient", "max"):
@@ -126,6 +142,7 @@ class PatrolParams:
             self.illegal_penalty, self.interest_scale,
             float(self.first_visit_reward == "max"), float(self.backtrack_reward == "min"),
             float(self.decay_floor), float(self.decay_cell == "left"),
+            self.r_min if self.zero_reward is None else self.zero_reward, float(self.reward == "relevance"),
         ], dtype=np.float64)
 
 
@@ -139,7 +156,7 @@ _POS, _PREV, _T, _COVERED, _ILLEGAL, _FULL_COVERAGE_STEP = 0, 1, 2, 3, 4, 5
 _KAPPA_NUM, _MU_W_SUM, _IDLE_CLOSED = 0, 1, 2
 # parameters (PatrolParams.as_kernel_array):
 (_P_DELTA, _P_S_RESET, _P_DECAY, _P_RMAX, _P_RMIN, _P_ILLEGAL, _P_SCALE,
- _P_FIRST_MAX, _P_BACKTRACK_MIN, _P_FLOOR, _P_DECAY_LEFT) = range(11)
+ _P_FIRST_MAX, _P_BACKTRACK_MIN, _P_FLOOR, _P_DECAY_LEFT, _P_RZERO, _P_RELEVANCE) = range(13)
 
 
 @njit(cache=True, inline="always")
@@ -175,11 +192,15 @@ def _log_visit(cells_i, env_i, env_f, b, c, t, rabs0, weight, metric, n_metric):
 @njit(cache=True, inline="always")
 def _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p):
     """Reward of the legal move pos -> target at step t: the gradient of R = S * R_abs
-    (eqs. 4.3, 4.4), taken before this step's updates, scaled and clipped to [r_min, r_max]."""
+    (eqs. 4.3, 4.4; or R(target) alone, ``reward="relevance"``), taken before this step's
+    updates, on the line through (0, zero_reward) and (scale, r_max), clipped to [r_min, r_max]."""
     delta = p[_P_DELTA]
     r_target = _recovery(cells_i, cells_f, b, target, t - 1, delta) * cells_f[b, _INTEREST, target]
-    r_here = _recovery(cells_i, cells_f, b, pos, t - 1, delta) * cells_f[b, _INTEREST, pos]
-    rho = p[_P_RMIN] + (p[_P_RMAX] - p[_P_RMIN]) * (r_target - r_here) / p[_P_SCALE]
+    if p[_P_RELEVANCE] > 0:
+        x = r_target
+    else:
+        x = r_target - _recovery(cells_i, cells_f, b, pos, t - 1, delta) * cells_f[b, _INTEREST, pos]
+    rho = p[_P_RZERO] + (p[_P_RMAX] - p[_P_RZERO]) * x / p[_P_SCALE]
     rho = min(max(rho, p[_P_RMIN]), p[_P_RMAX])
     if p[_P_BACKTRACK_MIN] > 0 and target == env_i[b, _PREV]:
         rho = p[_P_RMIN]
@@ -325,6 +346,30 @@ def _channels_obs_kernel(cells_i, cells_f, env_i, flyable, delta, scale, out):
 
 
 @njit(cache=True)
+def _ego_obs_kernel(cells_i, cells_f, env_i, flyable, height, delta, scale, out):
+    """The drone-centred view, out (B, 4, 2H-1, 2W-1): flyable mask, visited mask, R/255 and
+    R_abs/255 shifted so that the drone sits at the centre (H-1, W-1). Everything beyond the
+    map's edge reads as impassable (flyable 0), so every cell of the map is in view from
+    anywhere and a move's effect looks the same wherever the drone is."""
+    width = (out.shape[3] + 1) // 2
+    for b in range(out.shape[0]):
+        t = env_i[b, _T]
+        pos = env_i[b, _POS]
+        row0 = height - 1 - pos // width
+        col0 = width - 1 - pos % width
+        out[b] = 0.0
+        for c in range(flyable.shape[0]):
+            if not flyable[c]:
+                continue
+            r, col = row0 + c // width, col0 + c % width
+            interest = cells_f[b, _INTEREST, c]
+            out[b, 0, r, col] = 1.0
+            out[b, 1, r, col] = 1.0 if cells_i[b, _VISITS, c] > 0 else 0.0
+            out[b, 2, r, col] = _recovery(cells_i, cells_f, b, c, t, delta) * interest / scale
+            out[b, 3, r, col] = interest / scale
+
+
+@njit(cache=True)
 def _running_metrics_kernel(env_i, env_f, total_interest, n_metric, out):
     """out (B, 5): kappa (eq. 4.5), T_mean, T_eff (eq. 4.7), coverage, illegal moves so far."""
     for b in range(out.shape[0]):
@@ -365,7 +410,7 @@ class PatrolDynamics:
     :class:`etnapatrol.env.PatrolVectorEnv` wrap it. Randomness (start cells) is the caller's.
     """
 
-    OBS_KINDS = ("position", "rgb", "channels")
+    OBS_KINDS = ("position", "rgb", "channels", "ego")
 
     def __init__(self, patrol_map: PatrolMap, params: PatrolParams, num_envs: int = 1,
                  relevance: str = "interest"):
@@ -434,6 +479,8 @@ class PatrolDynamics:
             return (3, self.height, self.width)
         if kind == "channels":
             return (5, self.height, self.width)
+        if kind == "ego":
+            return (4, 2 * self.height - 1, 2 * self.width - 1)
         raise ValueError(f"unknown observation {kind!r}: choose one of {self.OBS_KINDS}")
 
     def observe(self, kind: str, out: np.ndarray) -> np.ndarray:
@@ -446,6 +493,8 @@ class PatrolDynamics:
             _rgb_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, delta, scale, out)
         elif kind == "channels":
             _channels_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, delta, scale, out)
+        elif kind == "ego":
+            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, delta, scale, out)
         else:
             raise ValueError(f"unknown observation {kind!r}: choose one of {self.OBS_KINDS}")
         return out
