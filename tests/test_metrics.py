@@ -79,3 +79,55 @@ def test_transit_cells_count_in_no_metric():
     _, _, _, _, info = env.step(E)
     assert info["coverage"] == 1.0 and info["kappa"] == 1.0
     assert env.episode_metrics().t_mean == pytest.approx((0 + 2) / 2)
+
+
+# ---------------------------------------------------------------- stuck-proof measures (paths)
+def _corridor_paths(cells, width=3):
+    return np.array([[(0, c) for c in cells]])
+
+
+def test_path_metrics_by_hand():
+    from etnapatrol.metrics import path_metrics
+
+    interest = np.full((1, 3), 255.0)
+    mask = np.ones((1, 3), bool)
+    # an A-B loop 0-1-0-1-0 on a 3-cell corridor, T = 4 moves
+    out = path_metrics(_corridor_paths([0, 1, 0, 1, 0]), interest, mask, stuck_min_moves=4)
+    # idleness per move: (c0, c1, c2) = (1, 0, 4), (0, 1, 4), (1, 0, 4), (0, 1, 4): 5 a move;
+    # cell 2 is never visited and is charged the horizon T = 4.
+    assert out["weighted_idleness"][0] == pytest.approx(20 / (4 * 3))
+    assert out["reversal_share"][0] == 1.0  # moves 2, 3, 4 each go back
+    assert out["longest_loop"][0] == 4 and out["stuck_steps"][0] == 4
+    assert path_metrics(_corridor_paths([0, 1, 0, 1, 0]), interest, mask)["stuck_steps"][0] == 0  # < 10
+    # a sweep 0-1-2-1-0: one reversal in three moves after the first; weights follow R_abs0
+    interest = np.array([[255.0, 0.0, 127.5]])
+    out = path_metrics(_corridor_paths([0, 1, 2, 1, 0]), interest, mask, stuck_min_moves=4)
+    # w = (1, 0, 0.5): idleness of c0, c2 per move: (1, 4), (2, 0), (3, 1), (0, 2) -> 1+2, 2, 3.5, 1
+    assert out["weighted_idleness"][0] == pytest.approx((3 + 2 + 3.5 + 1) / (4 * 1.5))
+    assert out["reversal_share"][0] == pytest.approx(1 / 3)
+    assert out["longest_loop"][0] == 2  # 1-2-1: moves 2 and 3 stay on two cells
+
+
+def test_a_stuck_drone_cannot_beat_a_tour_on_the_stuck_proof_measure():
+    """Issue finding: a drone that always moves off the map scores a lower ("better") thesis T_eff
+    than a closed tour; the weighted idleness ranks it last, and the path measures flag it."""
+    from etnapatrol import PatrolEnv
+    from etnapatrol.baselines import TourPolicy
+    from etnapatrol.evaluation import evaluate_policy
+
+    class AlwaysNorth:
+        name = "always-north"
+
+        def reset(self, env):
+            pass
+
+        def act(self, obs, env, action_mask=None):
+            return 0
+
+    env = PatrolEnv(map="etna", obs="position")
+    stuck = evaluate_policy(AlwaysNorth(), env, n_episodes=20, seed=0).metrics
+    tour = evaluate_policy(TourPolicy(), env, n_episodes=20, seed=0).metrics
+    assert np.median(stuck["t_eff"]) < np.median(tour["t_eff"])  # the thesis' metric is fooled
+    assert stuck["weighted_idleness"].min() > tour["weighted_idleness"].max()
+    assert stuck["longest_loop"].max() >= 250 and tour["longest_loop"].max() <= 3
+    assert tour["stuck_steps"].max() == 0 and stuck["stuck_steps"].mean() > 200

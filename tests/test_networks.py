@@ -111,3 +111,48 @@ def test_unusable_observation_raises_clear_error(kind, shape, words):
 def test_unknown_size_lists_table_sizes():
     with pytest.raises(ValueError, match="Table 5.1"):
         build_q_network("conv", ETNA_RGB, 8, size=3.0)
+
+
+# ------------------------------------------------------------- which cells reach Q (blind row)
+@pytest.mark.parametrize("obs, padding, blind_rows", [
+    ("rgb", 0, [15]),      # the thesis' geometry on Etna: row 15 never reaches Q (a finding)
+    ("rgb", 2, []),        # padded: every cell reaches Q
+    ("channels", 2, []),
+    ("ego", 0, []),        # 31 x 29: odd sizes are covered whole by the unpadded convolution
+    ("ego", 2, []),
+])
+def test_every_cell_reaches_q_or_the_blind_row_is_found(obs, padding, blind_rows):
+    from etnapatrol import PatrolEnv
+    from etnapatrol.networks import build_q_network, cell_sensitivity
+
+    env = PatrolEnv(map="etna", obs=obs)
+    observation, _ = env.reset(seed=3)
+    torch.manual_seed(0)
+    net = build_q_network("conv", observation.shape, 8, size=0.5, conv_padding=padding)
+    sensitivity = cell_sensitivity(net, observation)
+    blind = sorted({int(r) for r in torch.nonzero(sensitivity == 0)[:, 0]})
+    assert blind == blind_rows
+    if blind_rows:
+        assert (sensitivity[blind_rows] == 0).all() and (sensitivity[14] > 0).all()
+    else:
+        assert (sensitivity > 0).all()
+
+
+def test_every_preset_network_sees_every_cell_it_is_given():
+    """For every preset's own observation: the networks it builds see every cell, except the
+    thesis presets on 16-row maps, whose blind last row is the thesis' (kept on purpose)."""
+    from etnapatrol.agent import DQNAgent, PRESETS
+    from etnapatrol.networks import cell_sensitivity
+    from etnapatrol.training import RunConfig
+
+    for preset in PRESETS:
+        config = RunConfig.create(map="etna", preset=preset, budget="smoke")
+        env = config.make_env()
+        observation, _ = env.reset(seed=1)
+        agent = DQNAgent(env, config.agent_config(), seed=0)
+        if observation.ndim != 3:
+            continue
+        sensitivity = cell_sensitivity(agent.q_net, observation)
+        blind_rows = sorted({int(r) for r in torch.nonzero(sensitivity == 0)[:, 0]})
+        expected = [15] if config.agent.conv_padding == 0 and observation.shape[1] == 16 else []
+        assert blind_rows == expected, preset

@@ -18,7 +18,7 @@ import numpy as np
 from scipy import stats
 
 from .env import PatrolEnv, PatrolVectorEnv
-from .metrics import METRIC_NAMES, metrics_from_log
+from .metrics import LOWER_IS_BETTER, METRIC_NAMES, metrics_from_log, path_metrics
 
 
 def confidence_interval(values: np.ndarray, confidence: float = 0.95, n_resamples: int = 2000,
@@ -54,7 +54,8 @@ class EvaluationResult:
     masked: bool
     metrics: dict[str, np.ndarray]
     """metric name -> (n_episodes,): kappa, t_mean, t_eff, coverage, avg_idleness, worst_idleness,
-    illegal_moves, full_coverage_step, and the episode's return."""
+    illegal_moves, full_coverage_step, the stuck-proof weighted_idleness, reversal_share,
+    longest_loop and stuck_steps (:func:`etnapatrol.metrics.path_metrics`), and the return."""
     visit_counts: np.ndarray
     """(n_episodes, H, W) visits per cell."""
     final_interest: np.ndarray
@@ -74,8 +75,7 @@ class EvaluationResult:
     def best_episode(self, metric: str = "kappa") -> int:
         """Index of the best episode: the highest kappa (or return), the lowest T_eff or idleness."""
         values = self.metrics[metric]
-        lower_is_better = metric in ("t_mean", "t_eff", "avg_idleness", "worst_idleness", "illegal_moves")
-        return int(np.argmin(values) if lower_is_better else np.argmax(values))
+        return int(np.argmin(values) if metric in LOWER_IS_BETTER else np.argmax(values))
 
     def table(self, metrics=("kappa", "t_mean", "t_eff", "illegal_moves")) -> str:
         """One line per metric: mean, std and the 95% interval."""
@@ -179,8 +179,10 @@ def _evaluate_batched(policy, env: PatrolEnv, n_episodes, seed, masked) -> Evalu
 
 def _result(policy, env, seed, masked, log, returns, visits, interest, paths) -> EvaluationResult:
     shape = env.patrol_map.shape
-    episodes = metrics_from_log(log, env.dynamics.interest0.reshape(shape), env.dynamics.metric_mask.reshape(shape))
+    interest0, metric_mask = env.dynamics.interest0.reshape(shape), env.dynamics.metric_mask.reshape(shape)
+    episodes = metrics_from_log(log, interest0, metric_mask)
     metrics = {name: np.array([getattr(m, name) for m in episodes], dtype=np.float64) for name in METRIC_NAMES}
+    metrics.update(path_metrics(paths, interest0, metric_mask))
     metrics["return"] = returns
     return EvaluationResult(policy=_policy_name(policy), seed=seed, masked=masked, metrics=metrics,
                             visit_counts=visits, final_interest=interest, paths=paths,

@@ -12,6 +12,19 @@ moves 1..T of the moves since the cell was last visited, counting from the episo
 ``worst_idleness`` (the longest wait of any cell, the open wait up to the end included),
 ``illegal_moves`` and ``full_coverage_step`` (the move at which every cell had been visited, or -1).
 Cells outside the area and transit cells count in no metric.
+
+From the path of an episode (:func:`path_metrics`), the measures a stuck drone cannot fool. The
+thesis' T_eff is 0 for a drone that never leaves its start cell and small for one caught in an
+A-B loop, since it averages only over the cells visited; these are not:
+
+* ``weighted_idleness``: the mean over moves 1..T of sum_c w_c I_c(t) / sum_c w_c, with
+  w = R_abs0 / max(R_abs0) and I_c(t) the moves since cell c was last visited, or the horizon T
+  while c has not been visited yet. A drone that stays put scores about T; lower is better.
+* ``reversal_share``: the share of legal moves (from the second on) that go back to the cell
+  just left.
+* ``longest_loop``: the longest stretch of moves spent on at most two cells (an A-B loop, or
+  standing still against an edge).
+* ``stuck_steps``: the moves spent in such stretches of at least ``STUCK_MIN_MOVES`` moves.
 """
 
 from __future__ import annotations
@@ -23,6 +36,12 @@ import numpy as np
 
 METRIC_NAMES = ("kappa", "t_mean", "t_eff", "coverage", "avg_idleness", "worst_idleness",
                 "illegal_moves", "full_coverage_step")
+PATH_METRIC_NAMES = ("weighted_idleness", "reversal_share", "longest_loop", "stuck_steps")
+#: Metrics of which less is better (every other one: more is better).
+LOWER_IS_BETTER = frozenset({"t_mean", "t_eff", "avg_idleness", "worst_idleness", "illegal_moves",
+                             "weighted_idleness", "reversal_share", "longest_loop", "stuck_steps"})
+#: A stretch on at most two cells this long counts as stuck (``stuck_steps``).
+STUCK_MIN_MOVES = 10
 
 
 @dataclass(frozen=True)
@@ -120,3 +139,58 @@ def metrics_from_visit_times(visit_times: Mapping[tuple[int, int], Sequence[int]
         coverage=len(visited) / len(cells) if cells else 0.0,
         avg_idleness=idle_sum / (elapsed * len(cells)) if elapsed and cells else 0.0,
         worst_idleness=float(worst), illegal_moves=int(illegal_moves), full_coverage_step=int(full))
+
+
+def path_metrics(paths: np.ndarray, interest0: np.ndarray, metric_mask: np.ndarray,
+                 stuck_min_moves: int = STUCK_MIN_MOVES) -> dict[str, np.ndarray]:
+    """The stuck-proof measures of the module docstring, for a batch of episodes.
+
+    ``paths`` is (B, T + 1, 2): the agent's (row, col) at the start and after each move (an
+    illegal move repeats the cell). Returns name -> (B,) arrays.
+    """
+    paths = np.asarray(paths, dtype=np.int64)
+    interest0 = np.asarray(interest0, dtype=np.float64)
+    metric_mask = np.asarray(metric_mask, dtype=bool)
+    n_episodes, length = paths.shape[:2]
+    horizon = length - 1
+    width = metric_mask.shape[1]
+    flat = paths[..., 0] * width + paths[..., 1]  # (B, T + 1)
+    weight, _ = _weights(interest0, metric_mask)
+    weight = weight.reshape(-1)
+    rows = np.arange(n_episodes)
+
+    # weighted idleness: a cell's idleness is the moves since its last visit, T before the first
+    last = np.full((n_episodes, weight.size), -1, dtype=np.int64)
+    last[rows, flat[:, 0]] = 0
+    total = np.zeros(n_episodes)
+    for t in range(1, length):
+        last[rows, flat[:, t]] = t
+        idle = np.where(last >= 0, t - last, horizon)
+        total += idle @ weight
+    weight_sum = weight.sum()
+    weighted_idleness = (total / (horizon * weight_sum) if horizon > 0 and weight_sum > 0
+                         else np.zeros(n_episodes))
+
+    # reversals, and stretches on at most two cells: position t equal to position t - 2
+    moved = flat[:, 1:] != flat[:, :-1]  # (B, T): legal moves
+    two_back = flat[:, 2:] == flat[:, :-2]  # (B, T - 1): position t == position t - 2, t >= 2
+    reversals = (two_back & moved[:, 1:]).sum(axis=1)
+    legal_after_first = moved[:, 1:].sum(axis=1)
+    reversal_share = np.divide(reversals, legal_after_first, out=np.zeros(n_episodes),
+                               where=legal_after_first > 0)
+    longest = np.zeros(n_episodes, dtype=np.int64)
+    stuck = np.zeros(n_episodes, dtype=np.int64)
+    for b in range(n_episodes):
+        run = 0
+        for t in range(two_back.shape[1] + 1):
+            if t < two_back.shape[1] and two_back[b, t]:
+                run += 1
+                continue
+            if run:
+                moves = run + 1  # a run of k repeats spans k + 1 moves on two cells
+                longest[b] = max(longest[b], moves)
+                if moves >= stuck_min_moves:
+                    stuck[b] += moves
+            run = 0
+    return {"weighted_idleness": weighted_idleness, "reversal_share": reversal_share,
+            "longest_loop": longest.astype(np.float64), "stuck_steps": stuck.astype(np.float64)}

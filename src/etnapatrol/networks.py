@@ -20,6 +20,12 @@ Padding of the convolution: none (``padding=0``, Keras' ``"valid"``). On the 16 
 1,354,344 parameters: the "1.35 M parameters" of the thesis network. ``"same"`` padding would give
 an 8 x 8 map and 1.58 M parameters. Other paddings can be asked for with ``conv_padding``.
 
+That geometry never sees the last row of Etna: an unpadded 5 x 5, stride-2 convolution over 16
+rows covers rows 0..14 only (a length L is covered whole only when L - 5 is even), so row 15
+changes no Q-value at all (:func:`cell_sensitivity` measures it; the Keras network of the thesis'
+appendix has the same geometry). ``conv_padding=2`` sees every cell; the drone-centred ``ego``
+view (2H - 1 by 2W - 1, odd) is covered whole either way.
+
 :func:`describe_network` lists the layers (name, kind, input and output shapes, parameters,
 activation) by running a dummy observation through the model, so that diagrams of the networks
 (Fig. 5.25) are drawn from this code rather than from a hand-written table.
@@ -45,6 +51,7 @@ __all__ = [
     "build_q_network",
     "describe_network",
     "count_parameters",
+    "cell_sensitivity",
 ]
 
 #: Table 5.1: size multiplier -> (filters F, linear neurons L1, linear neurons L2).
@@ -243,3 +250,26 @@ def describe_network(model: QNetwork) -> list[LayerInfo]:
     layers.append(LayerInfo("q", "Dueling" if isinstance(model.head, DuelingHead) else "Linear",
                             in_shape, tuple(q.shape[1:]), count_parameters(model.head), None))
     return layers
+
+
+@torch.no_grad()
+def cell_sensitivity(model: nn.Module, obs: torch.Tensor | Sequence, n_draws: int = 4,
+                     seed: int = 0) -> torch.Tensor:
+    """How much each cell of an image observation can move the Q-values: (H, W) of
+    max |Q(obs') - Q(obs)| over ``n_draws`` observations ``obs'`` that differ from ``obs`` only at
+    that cell (every channel drawn uniformly in [0, 1]). A cell the network cannot see scores
+    exactly 0. All H x W x n_draws perturbed observations go through one forward pass.
+    """
+    obs = torch.as_tensor(obs, dtype=torch.float32)
+    if obs.dim() != 3:
+        raise ValueError(f"cell_sensitivity takes one image observation (C, H, W), got shape {tuple(obs.shape)}")
+    channels, height, width = obs.shape
+    generator = torch.Generator().manual_seed(seed)
+    n = height * width
+    batch = obs.expand(n_draws, n, channels, height, width).clone()
+    cells = torch.arange(n)
+    values = torch.rand((n_draws, n, channels), generator=generator)
+    batch[:, cells, :, cells // width, cells % width] = values.permute(1, 0, 2)
+    # the unperturbed observation rides in the same batch, so that rounding is the same for all
+    q = model(torch.cat([batch.reshape(-1, channels, height, width), obs.unsqueeze(0)]))
+    return (q[:-1].reshape(n_draws, n, -1) - q[-1]).abs().amax(dim=(0, 2)).reshape(height, width)
