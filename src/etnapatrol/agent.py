@@ -149,6 +149,23 @@ class DQNConfig:
     """Keep Q(s', . ; theta^-) per replay slot between target updates (:class:`TargetQCache`):
     the same targets, without evaluating the target network on rows it has seen. Off by itself
     when the target network changes at every step."""
+    budget_overrides: bool = True
+    """Let a budget's ``agent_overrides`` apply (the quick budget's bf16 and one gradient step
+    every 5 moves, which make the thesis' 1.35 M-parameter network affordable on a CPU). The
+    patrol preset, whose small network fits the quick budget's time at its own settings, opts out."""
+    # --- kept weights ---
+    keep_best: Literal["reward", "evaluation"] = "reward"
+    """Which weights are kept as "best": those of the training episode of highest reward (the
+    thesis' rule: a noisy snapshot taken with exploration on), or those that scored best in a
+    periodic greedy evaluation on held-out starts (the practice of SB3's EvalCallback; the
+    training loop evaluates and calls :meth:`DQNAgent.offer_best`)."""
+    eval_every: int = 10
+    """With ``keep_best="evaluation"``: evaluate the greedy policy every this many episodes."""
+    eval_episodes: int = 8
+    """With ``keep_best="evaluation"``: held-out episodes per evaluation."""
+    eval_metric: str = "weighted_idleness"
+    """With ``keep_best="evaluation"``: the figure of merit that ranks the evaluations ("return"
+    or any metric of :mod:`etnapatrol.metrics`; the stuck-proof weighted idleness by default)."""
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "DQNConfig":
@@ -182,6 +199,7 @@ class DQNConfig:
         With ``obs_shape``, also check that the network can take such observations. Returns self.
         """
         choices = {"target": ("max", "double"), "target_update": ("hard", "soft"),
+                   "keep_best": ("reward", "evaluation"),
                    "target_update_per": ("episode", "step"), "network": ("conv", "mlp", "auto"),
                    "device": ("cpu", "cuda", "auto")}
         for name, allowed in choices.items():
@@ -193,6 +211,8 @@ class DQNConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} is impossible: {fix}")
 
         need(_is_int(self.batch_size) and self.batch_size >= 1, "batch_size", "use a positive integer")
+        need(_is_int(self.eval_every) and self.eval_every >= 1, "eval_every", "use a positive number of episodes")
+        need(_is_int(self.eval_episodes) and self.eval_episodes >= 1, "eval_episodes", "use a positive number of episodes")
         need(_is_int(self.memory_size) and self.memory_size >= 1, "memory_size", "use a positive integer")
         need(self.batch_size <= self.memory_size, "batch_size",
              f"a batch cannot be larger than the replay memory (memory_size={self.memory_size}); "
@@ -263,6 +283,25 @@ PRESETS: dict[str, dict[str, Any]] = {
     "tuned": dict(target="double", target_update="soft", tau=0.125, target_update_every=1,
                   target_update_per="episode", batch_size=32, learning_rate=1e-4,
                   epsilon_decay=2e-3),
+    # The thesis' appendix code (SPEC §4.1): replay deque(maxlen=10000), discount 0.95,
+    # epsilon = max(1 - episode / 1500, 0.1), a gradient step once the memory holds more than a
+    # batch, soft update tau = 0.125 after every episode, Adam 1e-3, batch 256.
+    "appendix": dict(target="double", target_update="soft", tau=0.125, target_update_every=1,
+                     target_update_per="episode", memory_size=10_000, gamma=0.95,
+                     epsilon_decay=1 / 1500, epsilon_floor=0.1, learning_starts=257),
+    # The same code with Table 5.2's tuned batch and learning rate.
+    "appendix-tuned": dict(target="double", target_update="soft", tau=0.125, target_update_every=1,
+                           target_update_per="episode", memory_size=10_000, gamma=0.95,
+                           epsilon_decay=1 / 1500, epsilon_floor=0.1, learning_starts=33,
+                           batch_size=32, learning_rate=1e-4),
+    # Beyond the thesis: the agent that learns the patrol (README, "An agent that learns the
+    # patrol"). It reads the drone-centred view (training.PRESET_ENV), and is Double DQN with
+    # 3-step returns, a larger memory, target copies by steps and evaluation-selected weights.
+    "patrol": dict(target="double", target_update="hard", target_update_per="step",
+                   target_update_every=1000, network="conv", network_size=0.5, batch_size=64,
+                   learning_rate=5e-4, memory_size=50_000, gamma=0.95, n_step=3,
+                   epsilon_decay=0.025 * 80 / 1500, epsilon_floor=0.05, learning_starts=1000,
+                   replay_ratio=1.0, keep_best="evaluation", budget_overrides=False),
 }
 
 
@@ -812,9 +851,8 @@ class DQNAgent:
         steps = int(self._episode_steps[row])
         updates = int(self._episode_updates[row])
         loss = float(self._episode_loss[row].item()) / updates if updates else math.nan
-        if reward > self.best_reward:
-            self.best_reward, self.best_episode = reward, self.episode
-            self._best_state = {k: v.detach().clone() for k, v in self.q_net.state_dict().items()}
+        if cfg.keep_best == "reward" and reward > self.best_reward:
+            self._keep_as_best(reward)
         if cfg.target_update_per == "episode" and self.episode % cfg.target_update_every == 0:
             self._update_target()
         duration = max(now - self._episode_start[row], 1e-9)
@@ -830,6 +868,19 @@ class DQNAgent:
         self._episode_updates[row] = 0
         self._episode_start[row] = now
         return record
+
+    def _keep_as_best(self, score: float) -> None:
+        self.best_reward, self.best_episode = float(score), self.episode
+        self._best_state = {k: v.detach().clone() for k, v in self.q_net.state_dict().items()}
+
+    def offer_best(self, score: float) -> bool:
+        """Keep the current weights as "best" if ``score`` (higher is better) beats the kept
+        one; returns whether it did. With ``keep_best="evaluation"`` the training loop calls it
+        with its periodic greedy evaluation; ``best_reward`` then holds that score."""
+        if score > self.best_reward:
+            self._keep_as_best(score)
+            return True
+        return False
 
     @torch.no_grad()
     def _target_q(self, next_obs: torch.Tensor) -> torch.Tensor:

@@ -76,6 +76,9 @@ __all__ = [
     "progress_enabled",
     "read_episodes",
     "scale_agent_config",
+    "PRESET_RUN",
+    "preset_env",
+    "EVAL_SEED",
     "train",
     "train_many",
 ]
@@ -113,13 +116,19 @@ CHECKPOINT_FILE = "checkpoint.pt"
 DONE_FILE = "done.json"
 LOCK_FILE = ".lock"
 AGENT_FILE = "agent.pt"
+EVALUATIONS_FILE = "evaluations.csv"
+#: Seed of the first held-out start of the periodic evaluations (keep_best="evaluation"): far
+#: from the figures' evaluation seeds (0, 1, ...) and from any run seed's training starts.
+EVAL_SEED = 1_000_003
 WEIGHTS = ("best", "last")
 _CHECKPOINT_FORMAT = 1
 _HASH_LENGTH = 12
 #: Agent fields added after runs were first cached, with their defaults: they enter a run's hash
 #: only when set to something else, so that every run cached before them keeps its hash. Both
 #: choose *how* the gradient step is computed (the same update to float32 rounding).
-_HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True}
+_HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True, "keep_best": "reward",
+                          "eval_every": 10, "eval_episodes": 8, "eval_metric": "weighted_idleness",
+                          "budget_overrides": True}
 
 
 class CheckpointError(RuntimeError):
@@ -458,20 +467,27 @@ class RunConfig:
         cls,
         map: Any = "etna",  # noqa: A002 - the env's own keyword
         preset: str = "ddqn",
-        obs: str = "rgb",
+        obs: str | None = None,
         relevance: str = "interest",
         budget: str | Budget = "quick",
         seed: int = 0,
-        num_envs: int = 1,
+        num_envs: int | None = None,
         agent: Mapping[str, Any] | None = None,
         **env_params: Any,
     ) -> RunConfig:
         """A run config from a preset: ``agent`` overrides DQNConfig fields, ``env_params`` the env's.
 
+        The preset's own environment settings and parallel envs (:data:`PRESET_RUN`) come first;
+        ``obs``, ``num_envs`` and ``env_params`` given here win (``obs`` defaults to ``"rgb"``).
+
         Example: ``RunConfig.create(map="etna", preset="tuned", budget="thesis", recovery_rate=0.1)``.
         """
         agent_config = _agent_config_class().preset(preset, **dict(agent or {}))
-        env = {"map": map, "relevance": relevance, "obs": obs, **env_params}
+        env = {"map": map, "relevance": relevance, "obs": "rgb", **preset_env(preset), **env_params}
+        if obs is not None:
+            env["obs"] = obs
+        if num_envs is None:
+            num_envs = int(PRESET_RUN.get(preset, {}).get("num_envs", 1))
         return cls(env=env, agent=agent_config, budget=budget, seed=seed, num_envs=num_envs)
 
     def replace(self, **changes: Any) -> RunConfig:
@@ -559,6 +575,22 @@ class RunConfig:
         )
 
 
+#: What a preset sets beyond its DQNConfig: environment parameters and parallel envs. The
+#: appendix code ran the ancestor's environment, whose reward scale ([-6, 5], illegal -10) its
+#: reported rewards (Fig. 5.15: about 700) need; the patrol agent reads the drone-centred view,
+#: learns from the relevance each move collects, and collects with 8 envs.
+PRESET_RUN: dict[str, dict[str, Any]] = {
+    "appendix": {"env": {"preset": "ancestor"}},
+    "appendix-tuned": {"env": {"preset": "ancestor"}},
+    "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": 0.0}, "num_envs": 8},
+}
+
+
+def preset_env(preset: str) -> dict[str, Any]:
+    """The environment parameters that come with an agent preset (empty for the thesis' presets)."""
+    return dict(PRESET_RUN.get(preset, {}).get("env", {}))
+
+
 def scale_agent_config(config: Any, budget: Budget) -> Any:
     """The agent config for a budget (SPEC §5): episode-based schedules scaled to its length.
 
@@ -568,8 +600,9 @@ def scale_agent_config(config: Any, budget: Budget) -> Any:
       budget keeps the thesis' number of hard copies (1500 / 100 = 15 in the ``dqn`` preset)
       instead of one; per-episode soft updates (C = 1) stay per episode, per-step periods stay.
 
-    Then the budget's ``agent_overrides`` are set as given. The thesis budget (1500 episodes, no
-    overrides) leaves the config unchanged.
+    Then the budget's ``agent_overrides`` are set as given, unless the config opts out
+    (``budget_overrides=False``). The thesis budget (1500 episodes, no overrides) leaves the config
+    unchanged.
     """
     names = {f.name for f in dataclasses.fields(config)}
     unknown = sorted(k for k, _ in budget.agent_overrides if k not in names)
@@ -578,6 +611,8 @@ def scale_agent_config(config: Any, budget: Budget) -> Any:
             f"budget {budget.name!r} overrides unknown DQNConfig fields {unknown}; fields are {sorted(names)}"
         )
     overrides = {k: (tuple(v) if isinstance(v, list) else v) for k, v in budget.agent_overrides}
+    if not getattr(config, "budget_overrides", True):
+        overrides = {}
     if budget.episodes == REFERENCE_EPISODES:
         return dataclasses.replace(config, **overrides) if overrides else config
     changes: dict[str, Any] = {}
@@ -1019,7 +1054,8 @@ class _EpisodeLog:
     """The learn() callback: CSV row, progress bar, periodic checkpoints."""
 
     def __init__(self, run_dir: Path, run_hash: str, rows: int, filtered: float | None,
-                 wall_offset: float, checkpoint_every: int, bar: Any, n_envs: int = 1):
+                 wall_offset: float, checkpoint_every: int, bar: Any, n_envs: int = 1,
+                 evaluator: "_KeepBestEvaluator | None" = None):
         self.run_dir = run_dir
         self.run_hash = run_hash
         self.rows = rows
@@ -1032,6 +1068,7 @@ class _EpisodeLog:
         self.last_checkpoint_rows = rows
         self.checkpoint_due = False
         self.n_envs = max(1, int(n_envs))
+        self.evaluator = evaluator
 
     def wall_time(self) -> float:
         return self.wall_offset + time.perf_counter() - self.start
@@ -1065,6 +1102,8 @@ class _EpisodeLog:
         if _episode_queue is not None:
             with contextlib.suppress(Exception):
                 _episode_queue.put_nowait(1)
+        if self.evaluator is not None:
+            self.evaluator(agent)
         if self.rows % self.checkpoint_every == 0:
             self.checkpoint_due = True
         # With a vector env, checkpoint only once every sub-env has ended its episode (they end
@@ -1090,6 +1129,46 @@ class _EpisodeLog:
 
     def close(self) -> None:
         self.file.close()
+
+
+class _KeepBestEvaluator:
+    """keep_best="evaluation": every ``eval_every`` episodes, fly the greedy policy on
+    ``eval_episodes`` held-out starts and keep its weights as "best" when its figure of merit is
+    the best so far (SB3's EvalCallback). It uses its own env and seeds and touches no RNG of
+    the agent's, so training is the same with or without it. Each evaluation is a row of
+    ``evaluations.csv``."""
+
+    def __init__(self, run_dir: Path, run_config: RunConfig, agent_config: Any, episode: int):
+        from etnapatrol.metrics import LOWER_IS_BETTER
+
+        self.env = run_config.make_env()
+        self.every = int(agent_config.eval_every)
+        self.n_episodes = int(agent_config.eval_episodes)
+        self.metric = agent_config.eval_metric
+        self.sign = -1.0 if self.metric in LOWER_IS_BETTER else 1.0
+        self.path = run_dir / EVALUATIONS_FILE
+        if self.path.exists():  # resumed: drop the evaluations made after the checkpoint
+            lines = self.path.read_text().splitlines(keepends=True)
+            kept = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) <= episode]
+            self.path.write_text("".join(kept))
+
+    def __call__(self, agent: Any) -> None:
+        if int(agent.episode) % self.every:
+            return
+        from etnapatrol.evaluation import evaluate_policy
+
+        result = evaluate_policy(agent, self.env, n_episodes=self.n_episodes, seed=EVAL_SEED)
+        if self.metric not in result.metrics:
+            raise ValueError(f"eval_metric={self.metric!r} is not a metric of the evaluation; use "
+                             f"one of {', '.join(sorted(result.metrics))}")
+        value = float(np.mean(result.metrics[self.metric]))
+        kept = agent.offer_best(self.sign * value)
+        new = not self.path.exists()
+        with open(self.path, "a") as f:
+            if new:
+                f.write(f"episode,{self.metric},kappa,t_eff,kept\n")
+            f.write(f"{int(agent.episode)},{value:.6g},{np.mean(result.metrics['kappa']):.6g},"
+                    f"{np.mean(result.metrics['t_eff']):.6g},{int(kept)}\n")
 
 
 def _save_weights(agent: Any, run_dir: Path) -> None:
@@ -1208,8 +1287,10 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
 
         total = run_config.budget.episodes
         bar = _make_bar(progress_enabled(progress), total, int(agent.episode), f"run {run_hash}")
+        evaluator = (_KeepBestEvaluator(run_dir, run_config, agent.config, int(agent.episode))
+                     if agent.config.keep_best == "evaluation" else None)
         log = _EpisodeLog(run_dir, run_hash, rows, filtered, wall_offset, checkpoint_every, bar,
-                          n_envs=run_config.num_envs)
+                          n_envs=run_config.num_envs, evaluator=evaluator)
         try:
             remaining = total - int(agent.episode)
             if remaining > 0:
@@ -1250,7 +1331,7 @@ def _check_done(run: Run, run_hash: str) -> None:
 
 
 def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
-    for name in (CHECKPOINT_FILE, DONE_FILE, EPISODES_FILE, AGENT_FILE):
+    for name in (CHECKPOINT_FILE, DONE_FILE, EPISODES_FILE, AGENT_FILE, EVALUATIONS_FILE):
         with contextlib.suppress(FileNotFoundError):
             (run_dir / name).unlink()
     _write_json_atomic(

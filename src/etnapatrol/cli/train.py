@@ -226,7 +226,6 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 def _build_run_config(args: argparse.Namespace) -> Any:
-    from etnapatrol.agent import DQNConfig
     from etnapatrol.training import Budget, RunConfig, get_budget
 
     agent_overrides, env_params = parse_set_options(args.set or [])
@@ -237,9 +236,9 @@ def _build_run_config(args: argparse.Namespace) -> Any:
             episodes=args.episodes if args.episodes is not None else budget.episodes,
             max_steps=args.max_steps if args.max_steps is not None else budget.max_steps,
         )
-    agent = DQNConfig.preset(args.preset, **agent_overrides)
-    env = {"map": args.map, "relevance": args.relevance, "obs": args.obs, **env_params}
-    return RunConfig(env=env, agent=agent, budget=budget, seed=args.seed, num_envs=args.num_envs)
+    return RunConfig.create(map=args.map, preset=args.preset, obs=args.obs, relevance=args.relevance,
+                            budget=budget, seed=args.seed, num_envs=args.num_envs,
+                            agent=agent_overrides, **env_params)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -287,7 +286,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-_METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"), ("illegal_moves", "illegal moves"))
+_METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"),
+            ("weighted_idleness", "weighted idle"), ("illegal_moves", "illegal moves"),
+            ("reversal_share", "reversals"), ("longest_loop", "longest loop"), ("stuck_steps", "stuck steps"),
+            ("return", "return"))
 
 
 def _as_policy(agent: Any) -> Any:
@@ -412,15 +414,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "run is returned at once and a killed run resumes from its last checkpoint.",
     )
     p.add_argument("--map", default="etna", help="map name under maps/ or a map folder (default: etna)")
-    p.add_argument("--preset", default="ddqn", help="agent preset: dqn, ddqn or tuned (default: ddqn)")
-    p.add_argument("--obs", default="rgb", help="observation: rgb, channels or position (default: rgb)")
+    p.add_argument("--preset", default="ddqn",
+                   help="agent preset: dqn, ddqn, tuned (thesis), appendix, appendix-tuned (the thesis' "
+                        "code) or patrol (beyond the thesis) (default: ddqn)")
+    p.add_argument("--obs", default=None,
+                   help="observation: rgb, channels, position or ego (default: the preset's, else rgb)")
     p.add_argument("--relevance", default="interest", help="interest or homogeneous (default: interest)")
     p.add_argument("--budget", default="quick", help=f"training budget: {', '.join(_BUDGET_NAMES)} (default: quick)")
     p.add_argument("--episodes", type=_positive_int, default=None, help="override the budget's episodes")
     p.add_argument("--max-steps", type=_positive_int, default=None, help="override the budget's moves per episode")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (default: 0)")
     p.add_argument("--out", default="runs", help="folder of the run folders (default: runs)")
-    p.add_argument("--num-envs", type=_positive_int, default=1, help="parallel environments (default: 1)")
+    p.add_argument("--num-envs", type=_positive_int, default=None,
+                   help="parallel environments (default: the preset's, else 1)")
     p.add_argument("--device", default=None, help="cpu, cuda or auto (default: the config's)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
