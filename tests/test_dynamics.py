@@ -226,3 +226,30 @@ def test_params_validation_messages():
         PatrolEnv(map=PatrolMap.from_arrays(np.ones((2, 2), bool)), visit_decy=0.1)
     with pytest.raises(ValueError, match="observation"):
         PatrolEnv(map=PatrolMap.from_arrays(np.ones((2, 2), bool)), obs="pixels")
+
+
+@pytest.mark.parametrize("mirror", range(3))
+@pytest.mark.parametrize("obs", ["ego", "channels"])
+def test_mirrors_map_transitions_onto_the_mirrored_map(mirror, obs):
+    """dynamics.MIRRORS: flying perm[a] on the mirrored map is the mirror image of flying a."""
+    from etnapatrol.dynamics import MIRRORS
+
+    axes, permutation = MIRRORS[mirror]
+    rng = np.random.default_rng(mirror)
+    grid = rng.random((5, 6)) < 0.8
+    grid[2, 2] = True
+    interest = np.where(grid, rng.choice([64, 128, 191, 255], size=grid.shape), 0)
+    flip = lambda a: np.flip(a, axes)  # noqa: E731 - negative axes: the same on maps and images
+    takeoff_mirrored = (4 - 2 if -2 in axes else 2, 5 - 2 if -1 in axes else 2)
+    env = PatrolEnv(map=PatrolMap.from_arrays(grid, interest, takeoff=(2, 2)), obs=obs, start="takeoff")
+    mirrored = PatrolEnv(map=PatrolMap.from_arrays(flip(grid), flip(interest), takeoff=takeoff_mirrored),
+                         obs=obs, start="takeoff")
+    o, _ = env.reset(seed=0)
+    om, _ = mirrored.reset(seed=0)
+    np.testing.assert_array_equal(np.flip(o, axes), om)
+    for _ in range(60):
+        a = int(rng.integers(8))
+        o, r, *_ = env.step(a)
+        om, rm, *_ = mirrored.step(int(permutation[a]))
+        assert r == pytest.approx(rm)
+        np.testing.assert_allclose(np.flip(o, axes), om, atol=1e-6)

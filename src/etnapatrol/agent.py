@@ -48,6 +48,7 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
+from .dynamics import MIRRORS
 from .fused import FusedQUpdate, td_target
 from .networks import QNetwork, build_q_network, check_network_input, layer_sizes
 from .replay import ReplayMemory, ReplaySample
@@ -149,6 +150,11 @@ class DQNConfig:
     """Keep Q(s', . ; theta^-) per replay slot between target updates (:class:`TargetQCache`):
     the same targets, without evaluating the target network on rows it has seen. Off by itself
     when the target network changes at every step."""
+    augment: Literal["none", "mirrors"] = "none"
+    """"mirrors": store each transition four times, as flown and mirrored left-right, up-down and
+    both (images, with the moves mirrored: :data:`etnapatrol.dynamics.MIRRORS`), so that what is
+    learnt at one place and heading serves the mirrored ones (the drone-centred view makes them
+    look alike). For image observations of the 8-move patrol env. Beyond the thesis."""
     budget_overrides: bool = True
     """Let a budget's ``agent_overrides`` apply (the quick budget's bf16 and one gradient step
     every 5 moves, which make the thesis' 1.35 M-parameter network affordable on a CPU). The
@@ -199,7 +205,7 @@ class DQNConfig:
         With ``obs_shape``, also check that the network can take such observations. Returns self.
         """
         choices = {"target": ("max", "double"), "target_update": ("hard", "soft"),
-                   "keep_best": ("reward", "evaluation"),
+                   "keep_best": ("reward", "evaluation"), "augment": ("none", "mirrors"),
                    "target_update_per": ("episode", "step"), "network": ("conv", "mlp", "auto"),
                    "device": ("cpu", "cuda", "auto")}
         for name, allowed in choices.items():
@@ -211,6 +217,9 @@ class DQNConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} is impossible: {fix}")
 
         need(_is_int(self.batch_size) and self.batch_size >= 1, "batch_size", "use a positive integer")
+        if obs_shape is not None and self.augment == "mirrors":
+            need(len(obs_shape) == 3 and n_actions == 8, "augment",
+                 "mirroring needs image observations (C, H, W) and the patrol env's 8 moves")
         need(_is_int(self.eval_every) and self.eval_every >= 1, "eval_every", "use a positive number of episodes")
         need(_is_int(self.eval_episodes) and self.eval_episodes >= 1, "eval_episodes", "use a positive number of episodes")
         need(_is_int(self.memory_size) and self.memory_size >= 1, "memory_size", "use a positive integer")
@@ -685,8 +694,10 @@ class DQNAgent:
 
     def _make_memory(self, n_envs: int) -> None:
         cfg = self.config
+        # each mirror image of an env's stream is a stream of its own (for n-step returns)
+        copies = 1 + (len(MIRRORS) if cfg.augment == "mirrors" else 0)
         self.memory = ReplayMemory(cfg.memory_size, self.obs_shape, self.observation_space.dtype,
-                                   n_step=cfg.n_step, gamma=cfg.gamma, n_envs=n_envs,
+                                   n_step=cfg.n_step, gamma=cfg.gamma, n_envs=n_envs * copies,
                                    prioritized=cfg.prioritized, alpha=cfg.per_alpha,
                                    beta=cfg.per_beta, priority_eps=cfg.per_eps)
         # a target network that changes at every step would never serve a cached row
@@ -810,12 +821,8 @@ class DQNAgent:
             next_obs, rewards, terminated, truncated, valid, final_infos = collector.step(
                 actions + self.action_start)
             n_valid = int(valid.sum())
-            if n_valid == len(valid):
-                memory.add(obs, actions, rewards, next_obs, terminated, truncated)
-            elif n_valid:
-                rows = np.flatnonzero(valid)
-                memory.add(obs[rows], actions[rows], rewards[rows], next_obs[rows],
-                           terminated[rows], truncated[rows], env_indices=rows)
+            if n_valid:
+                self._remember(obs, actions, rewards, next_obs, terminated, truncated, valid)
             self._episode_reward += np.where(valid, rewards, 0.0)
             self._episode_steps += valid
             steps_before = self.env_steps
@@ -844,6 +851,21 @@ class DQNAgent:
             stop = stopped or self.episode >= end_episode
         self._wall_time = wall_offset + time.perf_counter() - learn_start
         return self
+
+    def _remember(self, obs, actions, rewards, next_obs, terminated, truncated, valid) -> None:
+        """Store the valid rows of a step (and their mirror images with ``augment="mirrors"``)."""
+        memory = self.memory
+        if valid.all() and self.config.augment == "none":
+            memory.add(obs, actions, rewards, next_obs, terminated, truncated)
+            return
+        rows = np.flatnonzero(valid)
+        obs, next_obs, actions = obs[rows], next_obs[rows], actions[rows]
+        rewards, terminated, truncated = rewards[rows], terminated[rows], truncated[rows]
+        memory.add(obs, actions, rewards, next_obs, terminated, truncated, env_indices=rows)
+        if self.config.augment == "mirrors":
+            for k, (axes, permutation) in enumerate(MIRRORS, start=1):
+                memory.add(np.flip(obs, axes), permutation[actions], rewards, np.flip(next_obs, axes),
+                           terminated, truncated, env_indices=rows + k * self.n_envs)
 
     def _end_episode(self, row: int, info: Mapping[str, Any], epsilon: float, now: float) -> dict:
         cfg = self.config

@@ -35,6 +35,21 @@ ACTION_DELTAS = np.array(
     [(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)], dtype=np.int64
 )
 N_ACTIONS = 8
+
+
+def _mirror_permutation(row_sign: int, col_sign: int) -> np.ndarray:
+    deltas = [tuple(d) for d in ACTION_DELTAS.tolist()]
+    return np.array([deltas.index((row_sign * dr, col_sign * dc)) for dr, dc in deltas], dtype=np.int64)
+
+
+#: The mirror symmetries of the grid world: (image axes to flip, the action each action becomes).
+#: Mirroring a map mirrors every transition on it, so (flip(s), perm[a], r, flip(s')) is a
+#: transition of the mirrored map (used by ``DQNConfig.augment="mirrors"``).
+MIRRORS = (
+    ((-1,), _mirror_permutation(1, -1)),      # left-right: E <-> W, NE <-> NW, SE <-> SW
+    ((-2,), _mirror_permutation(-1, 1)),      # up-down: N <-> S, NE <-> SE, NW <-> SW
+    ((-2, -1), _mirror_permutation(-1, -1)),  # both: a half turn
+)
 #: The ancestor's reward at a zero gradient: r = (5.505 / 255) (dR - 255) + 5 at dR = 0 (SPEC §2).
 ANCESTOR_ZERO_REWARD = 5.0 - 5.505
 RUNNING_METRICS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")

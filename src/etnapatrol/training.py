@@ -672,16 +672,7 @@ def infer_preset(agent_config: Any) -> str:
 
 
 def _preset_names(cls: type) -> tuple[str, ...]:
-    for attr in ("PRESETS", "presets", "PRESET_NAMES"):
-        names = getattr(cls, attr, None)
-        if isinstance(names, Mapping):
-            return tuple(names)
-        if isinstance(names, (list, tuple, frozenset, set)):
-            return tuple(names)
-        if callable(names):
-            with contextlib.suppress(Exception):
-                return tuple(names())
-    return ("dqn", "ddqn", "tuned")
+    return tuple(getattr(_agent_module(), "PRESETS", ("dqn", "ddqn", "tuned")))
 
 
 # --------------------------------------------------------------------------------------------
