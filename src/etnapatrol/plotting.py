@@ -417,7 +417,8 @@ def _summary(item: Any, metric: str) -> Mapping[str, float]:
 
 
 MERIT_LABELS = {"kappa": "kappa (eq. 4.5)", "t_eff": "T_eff (moves, eq. 4.7)", "t_mean": "T_mean (moves)",
-                "coverage": "coverage (cells)", "illegal_moves": "illegal moves", "return": "return"}
+                "coverage": "coverage (cells)", "illegal_moves": "illegal moves", "return": "return",
+                "weighted_idleness": "weighted idleness (moves)"}
 
 
 def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t_eff"), *,
@@ -462,6 +463,29 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
         if ax.get_legend_handles_labels()[1]:
             ax.legend(fontsize=7)
     fig.suptitle(title or "mean with its 95% bootstrap interval", fontsize=9)
+    return fig
+
+
+def row_profile(curves: Mapping[str, np.ndarray], *, title: str | None = None,
+                ylabel: str = "largest |change of Q| from one cell") -> Figure:
+    """One line per label over the grid's rows (the blind-row figure of notebook 06): log scale,
+    with the rows where a curve is exactly 0 marked, since a log axis cannot show them."""
+    fig, ax = new_figure(figsize=(7.0, 3.6))
+    for i, (label, values) in enumerate(curves.items()):
+        values = np.asarray(values, dtype=float)
+        rows = np.arange(len(values))
+        shown = np.where(values > 0, values, np.nan)
+        ax.plot(rows, shown, marker="o", color=_colour(i), label=label)
+        for r in rows[values == 0]:
+            ax.annotate("0: blind", (r, np.nanmin(shown)), color=_colour(i), fontsize=8, ha="center",
+                        xytext=(0, -14 - 9 * i), textcoords="offset points")
+            ax.axvline(r, color=_colour(i), alpha=0.3, lw=4)
+    ax.set_yscale("log")
+    ax.set_xlabel("grid row (0 = north)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title or "which rows reach the Q-values", fontsize=9)
     return fig
 
 

@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from .metrics import LOWER_IS_BETTER
+
 __all__ = [
     "BUDGET_AGENT_OVERRIDES",
     "BUDGET_NAMES",
@@ -245,8 +247,21 @@ _FIGURE_LIST: list[FigureSpec] = [
          "best kappa 85%", numbers={"Alps: kappa (max)": 0.85}),
     # ---- beyond the thesis (notebook 06) ----
     _fig("beyond.baselines", "fig_beyond_drl_vs_baselines.png", _NB6,
-         "Beyond the thesis: the tuned DDQN against classical patrol policies on Etna and the Alps, "
-         "95% intervals over seeds and episodes."),
+         "Beyond the thesis: the tuned DDQN and the patrol agent against classical patrol policies on "
+         "Etna and the Alps: kappa, T_eff and the stuck-proof weighted idleness, 95% intervals over "
+         "seeds and episodes."),
+    _fig("beyond.stuck", "table_beyond_stuck_drone", _NB6,
+         "Beyond the thesis: what the thesis' T_eff hides. Per policy, the stuck-proof measures: "
+         "weighted idleness, share of reversals, longest loop on two cells, stuck moves.",
+         "T_eff only (it is 0 for a drone that never leaves its start cell)"),
+    _fig("beyond.blind_row", "fig_beyond_blind_row.png", _NB6,
+         "Beyond the thesis: how much each row of the Etna grid can move the Q-values of the thesis' "
+         "network (5x5, stride 2, no padding) and of the same network padded by 2.",
+         "not reported: its network never sees row 15"),
+    _fig("beyond.rewards", "table_beyond_reward_laws", _NB6,
+         "Beyond the thesis: the reward laws side by side (thesis gradient, first visit = r_max, the "
+         "ancestor's scale, the relevance collected), with the classical policies (greedy is greedy "
+         "on each law) and the patrol agent trained under each."),
     _fig("beyond.cost", "table_beyond_training_cost", _NB6,
          "Beyond the thesis: what each policy costs to obtain and what it achieves."),
     _fig("beyond.sb3_training", "fig_beyond_sb3_training.png", _NB6,
@@ -319,8 +334,10 @@ class Experiment:
         from .training import RunConfig, get_budget
 
         agent = {**BUDGET_AGENT_OVERRIDES.get(get_budget(budget).name, {}), **dict(self.agent)}
+        env = dict(self.env)
         return RunConfig.create(map=self.map, preset=self.preset, obs=self.obs, relevance=self.relevance,
-                                budget=budget, seed=int(seed), agent=agent, **dict(self.env))
+                                budget=budget, seed=int(seed), agent=agent, env_preset=env.pop("preset", None),
+                                **env)
 
     def run_configs(self, budget: Any, seeds: Sequence[int]) -> list[Any]:
         return [self.run_config(budget, s) for s in seeds]
@@ -360,7 +377,21 @@ _EXPERIMENT_LIST: list[Experiment] = [
     _exp("ddqn_interest", "DDQN"),
     _exp("tuned_etna", "tuned DDQN, Etna", preset="tuned"),
     _exp("tuned_alps", "tuned DDQN, Alps", preset="tuned", map="alps"),
+    # Beyond the thesis: the agent that learns the patrol (drone-centred view, relevance reward).
+    _exp("patrol_etna", "patrol DDQN, Etna", preset="patrol", obs="ego"),
+    _exp("patrol_alps", "patrol DDQN, Alps", preset="patrol", obs="ego", map="alps"),
 ]
+#: Beyond the thesis: the patrol agent trained under each reward law (notebook 06, first seed).
+REWARD_LAWS: dict[str, dict[str, Any]] = {
+    "thesis (gradient)": {"reward": "gradient", "r_min": -0.5},
+    "first visit = r_max": {"reward": "gradient", "r_min": -0.5, "first_visit_reward": "max"},
+    "ancestor scale": {"preset": "ancestor", "reward": "gradient", "r_min": -6.0},
+    "relevance R(p') (patrol)": {},
+}
+for _i, (_law, _env) in enumerate(REWARD_LAWS.items()):
+    if _env:
+        _EXPERIMENT_LIST.append(_exp(f"patrol_etna_reward_{_i}", f"patrol DDQN, {_law}", preset="patrol",
+                                     obs="ego", env=_env))
 _BATCHES = (32, 64, 128, 256, 512)
 _LEARNING_RATES = (1e-1, 1e-2, 1e-3, 1e-4)
 _EPSILON_DECAYS = (2e-3, 1e-3, 7e-4)
@@ -429,8 +460,21 @@ NOTEBOOK_EXPERIMENTS: dict[str, tuple[str, ...]] = {
         [name for s in SWEEPS.values() for _, name in s.points]
         + [name for s in REWARD_SWEEPS.values() for _, name in s.points] + ["tuned_etna"])),
     _NB5: ("tuned_etna", "tuned_alps"),
-    _NB6: ("tuned_etna", "tuned_alps"),
+    _NB6: ("tuned_etna", "tuned_alps", "patrol_etna", "patrol_alps"),
 }
+
+
+def evaluate_reward_law_agents(runs: Mapping[str, Sequence[Any]], n_episodes: int) -> dict[str, list[Any]]:
+    """reward law -> the evaluations of the patrol agent trained under it."""
+    return {law: evaluate_runs(runs[name], n_episodes) for law, name in reward_law_experiments().items()}
+
+
+def reward_law_experiments() -> dict[str, str]:
+    """reward law label -> the patrol experiment trained under it (notebook 06)."""
+    out = {}
+    for i, (law, env) in enumerate(REWARD_LAWS.items()):
+        out[law] = f"patrol_etna_reward_{i}" if env else "patrol_etna"
+    return out
 
 
 def notebook_run_configs(notebook: str, budget: Any, seeds: Sequence[int]) -> dict[str, list[Any]]:
@@ -700,8 +744,12 @@ def merit_numbers(results: Mapping[str, Sequence[Any] | Any], metrics: Sequence[
             name = "T_eff" if m == "t_eff" else m
             out[f"{label}: {name} (mean)"] = round(s["mean"], 4)
             out[f"{label}: {name} (95% CI)"] = [round(s["ci_low"], 4), round(s["ci_high"], 4)]
-            best = np.nanmin(values) if m in ("t_eff", "t_mean") else np.nanmax(values)
-            out[f"{label}: {name} ({'min' if m in ('t_eff', 't_mean') else 'max'})"] = round(float(best), 4)
+            if len(res) > 1:
+                out[f"{label}: {name} (95% CI over {len(res)} seeds)"] = [round(s["seed_ci_low"], 4),
+                                                                         round(s["seed_ci_high"], 4)]
+            lower = m in LOWER_IS_BETTER
+            best = np.nanmin(values) if lower else np.nanmax(values)
+            out[f"{label}: {name} ({'min' if lower else 'max'})"] = round(float(best), 4)
     return out
 
 
@@ -1164,6 +1212,153 @@ def evaluate_baselines(map: str, n_episodes: int, *, relevance: str = "interest"
     return {name: evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=seed) for name in names}
 
 
+class StuckPolicy:
+    """A drone that always asks for the same move (north, off the map sooner or later): the
+    reference for what the thesis' T_eff rewards (notebook 06, the stuck-drone table)."""
+
+    name = "always north (stuck)"
+
+    def reset(self, env: Any) -> None:
+        pass
+
+    def act(self, obs: Any, env: Any, action_mask: Any = None) -> int:
+        return 0
+
+
+#: The columns of the stuck-drone table (notebook 06): the thesis' measures, then the stuck-proof ones.
+STUCK_METRICS = ("kappa", "t_eff", "weighted_idleness", "reversal_share", "longest_loop", "stuck_steps")
+
+
+#: The tuned DDQN trained at the thesis' budget (results/thesis_budget/), kept by its README section.
+THESIS_BUDGET_WEIGHTS = "weights/tuned_etna-thesis-seed0-best.pt"
+
+
+def kept_thesis_budget_policy(results_dir: str | os.PathLike) -> tuple[Any, Any] | None:
+    """``(policy, env)`` of the thesis-budget tuned DDQN if its weights are in ``results_dir``."""
+    path = Path(results_dir) / THESIS_BUDGET_WEIGHTS
+    return load_kept_policy(path) if path.exists() else None
+
+
+def evaluate_agents(runs: Mapping[str, Sequence[Any]], n_episodes: int, labels: Mapping[str, str],
+                    maps: Sequence[str] = ("etna", "alps")) -> dict[str, dict[str, list[Any]]]:
+    """label -> map -> :func:`evaluate_runs` of the experiment ``<name>_<map>`` (labels: label -> name)."""
+    return {label: {m: evaluate_runs(runs[f"{name}_{m}"], n_episodes, label=label) for m in maps}
+            for label, name in labels.items()}
+
+
+def stuck_results(agents: Mapping[str, Mapping[str, Sequence[Any]]], classical: Mapping[str, Any],
+                  runs: Mapping[str, Sequence[Any]], n_episodes: int, max_steps: int,
+                  results_dir: str | os.PathLike, map: str = "etna") -> dict[str, Any]:
+    """The policies of the stuck-drone table: the agents (the tuned DDQN with both kept weights,
+    and the thesis-budget one when its weights are there), the classical ones and a stuck drone."""
+    out: dict[str, Any] = {
+        "tuned DDQN (best weights)": agents["tuned DDQN"][map],
+        "tuned DDQN (last weights)": evaluate_runs(runs[f"tuned_{map}"], n_episodes, which="last"),
+    }
+    kept = kept_thesis_budget_policy(results_dir) if map == "etna" else None
+    if kept is not None:
+        out["tuned DDQN, thesis budget (best weights)"] = evaluate_policy_on(kept[0], map, n_episodes, max_steps,
+                                                                            env=kept[1])
+    out["patrol DDQN (evaluation-selected)"] = agents["patrol DDQN"][map]
+    out.update(classical[map])
+    out[StuckPolicy.name] = evaluate_policy_on(StuckPolicy(), map, n_episodes, max_steps)
+    return out
+
+
+def stuck_table(results: Mapping[str, Sequence[Any] | Any]) -> Any:
+    """label -> results: the mean of :data:`STUCK_METRICS` (with 95% intervals for the first three)."""
+    from .plotting import Table
+
+    rows = []
+    for label, res in results.items():
+        res = res if isinstance(res, (list, tuple)) else [res]
+        row = [label]
+        for metric in STUCK_METRICS:
+            s = pooled_summary(res, metric)
+            digits = 3 if metric in ("kappa", "reversal_share") else 1
+            row.append(f"{s['mean']:.{digits}f} [{s['ci_low']:.{digits}f}, {s['ci_high']:.{digits}f}]"
+                       if metric in STUCK_METRICS[:3] else f"{s['mean']:.{digits}f}")
+        rows.append(row)
+    return Table(["policy", "kappa", "T_eff", "weighted idleness", "reversal share", "longest loop",
+                  "stuck moves"], rows, "The thesis' T_eff against the stuck-proof measures (Etna, 300 moves)")
+
+
+def row_sensitivity(policy_or_network: Any, env: Any, n_observations: int = 8, seed: int = 0) -> np.ndarray:
+    """Per grid row, the largest change of any Q-value when one cell of that row is redrawn
+    (:func:`etnapatrol.networks.cell_sensitivity`), over observations of a random legal walk."""
+    from .baselines import RandomLegalWalk
+    from .networks import cell_sensitivity
+
+    network = getattr(policy_or_network, "network", policy_or_network)
+    walk = RandomLegalWalk()
+    obs, _ = env.reset(seed=seed)
+    walk.reset(env)
+    rows = []
+    for _ in range(n_observations):
+        for _ in range(15):
+            obs, *_ = env.step(walk.act(obs, env))
+        rows.append(cell_sensitivity(network, obs).amax(dim=1).numpy())
+    return np.max(rows, axis=0)
+
+
+def blind_row_curves(thesis_network: Any, map: str = "etna", seed: int = 0) -> dict[str, np.ndarray]:
+    """label -> per-row Q sensitivity of the thesis' network (trained weights, when given) and of a
+    freshly initialised one with and without padding 2 (the finding does not depend on training)."""
+    from .env import PatrolEnv
+    from .networks import build_q_network
+
+    env = PatrolEnv(map=map, obs="rgb")
+    import torch
+
+    torch.manual_seed(seed)
+    curves = {}
+    if thesis_network is not None:
+        curves["thesis network, trained (no padding)"] = row_sensitivity(thesis_network, env, seed=seed)
+    shape = env.observation_space.shape
+    for padding in (0, 2):
+        net = build_q_network("conv", shape, 8, size=1.0, conv_padding=padding)
+        curves[f"thesis network, initialised, padding {padding}"] = row_sensitivity(net, env, seed=seed)
+    return curves
+
+
+def blind_row_numbers(curves: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """The record of the blind-row figure: each curve's value at the last row and the row before."""
+    out = {}
+    for label, values in curves.items():
+        out[f"{label}: last row"] = float(values[-1])
+        out[f"{label}: row before"] = float(values[-2])
+    return out
+
+
+def reward_law_table(map: str, n_episodes: int, agents: Mapping[str, Sequence[Any]], *,
+                     max_steps: int = 300, names: Sequence[str] = ("greedy", "tour")) -> Any:
+    """The reward laws side by side: for each law, the classical policies (greedy is greedy on that
+    law) and the patrol agent trained under it: return, kappa, T_eff, weighted idleness."""
+    from .baselines import make_baseline
+    from .env import PatrolEnv
+    from .evaluation import evaluate_policy
+    from .plotting import Table
+    from .training import preset_env
+
+    rows = []
+    for law, env_params in REWARD_LAWS.items():
+        params = {**preset_env("patrol"), **env_params}
+        params.pop("obs", None)
+        env = PatrolEnv(map=map, obs="position", max_steps=max_steps, **params)
+        entries = [(name, [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes)]) for name in names]
+        entries += [("patrol DDQN", list(agents.get(law, [])))]
+        for name, res in entries:
+            if not res:
+                continue
+            cells = [law, name]
+            for metric, digits in (("return", 1), ("kappa", 3), ("t_eff", 1), ("weighted_idleness", 1)):
+                sm = pooled_summary(res, metric)
+                cells.append(f"{sm['mean']:.{digits}f} [{sm['ci_low']:.{digits}f}, {sm['ci_high']:.{digits}f}]")
+            rows.append(cells)
+    return Table(["reward law", "policy", "return", "kappa", "T_eff", "weighted idleness"], rows,
+                 f"Reward laws on {map}: classical policies and the patrol agent")
+
+
 def training_cost(runs: Sequence[Any]) -> dict[str, float]:
     """Wall time (s) and environment steps of a setting's training, mean over its seeds."""
     walls, steps = [], []
@@ -1373,6 +1568,33 @@ def network_size_layers(map: str = "etna") -> dict[str, list[Any]]:
     return {f"x{s:g}": network_layers("rgb", s, map) for s, _ in SWEEPS["network_size"].points}
 
 
+def agents_comparison(agents: Mapping[str, Mapping[str, Sequence[Any]]],
+                      classical: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """``"<policy>, <map>"`` -> results: each agent (label -> map -> results), then the classical
+    policies, map by map (notebook 06)."""
+    out: dict[str, Any] = {}
+    for map_name in next(iter(agents.values()), {}):
+        for label, by_map in agents.items():
+            out[f"{label}, {map_name}"] = by_map[map_name]
+        for name, res in classical.get(map_name, {}).items():
+            out[f"{name}, {map_name}"] = res
+    return out
+
+
+def evaluate_policy_on(policy: Any, map: str, n_episodes: int, max_steps: int = 300, *,
+                       env: Any = None, relevance: str = "interest", seed: int = 0) -> Any:
+    """``policy`` over ``n_episodes`` seeded episodes of ``max_steps`` moves on ``map`` (or on
+    ``env``'s parameters with ``max_steps`` moves, for an agent that needs its own observation)."""
+    from .env import PatrolEnv
+    from .evaluation import evaluate_policy
+
+    if env is None:
+        env = PatrolEnv(map=map, relevance=relevance, obs="position", max_steps=max_steps)
+    elif env.params.max_steps != max_steps:
+        env = PatrolEnv(**{**env.init_kwargs, "max_steps": max_steps})
+    return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed)
+
+
 def maps_comparison(drl: Mapping[str, Sequence[Any]], classical: Mapping[str, Mapping[str, Any]],
                     drl_label: str = "tuned DDQN") -> dict[str, Any]:
     """``"<policy>, <map>"`` -> results, the DRL policy first on each map (notebook 06)."""
@@ -1421,6 +1643,16 @@ def evaluate_sb3(runs: Mapping[str, Sequence[SB3Run]], n_episodes: int, seed: in
 
     return {label: [evaluate_policy(r.policy(), r.make_env(), n_episodes=n_episodes, seed=seed) for r in rs]
             for label, rs in runs.items()}
+
+
+#: The figures of merit of notebook 06: the thesis' two and the stuck-proof one.
+MERIT_METRICS = ("kappa", "t_eff", "weighted_idleness")
+
+
+def agents_vs_baselines_note(agents: Mapping[str, Mapping[str, Sequence[Any]]],
+                             classical: Mapping[str, Mapping[str, Any]]) -> str:
+    """:func:`drl_vs_baselines_note` for each agent (label -> map -> results)."""
+    return " ".join(drl_vs_baselines_note(res, classical, drl_label=label) for label, res in agents.items())
 
 
 def drl_vs_baselines_note(drl: Mapping[str, Sequence[Any]], classical: Mapping[str, Mapping[str, Any]],

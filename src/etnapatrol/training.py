@@ -473,9 +473,11 @@ class RunConfig:
         seed: int = 0,
         num_envs: int | None = None,
         agent: Mapping[str, Any] | None = None,
+        env_preset: str | None = None,
         **env_params: Any,
     ) -> RunConfig:
-        """A run config from a preset: ``agent`` overrides DQNConfig fields, ``env_params`` the env's.
+        """A run config from a preset: ``agent`` overrides DQNConfig fields, ``env_params`` the env's,
+        ``env_preset`` the environment's own preset (``"ancestor"``; ``PatrolEnv(preset=...)``).
 
         The preset's own environment settings and parallel envs (:data:`PRESET_RUN`) come first;
         ``obs``, ``num_envs`` and ``env_params`` given here win (``obs`` defaults to ``"rgb"``).
@@ -484,6 +486,8 @@ class RunConfig:
         """
         agent_config = _agent_config_class().preset(preset, **dict(agent or {}))
         env = {"map": map, "relevance": relevance, "obs": "rgb", **preset_env(preset), **env_params}
+        if env_preset is not None:
+            env["preset"] = env_preset
         if obs is not None:
             env["obs"] = obs
         if num_envs is None:
