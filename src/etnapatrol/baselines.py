@@ -199,7 +199,8 @@ BASELINES = {cls.name: cls for cls in (RandomLegalWalk, GreedyPolicy, LawnmowerP
 
 
 def make_baseline(name: str, **kwargs) -> PatrolPolicy:
-    """A classical policy by name: ``random``, ``greedy``, ``lawnmower`` or ``tour``."""
+    """A classical policy by name: ``random``, ``greedy``, ``lawnmower``, ``tour``, ``planner`` or
+    ``planner-revisit`` (see :mod:`etnapatrol.planners`)."""
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}: choose one of {', '.join(BASELINES)}")
     return BASELINES[name](**kwargs)
@@ -207,3 +208,9 @@ def make_baseline(name: str, **kwargs) -> PatrolPolicy:
 
 __all__ = ["BASELINES", "GreedyPolicy", "LawnmowerPolicy", "PatrolPolicy", "RandomLegalWalk",
            "TourPolicy", "make_baseline", "routing", "ACTION_DELTAS"]
+
+# The planners (etnapatrol.planners) are classical baselines too; registered here so that
+# make_baseline, the CLI and the study list them with the others.
+from .planners import RelevanceFirstPlanner, RevisitAwarePlanner  # noqa: E402
+
+BASELINES.update({cls.name: cls for cls in (RelevanceFirstPlanner, RevisitAwarePlanner)})
