@@ -1,4 +1,12 @@
-"""``etnapatrol baselines``: the classical patrol policies measured with the thesis' metrics."""
+"""``etnapatrol baselines``: the classical patrol policies measured with the thesis' metrics.
+
+    etnapatrol baselines --map etna [--relevance homogeneous] [--policies planner,tour]
+        [--set recovery_rate=0.1 --set connectors=transit ...] [--metrics kappa,t_eff] [--json FILE]
+
+``--set key=value`` takes the environment parameters of ``etnapatrol train --set`` (the same
+parser, :func:`etnapatrol.cli.train.parse_set_options`); an agent field is an error, since a
+classical policy has no agent.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +16,16 @@ import time
 from ..baselines import BASELINES, make_baseline
 from ..env import PatrolEnv
 from ..evaluation import evaluate_policy
+from .train import UsageError, parse_set_options
 
 COLUMNS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
+# Shown by default beside COLUMNS when the evaluation measures them (the stuck-proof figure of merit).
+OPTIONAL_COLUMNS = ("weighted_idleness",)
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "baselines", help="evaluate the classical patrol policies (random walk, greedy, lawnmower, tour)",
+        "baselines", help="evaluate the classical patrol policies (random walk, greedy, lawnmower, tour, planners)",
         description="Evaluate classical patrol policies over seeded episodes and print kappa (eq. 4.5), "
                     "T_mean and T_eff (eq. 4.7) with mean, std and a 95%% bootstrap interval.")
     p.add_argument("--map", default="etna", help="map name under maps/ or a map folder (default: etna)")
@@ -24,6 +35,12 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED+i)")
     p.add_argument("--policies", default=",".join(BASELINES),
                    help=f"comma-separated, from {', '.join(BASELINES)} (default: all)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="set an environment parameter, as for `etnapatrol train --set` (repeatable), "
+                        "e.g. --set recovery_rate=0.1")
+    p.add_argument("--metrics", default=None,
+                   help=f"comma-separated metrics to print (default: {','.join(COLUMNS + OPTIONAL_COLUMNS)} "
+                        "where measured); the JSON holds them all")
     p.add_argument("--json", metavar="FILE", help="also write the full results as JSON")
     p.set_defaults(handler=run)
 
@@ -37,25 +54,51 @@ def format_cell(summary: dict, decimals: int = 3) -> str:
     return f"{summary['mean']:.{d}f} ± {summary['std']:.{d}f} [{summary['ci_low']:.{d}f}, {summary['ci_high']:.{d}f}]"
 
 
+def env_parameters(items: list[str]) -> dict:
+    """``--set`` items -> environment parameters; UsageError for an agent field."""
+    agent, env = parse_set_options(items)
+    if agent:
+        key = next(iter(agent))
+        raise UsageError(f"--set {key}: an agent (DQNConfig) field, but classical policies have no agent; "
+                         f"set environment parameters only")
+    return env
+
+
+def columns_of(result, requested: str | None) -> list[str]:
+    """The metric columns to print: those asked for, else COLUMNS and the optional ones measured."""
+    if requested is None:
+        return [c for c in COLUMNS + OPTIONAL_COLUMNS if c in result.metrics]
+    names = [n.strip() for n in requested.split(",") if n.strip()]
+    unknown = [n for n in names if n not in result.metrics]
+    if unknown:
+        raise UsageError(f"--metrics {','.join(unknown)}: not measured; choose from {', '.join(result.metrics)}")
+    return names
+
+
 def run(args) -> int:
     if args.episodes < 1:
         raise ValueError(f"--episodes {args.episodes}: evaluate at least one episode")
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
     policies = [make_baseline(n) for n in names]  # unknown names fail here, before any work
-    env = PatrolEnv(map=args.map, relevance=args.relevance, obs="position", max_steps=args.max_steps)
+    params = env_parameters(args.set)
+    env = PatrolEnv(map=args.map, relevance=args.relevance, obs="position", max_steps=args.max_steps, **params)
+    setting = "".join(f", {k}={v}" for k, v in params.items())
     print(f"map {env.patrol_map.name} ({env.patrol_map.shape[0]}x{env.patrol_map.shape[1]}, "
-          f"{env.dynamics.n_metric} cells), relevance {args.relevance}, {args.episodes} episodes x "
+          f"{env.dynamics.n_metric} cells), relevance {args.relevance}{setting}, {args.episodes} episodes x "
           f"{args.max_steps} moves, seeds {args.seed}..{args.seed + args.episodes - 1}")
-    print("mean ± std [95% bootstrap interval]")
-    header = f"{'policy':<10}" + "".join(f"{c:>{WIDTH}}" for c in COLUMNS)
-    print(header)
-    print("-" * len(header))
-    results = {}
+    results, columns = {}, None
     for policy in policies:
         start = time.perf_counter()
         res = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed)
         summary = res.summary()
-        print(f"{policy.name:<10}" + "".join(f"{format_cell(summary[c], DECIMALS[c]):>{WIDTH}}" for c in COLUMNS))
+        if columns is None:
+            columns = columns_of(res, args.metrics)
+            print("mean ± std [95% bootstrap interval]")
+            header = f"{'policy':<16}" + "".join(f"{c:>{WIDTH}}" for c in columns)
+            print(header)
+            print("-" * len(header))
+        print(f"{policy.name:<16}" + "".join(f"{format_cell(summary[c], DECIMALS.get(c, 1)):>{WIDTH}}"
+                                             for c in columns))
         results[policy.name] = {**res.to_dict(), "wall_time_s": time.perf_counter() - start}
     if args.json:
         with open(args.json, "w") as fh:
