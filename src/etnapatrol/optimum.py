@@ -425,7 +425,35 @@ def best_known(env: PatrolEnv, policies=PLANNERS, n_episodes: int = 20, seed: in
     return out
 
 
+def reference_rows(env: PatrolEnv, policies=PLANNERS, n_episodes: int = 20, seed: int = 0) -> list[dict]:
+    """Rows for a table or figure of merit: one per policy (default: the planners), with every metric
+    the evaluation reports as ``<metric>`` (the mean), ``<metric>_std``, ``<metric>_ci_low`` and
+    ``<metric>_ci_high``, and the map, relevance and episode count; then one row ``policy="lower
+    bound"`` holding :func:`lower_bounds` (NaN where none is proved). ``pandas.DataFrame(rows)``
+    makes the table.
+    """
+    from .baselines import make_baseline
+    from .evaluation import evaluate_policy
+
+    if not isinstance(policies, dict):
+        policies = {name: make_baseline(name) for name in policies}
+    base = {"map": env.patrol_map.name, "relevance": env.relevance, "episodes": n_episodes,
+            "moves": env.params.max_steps}
+    rows = []
+    for name, policy in policies.items():
+        row = {**base, "policy": name}
+        for metric, s in evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed).summary().items():
+            row.update({metric: s["mean"], f"{metric}_std": s["std"], f"{metric}_ci_low": s["ci_low"],
+                        f"{metric}_ci_high": s["ci_high"]})
+        rows.append(row)
+    bounds = lower_bounds(env)
+    rows.append({**base, "policy": "lower bound",
+                 **{m: bounds.get(m, float("nan")) for m in rows[0] if m not in base and m != "policy"
+                    and not m.endswith(("_std", "_ci_low", "_ci_high"))}})
+    return rows
+
+
 __all__ = ["ActionSequences", "DEFAULT_OBJECTIVES", "HIGHER_IS_BETTER", "Optimum", "RatioTable",
            "SMALL_MAPS", "best_known", "flight_metrics", "higher_is_better", "idleness_lower_bound",
-           "legal_walks", "lower_bounds", "optimum", "ratio", "ratio_to_optimum", "small_map",
+           "legal_walks", "lower_bounds", "optimum", "ratio", "ratio_to_optimum", "reference_rows", "small_map",
            "t_eff_lower_bound", "worst_idleness_lower_bound"]

@@ -16,6 +16,7 @@ import time
 from ..baselines import BASELINES, make_baseline
 from ..env import PatrolEnv
 from ..evaluation import evaluate_policy
+from ..optimum import lower_bounds
 from .train import UsageError, parse_set_options
 
 COLUMNS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
@@ -100,7 +101,12 @@ def run(args) -> int:
         print(f"{policy.name:<16}" + "".join(f"{format_cell(summary[c], DECIMALS.get(c, 1)):>{WIDTH}}"
                                              for c in columns))
         results[policy.name] = {**res.to_dict(), "wall_time_s": time.perf_counter() - start}
+    bounds = lower_bounds(env)
+    print(f"no flight of {args.max_steps} moves does better than: T_eff {bounds['t_eff']:.1f} (among flights "
+          f"with kappa = 1), avg_idleness {bounds['avg_idleness']:.1f}, worst_idleness "
+          f"{bounds['worst_idleness']:.0f} (provable lower bounds, etnapatrol.optimum)")
     if args.json:
+        results["lower_bounds"] = bounds
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2, default=float)
     return 0
