@@ -13,6 +13,7 @@ from etnapatrol.optimum import (ActionSequences, Optimum, _env, flight_metrics, 
 
 CORRIDOR = PatrolMap.from_arrays(np.ones((1, 3), bool), np.array([[100.0, 255.0, 50.0]]), name="corridor3")
 E, W = 2, 6  # the actions east and west
+METRICS = set(flight_metrics(CORRIDOR, 0, np.full((1, 1), E, dtype=np.int8)))  # what the evaluation measures
 
 
 def test_legal_walks_are_every_legal_flight():
@@ -112,10 +113,11 @@ def test_lower_bounds_by_hand_and_below_the_exact_optimum():
         for m, relevance in ((patrol_map, "interest"), (homogeneous, "homogeneous")):
             env = PatrolEnv(map=m, relevance=relevance, obs="position", max_steps=horizon)
             bounds = lower_bounds(env)
-            opt = optimum(m, 0, horizon, relevance, metrics=("t_eff", "avg_idleness", "worst_idleness"))
+            measured = ("t_eff", "avg_idleness", "worst_idleness", "weighted_idleness")
+            opt = optimum(m, 0, horizon, relevance, metrics=[k for k in measured if k in METRICS])
             assert opt["t_eff"].full_coverage
-            for metric, bound in bounds.items():
-                assert bound <= opt[metric].value + 1e-9, (name, relevance, metric)
+            for metric in opt:
+                assert bounds[metric] <= opt[metric].value + 1e-9, (name, relevance, metric)
 
 
 def test_planners_on_etna_respect_the_bounds():
@@ -123,4 +125,5 @@ def test_planners_on_etna_respect_the_bounds():
     bounds = lower_bounds(env)
     res = evaluate_policy(make_baseline("planner-revisit"), env, n_episodes=2)
     for metric, bound in bounds.items():
-        assert (res.metrics[metric] >= bound).all(), metric
+        if metric in res.metrics:  # weighted_idleness once the evaluation measures it
+            assert (res.metrics[metric] >= bound).all(), metric

@@ -387,13 +387,17 @@ def worst_idleness_lower_bound(n_cells: int, n_moves: int) -> float:
 def lower_bounds(env: PatrolEnv, n_moves: int | None = None) -> dict[str, float]:
     """The provable lower bounds above for an env's map and relevance (metric name -> bound).
 
-    ``t_eff`` holds for flights with kappa = 1 only; ``avg_idleness`` and ``worst_idleness`` for all.
+    ``t_eff`` holds for flights with kappa = 1 only; the idleness bounds for every flight.
+    ``weighted_idleness`` (:mod:`etnapatrol.metrics`) charges an unvisited cell the whole horizon T
+    rather than the t moves so far, which only adds, so :func:`idleness_lower_bound` with
+    w = R_abs0 bounds it too.
     """
     d = env.dynamics
     n_moves = env.params.max_steps if n_moves is None else n_moves
     interest0 = d.interest0[d.metric_mask]
     return {"t_eff": t_eff_lower_bound(interest0, n_moves),
             "avg_idleness": idleness_lower_bound(np.ones(d.n_metric), n_moves),
+            "weighted_idleness": idleness_lower_bound(interest0, n_moves),
             "worst_idleness": worst_idleness_lower_bound(d.n_metric, n_moves)}
 
 
