@@ -127,3 +127,14 @@ def test_planners_on_etna_respect_the_bounds():
     for metric, bound in bounds.items():
         if metric in res.metrics:  # weighted_idleness once the evaluation measures it
             assert (res.metrics[metric] >= bound).all(), metric
+
+
+def test_weighted_idleness_bound_by_hand():
+    # Four cells of equal weight, 10 moves: first visits no earlier than 0, 1, 2, 3, each cell charged
+    # 10 a step before it: (0 + 0 + 1 + 2) * 10 / (10 * 4) = 0.75; the idleness bound is
+    # 10 * 16 / (2 * 15 * 4) - 1/2 = 0.83, the larger.
+    from etnapatrol.optimum import weighted_idleness_lower_bound
+
+    assert weighted_idleness_lower_bound(np.ones(4), 10) == pytest.approx(10 * 16 / 120 - 0.5)
+    # 174 cells of equal weight, 300 moves: sum_k (k - 1)+ / 174 = 172 * 173 / 2 / 174.
+    assert weighted_idleness_lower_bound(np.ones(174), 300) == pytest.approx(172 * 173 / 2 / 174)

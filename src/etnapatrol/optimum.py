@@ -370,6 +370,27 @@ def idleness_lower_bound(weights: np.ndarray, n_moves: int) -> float:
     return float(max(t * np.sqrt(w).sum() ** 2 / (2 * (t + 1 + n) * w.sum()) - 0.5, 0.0))
 
 
+def weighted_idleness_lower_bound(weights: np.ndarray, n_moves: int) -> float:
+    """A lower bound on :mod:`etnapatrol.metrics`' ``weighted_idleness`` of any flight of ``n_moves``
+    moves: the mean over moves 1..T of sum_c w_c I_c(t) / sum_c w_c, where I_c(t) is the moves since
+    cell c was last visited, or the whole horizon T while it has not been visited yet.
+
+    Proof sketch. (i) I_c(t) is at least the idleness counted from step 0, so
+    :func:`idleness_lower_bound` holds. (ii) A cell first visited at step t_c >= 1 is charged T at
+    each of the steps 1..t_c - 1, a cell never visited T at all T steps; one new cell at most is
+    reached a step, the start cell at step 0, so the first visits, sorted, come no earlier than
+    0, 1, 2, ...; the charge sum_c w_c T (t_c - 1)+ is smallest with the heaviest cells first,
+    hence weighted_idleness >= sum_k w_(k) min((k - 1)+, T) / sum_c w_c, w in decreasing order.
+    The bound is the larger of (i) and (ii); it ignores the map's geometry.
+    """
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    w = np.sort(w[w > 0])[::-1]
+    if w.size == 0 or n_moves < 1:
+        return 0.0
+    first_visits = np.minimum(np.maximum(np.arange(len(w)) - 1, 0), n_moves)
+    return float(max(idleness_lower_bound(w, n_moves), (w * first_visits).sum() / w.sum()))
+
+
 def worst_idleness_lower_bound(n_cells: int, n_moves: int) -> float:
     """A lower bound on the package's ``worst_idleness`` (the longest wait of any cell, the open wait
     at the end included) of any flight of ``n_moves`` moves over ``n_cells`` metric cells.
@@ -388,32 +409,34 @@ def lower_bounds(env: PatrolEnv, n_moves: int | None = None) -> dict[str, float]
     """The provable lower bounds above for an env's map and relevance (metric name -> bound).
 
     ``t_eff`` holds for flights with kappa = 1 only; the idleness bounds for every flight.
-    ``weighted_idleness`` (:mod:`etnapatrol.metrics`) charges an unvisited cell the whole horizon T
-    rather than the t moves so far, which only adds, so :func:`idleness_lower_bound` with
-    w = R_abs0 bounds it too.
     """
     d = env.dynamics
     n_moves = env.params.max_steps if n_moves is None else n_moves
     interest0 = d.interest0[d.metric_mask]
     return {"t_eff": t_eff_lower_bound(interest0, n_moves),
             "avg_idleness": idleness_lower_bound(np.ones(d.n_metric), n_moves),
-            "weighted_idleness": idleness_lower_bound(interest0, n_moves),
+            "weighted_idleness": weighted_idleness_lower_bound(interest0, n_moves),
             "worst_idleness": worst_idleness_lower_bound(d.n_metric, n_moves)}
 
 
 PLANNERS = ("planner", "planner-revisit")
 
 
-def best_known(env: PatrolEnv, policies=PLANNERS, n_episodes: int = 20, seed: int = 0) -> dict[str, dict]:
+def best_known(env: PatrolEnv, policies=None, n_episodes: int = 20, seed: int = 0) -> dict[str, dict]:
     """The anchor on a large map: for each metric the evaluation reports, the best of ``policies``
-    (names of :data:`etnapatrol.baselines.BASELINES` or ``{name: policy}``; default the planners),
-    its summary (mean, std, 95% interval) and, where one is proved, the lower bound.
+    (names of :data:`etnapatrol.baselines.BASELINES` or ``{name: policy}``; default: every classical
+    baseline, planners included), its summary (mean, std, 95% interval) and, where one is proved,
+    the lower bound. The best is not the same policy for every metric: on Etna the relevance-first
+    planner has the lowest T_eff by flying back and forth between two cells, the revisit-aware
+    planner or the closed tour the lowest weighted idleness.
 
     Returns metric name -> ``{"policy", "mean", "std", "ci_low", "ci_high", "lower_bound"}``.
     """
-    from .baselines import make_baseline
+    from .baselines import BASELINES, make_baseline
     from .evaluation import evaluate_policy
 
+    if policies is None:
+        policies = list(BASELINES)
     if not isinstance(policies, dict):
         policies = {name: make_baseline(name) for name in policies}
     summaries = {name: evaluate_policy(p, env, n_episodes=n_episodes, seed=seed).summary()
@@ -460,4 +483,4 @@ def reference_rows(env: PatrolEnv, policies=PLANNERS, n_episodes: int = 20, seed
 __all__ = ["ActionSequences", "DEFAULT_OBJECTIVES", "HIGHER_IS_BETTER", "Optimum", "RatioTable",
            "SMALL_MAPS", "best_known", "flight_metrics", "higher_is_better", "idleness_lower_bound",
            "legal_walks", "lower_bounds", "optimum", "ratio", "ratio_to_optimum", "reference_rows", "small_map",
-           "t_eff_lower_bound", "worst_idleness_lower_bound"]
+           "t_eff_lower_bound", "weighted_idleness_lower_bound", "worst_idleness_lower_bound"]

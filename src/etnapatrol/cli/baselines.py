@@ -102,9 +102,11 @@ def run(args) -> int:
                                              for c in columns))
         results[policy.name] = {**res.to_dict(), "wall_time_s": time.perf_counter() - start}
     bounds = lower_bounds(env)
-    print(f"no flight of {args.max_steps} moves does better than: T_eff {bounds['t_eff']:.1f} (among flights "
-          f"with kappa = 1), avg_idleness {bounds['avg_idleness']:.1f}, worst_idleness "
-          f"{bounds['worst_idleness']:.0f} (provable lower bounds, etnapatrol.optimum)")
+    measured = next(iter(results.values()))["summary"]
+    shown = ", ".join(f"{m} {b:.1f}" + (" (among flights with kappa = 1)" if m == "t_eff" else "")
+                      for m, b in bounds.items() if m in measured)
+    print(f"no flight of {args.max_steps} moves does better than (provable lower bounds, "
+          f"etnapatrol.optimum): {shown}")
     if args.json:
         results["lower_bounds"] = bounds
         with open(args.json, "w") as fh:
