@@ -138,3 +138,16 @@ def test_weighted_idleness_bound_by_hand():
     assert weighted_idleness_lower_bound(np.ones(4), 10) == pytest.approx(10 * 16 / 120 - 0.5)
     # 174 cells of equal weight, 300 moves: sum_k (k - 1)+ / 174 = 172 * 173 / 2 / 174.
     assert weighted_idleness_lower_bound(np.ones(174), 300) == pytest.approx(172 * 173 / 2 / 174)
+
+
+def test_reference_rows_and_best_known_on_a_large_map():
+    from etnapatrol.optimum import best_known, reference_rows
+
+    env = PatrolEnv(map="alps", obs="position", max_steps=60)
+    rows = reference_rows(env, n_episodes=2)
+    assert [r["policy"] for r in rows] == ["planner", "planner-revisit", "lower bound"]
+    assert rows[0]["kappa_ci_low"] <= rows[0]["kappa"] <= rows[0]["kappa_ci_high"]
+    assert rows[-1]["t_eff"] == pytest.approx(lower_bounds(env)["t_eff"]) and np.isnan(rows[-1]["kappa"])
+    best = best_known(env, policies=("random", "planner"), n_episodes=2)
+    assert best["kappa"]["policy"] == "planner" and best["illegal_moves"]["mean"] == 0
+    assert "full_coverage_step" not in best

@@ -118,8 +118,8 @@ class ActionSequences:
 def _env(patrol_map: PatrolMap, start: int, horizon: int, relevance: str, params: dict) -> PatrolEnv:
     """An env whose every episode starts on ``start`` and lasts ``horizon`` moves."""
     started = dataclasses.replace(patrol_map, takeoff=divmod(int(start), patrol_map.grid.shape[1]))
-    return PatrolEnv(map=started, relevance=relevance, obs="position",
-                     **{**params, "max_steps": horizon, "start": "takeoff"})
+    return PatrolEnv(map=started, relevance=relevance,
+                     **{"obs": "position", **params, "max_steps": horizon, "start": "takeoff"})
 
 
 def flight_metrics(patrol_map: PatrolMap, start: int, actions: np.ndarray, relevance: str = "interest",
@@ -289,6 +289,7 @@ def ratio_to_optimum(patrol_map: PatrolMap | str, horizon: int, policies=None, r
             all of them); an agent with ``reset``/``act`` or ``predict`` works as well.
         n_episodes: episodes per start cell (a random policy's value is its mean over them).
         starts: flat start cells (default: every metric cell).
+        params: environment parameters, ``obs`` included (the observation the policies see).
     """
     from .baselines import BASELINES, make_baseline
     from .evaluation import evaluate_policy

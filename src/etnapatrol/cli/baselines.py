@@ -28,7 +28,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "baselines", help="evaluate the classical patrol policies (random walk, greedy, lawnmower, tour, planners)",
         description="Evaluate classical patrol policies over seeded episodes and print kappa (eq. 4.5), "
-                    "T_mean and T_eff (eq. 4.7) with mean, std and a 95%% bootstrap interval.")
+                    "T_mean and T_eff (eq. 4.7) with mean, std and a 95% bootstrap interval.")
     p.add_argument("--map", default="etna", help="map name under maps/ or a map folder (default: etna)")
     p.add_argument("--relevance", default="interest", choices=("interest", "homogeneous"))
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy (default: 20)")
