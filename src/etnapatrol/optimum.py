@@ -315,6 +315,16 @@ def ratio_to_optimum(patrol_map: PatrolMap | str, horizon: int, policies=None, r
                       values=values, episode_values=episodes)
 
 
+#: The small maps and horizons of the README's ratio tables: 3.9, 2.5 and 4.0 million flights.
+README_SETTINGS = (("2x3", 10), ("3x3", 8), ("3x4-ring", 12))
+
+
+def ratio_tables(settings=README_SETTINGS, n_episodes: int = 10, policies=None, **params) -> str:
+    """The README's ratio-to-optimum tables, as Markdown (about a minute a setting on one core)."""
+    return "\n\n".join(ratio_to_optimum(name, horizon, policies, n_episodes=n_episodes, **params).markdown()
+                        for name, horizon in settings)
+
+
 # ------------------------------------------------------------------------------------------
 # Etna and the Alps: the best known and lower bounds
 # ------------------------------------------------------------------------------------------
@@ -481,7 +491,8 @@ def reference_rows(env: PatrolEnv, policies=PLANNERS, n_episodes: int = 20, seed
     return rows
 
 
-__all__ = ["ActionSequences", "DEFAULT_OBJECTIVES", "HIGHER_IS_BETTER", "Optimum", "RatioTable",
-           "SMALL_MAPS", "best_known", "flight_metrics", "higher_is_better", "idleness_lower_bound",
-           "legal_walks", "lower_bounds", "optimum", "ratio", "ratio_to_optimum", "reference_rows", "small_map",
-           "t_eff_lower_bound", "weighted_idleness_lower_bound", "worst_idleness_lower_bound"]
+__all__ = ["ActionSequences", "best_known", "DEFAULT_OBJECTIVES", "flight_metrics", "HIGHER_IS_BETTER",
+           "higher_is_better", "idleness_lower_bound", "legal_walks", "lower_bounds", "Optimum", "optimum",
+           "ratio", "ratio_tables", "ratio_to_optimum", "RatioTable", "README_SETTINGS", "reference_rows",
+           "small_map", "SMALL_MAPS", "t_eff_lower_bound", "weighted_idleness_lower_bound",
+           "worst_idleness_lower_bound"]
