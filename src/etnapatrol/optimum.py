@@ -5,14 +5,15 @@ Two answers, one per map size:
 * **Small maps, short horizons: the exact optimum.** The dynamics are deterministic once the start
   cell is fixed, so an open-loop flight (a fixed sequence of moves) is as good as any policy, and
   the optimum of a figure of merit over ``horizon`` moves is the best over every legal flight of
-  that length. :func:`optimum` enumerates them all and measures each through the package's own
-  evaluation (:func:`etnapatrol.evaluation.evaluate_policy` on a :class:`PatrolVectorEnv`, the env's
-  dynamics and metrics, many flights at once), so every metric the evaluation reports, today's and
-  tomorrow's, has its optimum. :func:`ratio_to_optimum` then gives each policy as a ratio to it.
+  that length. :func:`optimum` enumerates them all and measures each with the package's own
+  dynamics and evaluation (:class:`etnapatrol.dynamics.PatrolDynamics` stepping many flights at
+  once, measured as :func:`etnapatrol.evaluation.evaluate_policy` measures any policy), so every
+  metric the evaluation reports, today's and tomorrow's, has its optimum. :func:`ratio_to_optimum` then gives each policy as a ratio to it.
 * **Etna and the Alps: the best known and a lower bound.** Exhaustive search is out of reach
-  (about 5^300 flights), so the best classical planner is the anchor (:func:`best_known`) and
-  :func:`t_eff_lower_bound`, :func:`idleness_lower_bound` and :func:`worst_idleness_lower_bound`
-  say how far below it no flight can go.
+  (about 5^300 flights), so the best classical policy on each figure is the anchor
+  (:func:`best_known`, :func:`reference_rows`) and :func:`t_eff_lower_bound`,
+  :func:`idleness_lower_bound`, :func:`weighted_idleness_lower_bound` and
+  :func:`worst_idleness_lower_bound` say how far below it no flight can go.
 
 Why enumeration rather than dynamic programming over states: a memo on the exact state (agent cell,
 previous cell, every cell's S, R_abs, visit count, last visit and longest wait) merges two flights
@@ -41,8 +42,8 @@ FROM_THE_WORST = frozenset({"return"})
 #: Metrics that rank no flight (the step at which coverage was reached is -1 when it was not).
 UNRANKED = frozenset({"full_coverage_step"})
 #: Metrics for which an optimum is computed by default, when the evaluation reports them. Not
-#: ``worst_idleness``: over a short horizon some cell always waits the whole horizon (the start
-#: cell, if it is not visited again), so every flight ties.
+#: ``worst_idleness``: at the horizons an exact search reaches it hardly separates policies (every
+#: baseline was optimal on the 2x3 in 6 moves and the ring in 8); ask for it with ``metrics=``.
 DEFAULT_OBJECTIVES = ("kappa", "t_eff", "return", "avg_idleness", "weighted_idleness")
 
 #: Small maps for the exact search: (flyable grid, R_abs0). The interest values are arbitrary but
