@@ -1198,7 +1198,7 @@ def transfer_numbers(etna: Sequence[Any], alps: Sequence[Any]) -> dict[str, Any]
 # --------------------------------------------------------------------------------------------
 
 #: The classical policies of :mod:`etnapatrol.baselines`, in the order the figures show them.
-BASELINE_NAMES = ("random", "greedy", "lawnmower", "tour")
+BASELINE_NAMES = ("random", "greedy", "lawnmower", "tour", "planner", "planner-revisit")
 
 
 def evaluate_baselines(map: str, n_episodes: int, *, relevance: str = "interest", max_steps: int = 300,
