@@ -164,7 +164,7 @@ def test_named_maps_and_passthrough():
     assert etna.name == "etna" and etna.folder == maps_dir() / "etna"
     assert load_map(etna) is etna
     assert load_map(str(maps_dir() / "etna")).shape == etna.shape
-    with pytest.raises(MapError, match="connectors= applies when reading a map folder"):
+    with pytest.raises(MapError, match="connectors= and components= apply when reading a map folder"):
         load_map(etna, connectors="transit")
 
 

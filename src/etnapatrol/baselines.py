@@ -12,8 +12,9 @@ it too)::
 * :class:`TourPolicy` - a short closed tour of all flyable cells (nearest neighbour + 2-opt on
   shortest-path distances), repeated.
 
-The last two move along shortest 8-connected paths between their waypoints, so they never make an
-illegal move, whatever the shape of the area.
+The last two move along shortest 8-connected paths between their waypoints, over the cells the
+start cell can reach, so they never make an illegal move, whatever the shape of the area (a map of
+several areas too: see :mod:`etnapatrol.maps`, "Reachability").
 """
 
 from __future__ import annotations
@@ -109,28 +110,36 @@ def routing(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _WaypointPolicy:
-    """Follows a cyclic list of waypoint cells along shortest paths; subclasses choose the list."""
+    """Follows a cyclic list of waypoint cells along shortest paths; subclasses choose the list.
+
+    The list covers the metric cells the start cell can reach (its 8-connected area), so that the
+    policy never heads for a cell it cannot get to, on a map of several areas too.
+    """
 
     name = "waypoints"
 
     def __init__(self):
-        self._route: np.ndarray | None = None
-        self._grid_key = None
+        self._routes: dict = {}
 
-    def _waypoints(self, env, distance: np.ndarray) -> np.ndarray:
+    def _waypoints(self, env, distance: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """The cyclic list of waypoints over ``cells`` (flat indices, all reachable from each other)."""
         raise NotImplementedError
 
     def reset(self, env) -> None:
         grid = env.patrol_map.grid
-        key = (grid.tobytes(), grid.shape)
         self._distance, self._first_move = routing(grid)
-        if self._grid_key != key:
-            self._route = self._waypoints(env, self._distance)
-            self._grid_key = key
         here = int(env.dynamics.positions[0])
-        reachable = self._distance[here, self._route]
+        reachable = self._distance[here] >= 0
+        cells = np.flatnonzero(env.dynamics.metric_mask & reachable)
+        if cells.size == 0:  # an area of transit cells only: sweep its flyable cells
+            cells = np.flatnonzero(reachable)
+        # One route per map and area (the area is named by its first cell).
+        key = (grid.tobytes(), grid.shape, env.dynamics.metric_mask.tobytes(), int(cells[0]))
+        if key not in self._routes:
+            self._routes[key] = self._waypoints(env, self._distance, cells)
+        self._route = self._routes[key]
         # Join the route at its nearest waypoint.
-        self._next = int(np.argmin(np.where(reachable >= 0, reachable, np.iinfo(np.int64).max)))
+        self._next = int(np.argmin(self._distance[here, self._route]))
 
     def act(self, obs, env, action_mask=None) -> int:
         here = int(env.dynamics.positions[0])
@@ -145,8 +154,10 @@ class LawnmowerPolicy(_WaypointPolicy):
 
     name = "lawnmower"
 
-    def _waypoints(self, env, distance):
-        mask = env.dynamics.metric_mask.reshape(env.patrol_map.shape)
+    def _waypoints(self, env, distance, cells):
+        mask = np.zeros(env.patrol_map.grid.size, dtype=bool)
+        mask[cells] = True
+        mask = mask.reshape(env.patrol_map.shape)
         order = []
         for row in range(mask.shape[0]):
             cols = np.flatnonzero(mask[row])
@@ -164,10 +175,8 @@ class TourPolicy(_WaypointPolicy):
         super().__init__()
         self.two_opt_rounds = two_opt_rounds
 
-    def _waypoints(self, env, distance):
-        cells = np.flatnonzero(env.dynamics.metric_mask)
-        d = distance[np.ix_(cells, cells)].astype(np.float64)
-        d[d < 0] = 1e6  # unreachable pairs (disconnected areas) are avoided by the tour
+    def _waypoints(self, env, distance, cells):
+        d = distance[np.ix_(cells, cells)].astype(np.float64)  # all reachable: one area
         tour = [0]
         unvisited = set(range(1, len(cells)))
         while unvisited:

@@ -57,10 +57,12 @@ from .maps import (
     INTEREST_FILE,
     METADATA_FILE,
     MapError,
+    MapWarning,
     PatrolMap,
     _check_takeoff,
     _nearest_flyable,
     default_takeoff,
+    flyable_components,
     latlon_to_metres,
     write_csv_matrix,
 )
@@ -451,7 +453,7 @@ def compute_gridmap(image_bgr: np.ndarray, *, cell_size_m: float, hsv_ranges: An
 
 #: Metadata keys that make_map computes (everything else is passed through by remake_map).
 _COMPUTED_KEYS = ("name", "cell_size_m", "shape", "n_flyable", "extent_m", "anchor", "takeoff",
-                  "takeoff_rule", "places", "connector_cells", "files", "pipeline")
+                  "takeoff_rule", "components", "places", "connector_cells", "files", "pipeline")
 
 
 def _place_cell(place: dict, anchor: dict | None, cell_size_m: float, shape) -> tuple[int, int] | None:
@@ -467,6 +469,10 @@ def _place_cell(place: dict, anchor: dict | None, cell_size_m: float, shape) -> 
 
 def _resolve_takeoff(takeoff, grid, places, anchor, cell_size_m) -> tuple[tuple[int, int], str]:
     if takeoff is None:
+        labels, sizes = flyable_components(grid)
+        if len(sizes) > 1:  # the default take-off lies in the largest area (maps.py, "Reachability")
+            return (default_takeoff(labels == int(np.argmax(sizes)) + 1),
+                    "default: the cell nearest the centroid of the largest 8-connected area")
         return default_takeoff(grid), "default: the flyable cell nearest the centroid of the flyable cells"
     if isinstance(takeoff, str):
         by_name = {p["name"]: p for p in places}
@@ -491,7 +497,7 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
              roi: Sequence[int] | None = None,
              takeoff: tuple[int, int] | str | None = None, name: str | None = None,
              anchor: tuple[float, float] | dict | None = None,
-             places: Sequence[dict] | None = None,
+             places: Sequence[dict] | None = None, components: str = "exclude",
              extra_metadata: dict | None = None, preview: bool = True) -> PatrolMap:
     """Make a map folder from an image (thesis 4.1.1) and return the map read back from it.
 
@@ -507,8 +513,10 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
     the map frame in the image (default: the whole image); ``takeoff`` a (row, col), the name of a
     place in ``places`` (the flyable cell nearest it) or None (the flyable cell nearest the
     centroid); ``anchor`` the (lat, lon) of the frame's NW corner (WGS84); ``places`` dicts with
-    ``name``, ``lat``, ``lon`` (and any other keys, e.g. ``kind``); ``extra_metadata`` more
-    top-level metadata (title, provenance, ...).
+    ``name``, ``lat``, ``lon`` (and any other keys, e.g. ``kind``); ``components`` what the map
+    does with flyable cells its main area cannot reach (:mod:`etnapatrol.maps`, "Reachability"),
+    recorded in metadata.json; ``extra_metadata`` more top-level metadata (title, provenance, ...).
+    The map is checked before anything is written: a map refused on load leaves no folder.
     """
     image_path = Path(image_path)
     out_dir = Path(out_dir)
@@ -540,6 +548,15 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
         cell = _place_cell(p, anchor_d, cell_size_m, result.grid.shape)
         p["cell"] = list(cell) if cell is not None else None
     takeoff_cell, takeoff_rule = _resolve_takeoff(takeoff, result.grid, places, anchor_d, cell_size_m)
+    # Refuse an unusable map (no legal move, components="error") before writing anything; the
+    # warning about unreachable cells is given once, when the folder is read back below.
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MapWarning)
+        PatrolMap.from_arrays(result.grid, interest=result.interest, takeoff=takeoff_cell,
+                              name=name or out_dir.resolve().name, cell_size_m=cell_size_m,
+                              components=components)
 
     out_dir.mkdir(parents=True, exist_ok=True)
     source_name = "source" + image_path.suffix.lower()
@@ -576,6 +593,7 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
         "anchor": anchor_d,
         "takeoff": list(takeoff_cell),
         "takeoff_rule": takeoff_rule,
+        "components": components,
         "places": places,
         "connector_cells": [[int(r), int(c)] for r, c in np.argwhere(result.connectors)],
         "files": {"source_image": source_name, "grid": GRID_FILE, "interest": INTEREST_FILE,
@@ -606,7 +624,7 @@ def remake_map(folder: str | os.PathLike, out_dir: str | os.PathLike, *, preview
     if isinstance(takeoff, list):
         takeoff = tuple(takeoff)
     return make_map(source, out_dir, takeoff=takeoff, name=meta.get("name"), extra_metadata=extra,
-                    preview=preview, **params)
+                    components=meta.get("components", "exclude"), preview=preview, **params)
 
 
 # --------------------------------------------------------------------------------------------

@@ -23,6 +23,22 @@ Transit cells (beyond the thesis, SPEC §1) are flyable cells that carry no inte
 (R_abs0 = 0) and count in no metric. The Alps map joins its disconnected area to the rest with
 low-interest "connector" cells (thesis 5.5 workaround); ``load_map("alps", connectors="transit")``
 turns those connectors into transit cells instead.
+
+Reachability (SPEC §1: a move goes to one of the 8 neighbouring cells). A map whose flyable cells
+form several 8-connected areas cannot be patrolled as one: from the take-off cell the drone never
+reaches the other areas. Every map is checked when it is made or read, and its ``components``
+option says what happens to the cells outside the *main area* (the area of the take-off cell when
+one is given, else the largest area, ties to the first in row-major order):
+
+- ``"exclude"`` (default): they stay on the map but become transit cells (R_abs0 = 0, in no
+  metric, never a random start), and a :class:`MapWarning` says so: kappa's denominator, the
+  random starts and the baselines' routes are the reachable area only;
+- ``"largest"``: they are removed from the area (the grid is 0 there);
+- ``"error"``: the map is refused with a :class:`MapError`.
+
+Join the areas instead with connector cells (the Alps map, thesis 5.5). A map folder records its
+choice as ``"components"`` in metadata.json (``etnapatrol gridmap --components``); ``load_map(...,
+components=...)`` overrides it. A main area of one cell (no legal move) is always refused.
 """
 
 from __future__ import annotations
@@ -38,6 +54,9 @@ import numpy as np
 
 __all__ = [
     "MapError",
+    "MapWarning",
+    "COMPONENT_CHOICES",
+    "flyable_components",
     "PatrolMap",
     "load_map",
     "list_maps",
@@ -60,10 +79,18 @@ METADATA_FILE = "metadata.json"
 
 Relevance = Literal["interest", "homogeneous"]
 Connectors = Literal["interest", "transit"]
+Components = Literal["exclude", "largest", "error"]
+
+#: What a map does with flyable cells it cannot reach from its main area (module docstring).
+COMPONENT_CHOICES = ("exclude", "largest", "error")
 
 
 class MapError(ValueError):
     """A map, a map file or a gridmap parameter is unusable; the message names the input and the fix."""
+
+
+class MapWarning(UserWarning):
+    """A usable map with a part the drone cannot reach (see the module docstring, "Reachability")."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -141,6 +168,57 @@ def default_takeoff(grid: np.ndarray) -> tuple[int, int]:
     return int(rows[best]), int(cols[best])
 
 
+def flyable_components(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 8-connected areas of the flyable cells, the env's moves (SPEC §1).
+
+    Returns ``labels`` int (H, W): 0 outside the area, 1..K for the K areas numbered in row-major
+    order of their first cell, and ``sizes`` int (K,): the cells of area k at ``sizes[k - 1]``.
+    """
+    from scipy import ndimage
+
+    labels, n = ndimage.label(np.asarray(grid, dtype=bool), structure=np.ones((3, 3), dtype=int))
+    sizes = np.bincount(labels.reshape(-1), minlength=n + 1)[1:]
+    return labels, sizes
+
+
+def _main_area(grid: np.ndarray, takeoff, components: str, *, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """(main, sizes): the bool mask of the main area (module docstring) and all the area sizes.
+
+    Raises :class:`MapError` for ``components="error"`` on a split map and for a main area of one
+    cell (no legal move from it).
+    """
+    if components not in COMPONENT_CHOICES:
+        raise MapError(f"{where}: unknown components option {components!r}; use one of "
+                       f"{', '.join(COMPONENT_CHOICES)}")
+    labels, sizes = flyable_components(grid)
+    if takeoff is not None:
+        label = int(labels[tuple(takeoff)])
+    else:
+        label = int(np.argmax(sizes)) + 1  # argmax takes the first of equal sizes
+    main = labels == label
+    split = len(sizes) > 1
+    if split and components == "error":
+        raise MapError(f"{where}: the flyable cells form {len(sizes)} areas that 8-neighbour moves do not join "
+                       f"(sizes {_sizes_text(sizes)}); join them with flyable or connector cells, or choose "
+                       f"components 'exclude' or 'largest' (`etnapatrol gridmap --components`)")
+    if split and components == "largest" and takeoff is not None and sizes[label - 1] < sizes.max():
+        raise MapError(f"{where}: the take-off cell {tuple(takeoff)} lies in an area of {sizes[label - 1]} cells, "
+                       f"not in the largest ({sizes.max()} cells); move the take-off cell or choose "
+                       f"components 'exclude'")
+    if sizes[label - 1] < 2:
+        cell = tuple(int(v) for v in np.argwhere(main)[0])
+        raise MapError(f"{where}: no legal move: the area of cell {cell} is that one cell (no flyable neighbour"
+                       + (f"; the map has {len(sizes)} areas, sizes {_sizes_text(sizes)}" if split else "")
+                       + "); mark more cells flyable, or use a smaller cell size (`gridmap --cell-size`)")
+    return main, sizes
+
+
+def _sizes_text(sizes: np.ndarray, limit: int = 6) -> str:
+    ordered = sorted((int(v) for v in sizes), reverse=True)
+    text = ", ".join(str(v) for v in ordered[:limit])
+    return text + (f", ... ({len(ordered)} areas)" if len(ordered) > limit else "")
+
+
 def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, copy=True)
     a.setflags(write=False)
@@ -171,6 +249,14 @@ class PatrolMap:
     """The map's metadata.json contents (anchor, provenance, pipeline parameters, ...)."""
     folder: Path | None = None
     """The map folder it was read from, or None for a map made from arrays."""
+    components: Components = "exclude"
+    """What to do with flyable cells outside the main area: ``"exclude"`` (make them transit),
+    ``"largest"`` (drop them) or ``"error"`` (refuse the map); see the module docstring."""
+    unreachable: np.ndarray = field(init=False, repr=False)
+    """bool (H, W): flyable cells (as given) that the main area does not reach under 8-neighbour
+    moves; transit cells with ``components="exclude"``, outside the grid with ``"largest"``."""
+    area_sizes: tuple[int, ...] = field(init=False, repr=False)
+    """Cells in each 8-connected area of the flyable cells as given, largest first."""
 
     def __post_init__(self) -> None:
         grid = np.asarray(self.grid)
@@ -196,10 +282,35 @@ class PatrolMap:
                 and math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
             raise MapError(f"map {self.name!r}: cell_size_m must be a positive number of metres, "
                            f"got {self.cell_size_m!r}")
-        if self.takeoff is None:
-            takeoff = default_takeoff(grid)
-        else:
-            takeoff = _check_takeoff(self.takeoff, grid, where=f"map {self.name!r}")
+        takeoff = None if self.takeoff is None else _check_takeoff(self.takeoff, grid, where=f"map {self.name!r}")
+        main, sizes = _main_area(grid, takeoff, self.components, where=f"map {self.name!r}")
+        unreachable = grid & ~main
+        if unreachable.any():
+            lost = unreachable & ~transit
+            if self.components == "largest":
+                grid = main
+                transit = transit & main
+                interest = np.where(main, interest, 0.0)
+            else:  # "exclude": reachable from nowhere the drone starts, so in no metric
+                transit = transit | unreachable
+                interest = np.where(unreachable, 0.0, interest)
+            if lost.any():
+                import warnings
+
+                what = "removed from the area" if self.components == "largest" else \
+                    "kept as transit cells: in no metric, never a start"
+                others = "' or '".join(c for c in COMPONENT_CHOICES if c != self.components)
+                main_kind = "the take-off cell's" if self.takeoff is not None else "the largest"
+                warnings.warn(
+                    f"map {self.name!r}: the flyable cells form {len(sizes)} areas that 8-neighbour moves do not "
+                    f"join (sizes {_sizes_text(sizes)}); the {int(lost.sum())} cells outside {main_kind} area "
+                    f"({int(main.sum())} cells) are {what} (components={self.components!r}); join the areas "
+                    f"with connector cells, or choose components '{others}' (`gridmap --components`)",
+                    MapWarning, stacklevel=4)
+        if takeoff is None:
+            takeoff = default_takeoff(main)
+        object.__setattr__(self, "unreachable", _readonly(unreachable))
+        object.__setattr__(self, "area_sizes", tuple(sorted((int(v) for v in sizes), reverse=True)))
         object.__setattr__(self, "grid", _readonly(grid))
         object.__setattr__(self, "interest", _readonly(interest))
         object.__setattr__(self, "transit", _readonly(transit))
@@ -211,7 +322,7 @@ class PatrolMap:
     def __reduce__(self):
         # Rebuild through __init__ so that a copy or an unpickled map is validated and read-only too.
         return (type(self), (self.name, self.grid, self.interest, self.transit, self.cell_size_m,
-                             self.takeoff, self.metadata, self.folder))
+                             self.takeoff, self.metadata, self.folder, self.components))
 
     # ---- views -------------------------------------------------------------------------------
 
@@ -268,13 +379,15 @@ class PatrolMap:
     @classmethod
     def from_arrays(cls, grid, interest=None, *, name: str = "custom",
                     takeoff: tuple[int, int] | None = None, transit=None,
-                    cell_size_m: float = 500.0, metadata: dict | None = None) -> "PatrolMap":
+                    cell_size_m: float = 500.0, metadata: dict | None = None,
+                    components: Components = "exclude") -> "PatrolMap":
         """A map from arrays.
 
         ``grid``: (H, W) of 0/1 or bool, 1 = flyable. ``interest``: R_abs0 in 0..255, 0 outside the
         area; None gives the homogeneous 255 on every flyable cell. ``transit``: bool mask of
         flyable cells that count in no metric; their interest is set to 0. ``takeoff``: (row, col)
-        of a flyable cell; None gives :func:`default_takeoff`.
+        of a flyable cell; None gives :func:`default_takeoff` of the main area. ``components``:
+        what to do with cells the main area does not reach (module docstring, "Reachability").
         """
         grid = np.asarray(grid)
         if grid.ndim != 2 or grid.size == 0:
@@ -291,17 +404,19 @@ class PatrolMap:
         transit = np.asarray(transit, dtype=bool)
         if interest.shape == grid.shape and transit.shape == grid.shape:
             interest[transit] = 0.0
-        if takeoff is None:
-            takeoff = default_takeoff(grid)
         return cls(name=name, grid=grid, interest=interest, transit=transit,
-                   cell_size_m=cell_size_m, takeoff=takeoff, metadata=dict(metadata or {}))
+                   cell_size_m=cell_size_m, takeoff=takeoff, metadata=dict(metadata or {}),
+                   components=components)
 
     @classmethod
-    def from_folder(cls, path: str | os.PathLike, *, connectors: Connectors = "interest") -> "PatrolMap":
+    def from_folder(cls, path: str | os.PathLike, *, connectors: Connectors = "interest",
+                    components: Components | None = None) -> "PatrolMap":
         """Read a map folder (``grid.csv``, ``metadata.json``, optional ``interest.csv``).
 
         ``connectors``: ``"interest"`` keeps the pipeline's connector cells as low-interest
         flyable cells (thesis 5.5 workaround); ``"transit"`` makes them transit cells.
+        ``components``: cells the main area does not reach (module docstring); None takes the
+        folder's ``"components"`` metadata, else ``"exclude"``.
         """
         folder = Path(path)
         if not folder.is_dir():
@@ -349,17 +464,22 @@ class PatrolMap:
             raise MapError(f"unknown connectors option {connectors!r}; use 'interest' (thesis 5.5: "
                            f"low-interest cells) or 'transit' (flyable cells that count in no metric)")
         takeoff = metadata.get("takeoff")
-        if takeoff is None:
-            takeoff = default_takeoff(grid)
-        else:
+        if takeoff is not None:
             takeoff = _check_takeoff(takeoff, grid, where=f"{meta_path} 'takeoff'")
+        if components is None:
+            components = metadata.get("components", "exclude")
+            if components not in COMPONENT_CHOICES:
+                raise MapError(f"{meta_path}: 'components' is {components!r}; use one of "
+                               f"{', '.join(COMPONENT_CHOICES)}")
         return cls(name=name, grid=grid, interest=interest, transit=transit,
-                   cell_size_m=float(cell_size), takeoff=takeoff, metadata=metadata, folder=folder)
+                   cell_size_m=float(cell_size), takeoff=takeoff, metadata=metadata, folder=folder,
+                   components=components)
 
     def save(self, folder: str | os.PathLike) -> Path:
         """Write this map as a folder (grid.csv, interest.csv, metadata.json); returns the folder.
 
-        Interest is written rounded to integers; transit cells are written as connector cells.
+        Interest is written rounded to integers; transit cells are written as connector cells,
+        except the unreachable ones (``components="exclude"``), which read back as unreachable again.
         """
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -367,9 +487,9 @@ class PatrolMap:
         write_csv_matrix(folder / INTEREST_FILE, np.rint(self.interest).astype(int))
         meta = dict(self.metadata)
         meta.update(name=self.name, cell_size_m=self.cell_size_m, shape=list(self.shape),
-                    takeoff=list(self.takeoff))
-        if self.transit.any():
-            meta["connector_cells"] = [[int(r), int(c)] for r, c in np.argwhere(self.transit)]
+                    takeoff=list(self.takeoff), components=self.components)
+        if (self.transit & ~self.unreachable).any():
+            meta["connector_cells"] = [[int(r), int(c)] for r, c in np.argwhere(self.transit & ~self.unreachable)]
         (folder / METADATA_FILE).write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         return folder
 
@@ -467,17 +587,21 @@ def list_maps() -> list[str]:
     return sorted(p.name for p in root.iterdir() if (p / GRID_FILE).is_file())
 
 
-def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = "interest") -> PatrolMap:
+def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = "interest",
+             components: Components | None = None) -> PatrolMap:
     """A :class:`PatrolMap` from a map name under :func:`maps_dir`, a map folder, or a PatrolMap.
 
     ``connectors="transit"`` turns the map's connector cells (thesis 5.5 workaround, listed in its
-    metadata) into transit cells: flyable, R_abs0 = 0, counted in no metric.
-    A PatrolMap is returned as it is (``connectors`` must then be left at its default).
+    metadata) into transit cells: flyable, R_abs0 = 0, counted in no metric. ``components``: what
+    to do with cells the main area does not reach (module docstring, "Reachability"); None takes
+    the folder's metadata, else ``"exclude"``.
+    A PatrolMap is returned as it is (``connectors`` and ``components`` must then be left at
+    their defaults).
     """
     if isinstance(spec, PatrolMap):
-        if connectors != "interest":
-            raise MapError("connectors= applies when reading a map folder; build the PatrolMap with "
-                           "transit= instead")
+        if connectors != "interest" or components is not None:
+            raise MapError("connectors= and components= apply when reading a map folder; build the PatrolMap "
+                           "with transit= and components= instead")
         return spec
     if not isinstance(spec, (str, os.PathLike)):
         raise MapError(f"a map is a name, a folder path or a PatrolMap, not {type(spec).__name__}")
@@ -485,7 +609,7 @@ def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = 
     path = Path(text)
     looks_like_path = isinstance(spec, os.PathLike) or os.sep in text or "/" in text or text.startswith(".")
     if path.is_dir() and (looks_like_path or not (maps_dir() / text).is_dir()):
-        return PatrolMap.from_folder(path, connectors=connectors)
+        return PatrolMap.from_folder(path, connectors=connectors, components=components)
     if looks_like_path:
         raise MapError(f"no map folder at {text}; give an existing folder holding grid.csv and "
                        f"metadata.json, or a map name ({', '.join(list_maps()) or 'none found'})")
@@ -494,4 +618,4 @@ def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = 
         known = list_maps()
         raise MapError(f"unknown map {text!r}; known maps: {', '.join(known) if known else 'none'} "
                        f"(in {maps_dir()}); or give the path of a map folder")
-    return PatrolMap.from_folder(folder, connectors=connectors)
+    return PatrolMap.from_folder(folder, connectors=connectors, components=components)

@@ -9,7 +9,7 @@ import importlib
 import sys
 
 # Command groups, in the order ``etnapatrol --help`` lists them.
-GROUPS = ("maps", "baselines", "play", "train", "reproduce")
+GROUPS = ("maps", "baselines", "play", "train", "export", "reproduce")
 
 
 class UserError(Exception):
@@ -31,8 +31,16 @@ def int_at_least(minimum: int):
     return parse
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (the problem and where to read the usage),
+    not argparse's usage block followed by the message; the exit status stays 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="etnapatrol",
         description="Deep reinforcement learning of UAV patrolling over rescue areas (Mount Etna, Swiss Alps).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
@@ -60,10 +68,18 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "handler", None):
         parser.print_help()
         return 0 if args.command is None else 2
-    from etnapatrol.maps import MapError
+    import warnings
+
+    from etnapatrol.maps import MapError, MapWarning
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"etnapatrol {args.command}: warning: {message}", file=sys.stderr)
 
     try:
-        return int(args.handler(args) or 0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("default", MapWarning)  # each distinct warning once
+            warnings.showwarning = one_line_warning
+            return int(args.handler(args) or 0)
     except (UserError, MapError, ValueError, TypeError, FileNotFoundError) as exc:
         # Library boundaries raise these with messages written for the user.
         print(f"etnapatrol {args.command}: error: {exc}", file=sys.stderr)

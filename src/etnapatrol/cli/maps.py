@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..maps import MapError, PatrolMap, list_maps, load_map, maps_dir
+from ..maps import COMPONENT_CHOICES, MapError, PatrolMap, list_maps, load_map, maps_dir
 
 
 def _triple(text: str) -> tuple[int, int, int]:
@@ -77,6 +77,11 @@ def register(subparsers) -> None:
     g.add_argument("--anchor", type=_latlon, metavar="LAT,LON",
                    help="WGS84 latitude, longitude of the frame's NW corner (recorded in metadata.json)")
     g.add_argument("--name", help="map name (default: the folder name)")
+    g.add_argument("--components", choices=COMPONENT_CHOICES, default="exclude",
+                   help="flyable cells that 8-neighbour moves cannot reach from the main area (the take-off's): "
+                        "exclude = keep them as transit cells, in no metric and never a start (default, "
+                        "with a warning); largest = drop them from the area; error = refuse the map")
+    g.add_argument("--force", action="store_true", help="write into DIR even if it exists (overwrites its files)")
     g.add_argument("--no-preview", action="store_true", help="do not write preview.png")
     g.set_defaults(handler=run_gridmap)
 
@@ -90,12 +95,21 @@ def register(subparsers) -> None:
     ms.add_argument("map", metavar="NAME", help="a map name (see `etnapatrol maps list`) or a map folder")
     ms.add_argument("--connectors", choices=("interest", "transit"), default="interest",
                     help="connector cells as low-interest cells (thesis 5.5, default) or transit cells")
+    ms.add_argument("--components", choices=COMPONENT_CHOICES, default=None,
+                    help="cells the main area cannot reach: exclude, largest or error (default: the map's "
+                         "metadata, else exclude)")
     ms.add_argument("--png", type=Path, metavar="FILE", help="also draw the map into a PNG file")
     ms.set_defaults(handler=run_show)
 
 
 def run_gridmap(args) -> int:
     from ..gridmap import InterestClass, make_map
+
+    if args.out.exists() and not args.out.is_dir():
+        raise MapError(f"{args.out} is a file, not a map folder; give a new folder with -o")
+    if args.out.is_dir() and any(args.out.iterdir()) and not args.force:
+        raise MapError(f"map folder {args.out} already exists; give a new folder with -o, or add --force "
+                       f"to overwrite it (runs cached on that map then no longer match it)")
 
     if len(args.hsv_lower) != len(args.hsv_upper):
         raise MapError(f"give as many --hsv-lower as --hsv-upper (got {len(args.hsv_lower)} and "
@@ -115,12 +129,25 @@ def run_gridmap(args) -> int:
                  hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), interest_classes=classes,
                  fill_threshold=args.fill_threshold,
                  median_ksize=args.median, roi=args.roi, takeoff=args.takeoff, anchor=args.anchor,
-                 name=args.name, preview=not args.no_preview,
+                 name=args.name, preview=not args.no_preview, components=args.components,
                  extra_metadata={"provenance": f"made by `etnapatrol gridmap` from {args.image.name}"})
     print(f"wrote {args.out}: {m.shape[0]} rows x {m.shape[1]} columns of {m.cell_size_m:g} m, "
           f"{m.n_flyable} flyable cells, take-off {m.takeoff}"
           + ("" if args.no_preview else f"; preview {args.out / 'preview.png'}"))
+    print(areas_line(m))
     return 0
+
+
+def areas_line(m: PatrolMap) -> str:
+    """One line on the map's 8-connected areas (maps.py, "Reachability")."""
+    sizes = m.area_sizes
+    if len(sizes) == 1:
+        return f"areas        1 area of {sizes[0]} cells under 8-neighbour moves: every cell is reachable"
+    lost = int(m.unreachable.sum())
+    fate = ("removed from the area" if m.components == "largest"
+            else "transit cells: in no metric, never a start")
+    return (f"areas        {len(sizes)} areas under 8-neighbour moves, sizes {', '.join(map(str, sizes))}; "
+            f"{lost} unreachable cells are {fate} (components={m.components!r})")
 
 
 def run_list(args) -> int:
@@ -151,7 +178,8 @@ def format_map(m: PatrolMap) -> str:
              f"flyable      {m.n_flyable} cells ({int(m.transit.sum())} transit, "
              f"{len(m.connector_cells)} connector)",
              f"take-off     {m.takeoff}"
-             + (f" ({m.metadata['takeoff_rule']})" if m.metadata.get("takeoff_rule") else "")]
+             + (f" ({m.metadata['takeoff_rule']})" if m.metadata.get("takeoff_rule") else ""),
+             areas_line(m)]
     anchor = m.metadata.get("anchor")
     if anchor:
         lines.append(f"anchor       NW corner {anchor['lat']:.4f} N, {anchor['lon']:.4f} E (WGS84)")
@@ -159,7 +187,7 @@ def format_map(m: PatrolMap) -> str:
     lines.append("interest     " + ", ".join(f"{lv:g}: {n} cells" for lv, n in counts.items()))
     lines.append("")
     legend = "  ".join(f"{s}={lv:g}" for lv, s in symbol.items())
-    lines.append(f"grid ('.' outside, 't' transit, '@' take-off, {legend or '# flyable'}):")
+    lines.append(f"grid ('.' outside, 't' transit, 'x' unreachable, '@' take-off, {legend or '# flyable'}):")
     header = "     " + "".join(f"{c % 10}" for c in range(m.shape[1]))
     lines.append(header)
     for r in range(m.shape[0]):
@@ -169,6 +197,8 @@ def format_map(m: PatrolMap) -> str:
                 row.append("@")
             elif not m.grid[r, c]:
                 row.append(".")
+            elif m.unreachable[r, c]:
+                row.append("x")
             elif m.transit[r, c]:
                 row.append("t")
             else:
@@ -184,7 +214,7 @@ def format_map(m: PatrolMap) -> str:
 
 
 def run_show(args) -> int:
-    m = load_map(args.map, connectors=args.connectors)
+    m = load_map(args.map, connectors=args.connectors, components=args.components)
     print(format_map(m))
     if args.png:
         import matplotlib
