@@ -122,6 +122,19 @@ _HASH_LENGTH = 12
 _HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True}
 
 
+#: The fix for a run folder whose files cannot be resumed from: the CLI's and the library's words.
+_RESTART_FIX = "delete it, or train from scratch with `etnapatrol train ... --restart` (train(..., resume=False))"
+
+
+def _one_line(exc: BaseException, limit: int = 160) -> str:
+    """``Type: message`` of an exception on one line, cut to ``limit`` characters (torch's
+    unpickling errors span many lines)."""
+    text = " ".join(str(exc).split())
+    if len(text) > limit:
+        text = text[: limit - 3] + "..."
+    return f"{type(exc).__name__}: {text}"
+
+
 class CheckpointError(RuntimeError):
     """A run folder's checkpoint cannot be used to resume (unreadable, or not this run's)."""
 
@@ -791,14 +804,14 @@ def _truncate_episodes(path: Path, n_rows: int) -> None:
             return
         raise CheckpointError(
             f"{path} is missing but the checkpoint counts {n_rows} episodes; "
-            "delete the run folder to restart it, or pass resume=False"
+            f"{_RESTART_FIX}"
         )
     lines = path.read_text().splitlines(keepends=True)
     kept = lines[: n_rows + 1]
     if len(kept) < n_rows + 1 or (kept and not kept[-1].endswith("\n")):
         raise CheckpointError(
             f"{path} has fewer complete rows than the {n_rows} episodes of its checkpoint; "
-            "delete the run folder to restart it, or pass resume=False"
+            f"{_RESTART_FIX}"
         )
     with _atomic_path(path) as tmp:
         tmp.write_text("".join(kept))
@@ -875,7 +888,16 @@ class Run:
     def done_info(self) -> dict[str, Any] | None:
         """``done.json`` as a dict (None while the run is not finished)."""
         path = self.path / DONE_FILE
-        return json.loads(path.read_text()) if path.exists() else None
+        if not path.exists():
+            return None
+        try:
+            info = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CheckpointError(f"{path} is unreadable or truncated ({_one_line(exc)}); "
+                                  f"{_RESTART_FIX}") from None
+        if not isinstance(info, dict):
+            raise CheckpointError(f"{path} holds {type(info).__name__}, not a JSON object; {_RESTART_FIX}")
+        return info
 
     @property
     def episodes(self) -> dict[str, np.ndarray]:
@@ -1001,11 +1023,11 @@ def load_checkpoint(path: str | os.PathLike, run_hash: str | None = None) -> dic
     import torch
 
     path = Path(path)
-    fix = "delete it to restart the run from scratch, or pass resume=False"
+    fix = _RESTART_FIX
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user problem
-        raise CheckpointError(f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__}: {exc}); {fix}") from exc
+        raise CheckpointError(f"checkpoint {path} is corrupt or unreadable ({_one_line(exc)}); {fix}") from exc
     if not isinstance(state, dict) or not {"format", "episode", "csv_rows", "agent"} <= set(state):
         raise CheckpointError(f"checkpoint {path} is not an etnapatrol training checkpoint; {fix}")
     if state["format"] != _CHECKPOINT_FORMAT:
@@ -1158,7 +1180,8 @@ def train(
         force: retrain a finished run from scratch.
 
     Raises:
-        CheckpointError: the partial run's checkpoint is unreadable (delete it or resume=False).
+        CheckpointError: the partial run's checkpoint, or a finished run's done.json or agent.pt,
+            is unreadable (delete it, or ``--restart`` / ``resume=False``).
         RunLockedError: another process is training the same run.
         ValueError: an impossible config (raised before anything is written).
     """
@@ -1198,8 +1221,7 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
                 agent.restore_checkpoint(state["agent"])
             except Exception as exc:  # noqa: BLE001
                 raise CheckpointError(
-                    f"checkpoint {checkpoint_path} does not fit this run's agent ({type(exc).__name__}: {exc}); "
-                    "delete it to restart the run from scratch, or pass resume=False"
+                    f"checkpoint {checkpoint_path} does not fit this run's agent ({_one_line(exc)}); {_RESTART_FIX}"
                 ) from exc
             rows = int(state["csv_rows"])
             _truncate_episodes(run_dir / EPISODES_FILE, rows)
@@ -1241,12 +1263,30 @@ def _close_env(env: Any) -> None:
 
 
 def _check_done(run: Run, run_hash: str) -> None:
+    """A finished run is returned from the cache only if its done.json and agent.pt are whole."""
     info = run.done_info or {}
     if info.get("run_hash") not in (None, run_hash):
         raise CheckpointError(
-            f"{run.path / DONE_FILE} names run {info.get('run_hash')}, not {run_hash}; "
-            "delete the folder to retrain it"
+            f"{run.path / DONE_FILE} names run {info.get('run_hash')}, not {run_hash}; {_RESTART_FIX}"
         )
+    agent_path = run.path / AGENT_FILE
+    problem = None
+    if not agent_path.is_file():
+        problem = "is missing"
+    else:
+        # torch.save writes a zip archive: a truncated or damaged one fails its CRC check here,
+        # without unpickling anything.
+        import zipfile
+
+        try:
+            with zipfile.ZipFile(agent_path) as archive:
+                if archive.testzip() is not None:
+                    problem = "is damaged (a CRC check fails)"
+        except (OSError, zipfile.BadZipFile, EOFError) as exc:
+            problem = f"is truncated or not a torch file ({_one_line(exc)})"
+    if problem:
+        raise CheckpointError(f"run {run_hash} is finished but its weights {agent_path} {problem}; "
+                              f"{_RESTART_FIX.replace('delete it', 'delete the run folder')}")
 
 
 def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:

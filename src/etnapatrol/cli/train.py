@@ -229,7 +229,15 @@ def _build_run_config(args: argparse.Namespace) -> Any:
     from etnapatrol.agent import DQNConfig
     from etnapatrol.training import Budget, RunConfig, get_budget
 
+    from etnapatrol.training import BUDGETS
+
     agent_overrides, env_params = parse_set_options(args.set or [])
+    if args.budget not in BUDGETS:
+        known = ", ".join(f"{b.name} ({b.episodes} episodes x {b.max_steps} moves)" for b in BUDGETS.values())
+        close = difflib.get_close_matches(args.budget, list(BUDGETS), n=1)
+        hint = f"did you mean --budget {close[0]}? " if close else ""
+        raise UsageError(f"--budget {args.budget}: unknown budget {args.budget!r}; {hint}known budgets: {known}; "
+                         f"or give --episodes N --max-steps M for a custom one")
     budget = get_budget(args.budget)
     if args.episodes is not None or args.max_steps is not None:
         budget = Budget(
@@ -246,6 +254,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from etnapatrol.training import prepare, train
 
     user_errors = _user_errors()
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return _error("train", f"--out {out} is a file; give a folder for the run folders (it is made if missing)")
     try:
         run_config = _build_run_config(args)
         # Build env and agent once: an impossible value fails here, before any training.
@@ -266,10 +277,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except user_errors as exc:
         return _error("train", exc)
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted; run it again to resume from the last checkpoint ({args.out})",
-            file=sys.stderr,
-        )
+        print(_interrupted_message(run_config, args), file=sys.stderr)
         return 130
     done = run.done_info or {}
     episodes = run.episodes
@@ -285,6 +293,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for label, value in lines:
         print(f"  {label:<22}{value}")
     return 0
+
+
+def _interrupted_message(run_config: Any, args: argparse.Namespace) -> str:
+    """One line after Ctrl-C: where the run can resume from, or that nothing was saved yet."""
+    from etnapatrol.training import CHECKPOINT_FILE, _apply_device
+
+    run_dir = Path(args.out) / _apply_device(run_config, args.device).run_hash()
+    checkpoint = run_dir / CHECKPOINT_FILE
+    if checkpoint.exists():
+        return (f"etnapatrol train: interrupted; run the same command again to resume from the checkpoint "
+                f"{checkpoint}, or add --restart to start over")
+    return (f"etnapatrol train: interrupted before the first checkpoint (written every "
+            f"{args.checkpoint_every} episodes, --checkpoint-every); nothing to resume: the same command "
+            f"starts {run_dir} afresh")
 
 
 _METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"), ("illegal_moves", "illegal moves"))
@@ -308,8 +330,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etnapatrol.training import Run
 
     user_errors = _user_errors()
-    if args.episodes < 1:
-        return _error("evaluate", f"--episodes must be >= 1, got {args.episodes}")
     try:
         run = Run.open(args.run, args.dir)
         env = run.make_env()
@@ -319,8 +339,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return _error("evaluate", exc)
     result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked)
     summary = result.summary()
-    mask = "with the legal-move mask" if args.masked else "unmasked"
-    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights, {args.episodes} episodes, {mask}")
+    mask = "on (legal moves only)" if args.masked else "off (illegal moves possible)"
+    from etnapatrol.dynamics import PatrolParams
+
+    moves, thesis_moves = env.params.max_steps, PatrolParams().max_steps
+    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights")
+    print(f"  {args.episodes} episodes x {moves} moves, action mask {mask}"
+          + ("" if moves == thesis_moves else
+             f"; not comparable with {thesis_moves}-move episodes (the thesis', `etnapatrol baselines`')"))
     print(f"  {'metric':<14}{'mean':>10}{'std':>10}{'95% CI':>22}")
     for key, label in _METRICS:
         if key not in summary:
@@ -437,7 +463,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
-    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (default: 20)")
+    p.add_argument("--episodes", type=_positive_int, default=20, help="evaluation episodes (default: 20)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes' starts (default: 0)")
     p.add_argument("--masked", action="store_true", help="choose among legal moves only (action mask)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="weights to evaluate (default: best)")

@@ -1,0 +1,157 @@
+"""The command line's promise for every user error (README): one line on stderr that names the
+file or the input, the problem and the command-line fix; exit status 2; no traceback."""
+
+from __future__ import annotations
+
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from etnapatrol.cli import main
+
+torch.set_num_threads(1)
+
+TINY = ["--map", "etna", "--obs", "position", "--preset", "ddqn", "--budget", "smoke",
+        "--episodes", "3", "--max-steps", "15", "--set", "batch_size=8", "--set", "network_size=0.1",
+        "--no-progress", "--checkpoint-every", "1"]
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line_error(err: str, command: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"etnapatrol {command}: error: ") and "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A finished tiny run (3 episodes of 15 moves, a checkpoint after each), trained once."""
+    out_dir = tmp_path_factory.mktemp("trained") / "runs"
+    assert main(["train", *TINY, "--out", str(out_dir)]) == 0
+    (run_dir,) = out_dir.iterdir()
+    return run_dir
+
+
+@pytest.fixture
+def run_copy(finished_run, tmp_path):
+    out_dir = tmp_path / "runs"
+    shutil.copytree(finished_run.parent, out_dir)
+    return out_dir, out_dir / finished_run.name
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_a_corrupt_checkpoint_names_the_file_and_restart(capsys, run_copy, damage):
+    out_dir, run_dir = run_copy
+    (run_dir / "done.json").unlink()   # a partial run: train resumes from checkpoint.pt
+    checkpoint = run_dir / "checkpoint.pt"
+    data = checkpoint.read_bytes()
+    checkpoint.write_bytes(b"not a checkpoint\nat all\n" if damage == "garbage" else data[: len(data) // 2])
+    code, out, err = run_cli(capsys, "train", *TINY, "--out", out_dir)
+    line = one_line_error(err, "train")
+    assert code == 2 and str(checkpoint) in line and "--restart" in line
+    code, out, err = run_cli(capsys, "train", *TINY, "--out", out_dir, "--restart")
+    assert code == 0 and (run_dir / "done.json").exists()
+
+
+def test_a_truncated_done_json_names_the_file(capsys, run_copy):
+    out_dir, run_dir = run_copy
+    done = run_dir / "done.json"
+    done.write_text(done.read_text()[:10])
+    code, out, err = run_cli(capsys, "train", *TINY, "--out", out_dir)
+    line = one_line_error(err, "train")
+    assert code == 2 and str(done) in line and "truncated" in line and "--restart" in line
+
+
+def test_a_finished_run_with_a_truncated_agent_file_is_not_returned_as_done(capsys, run_copy):
+    out_dir, run_dir = run_copy
+    agent = run_dir / "agent.pt"
+    agent.write_bytes(agent.read_bytes()[:1000])
+    code, out, err = run_cli(capsys, "train", *TINY, "--out", out_dir)
+    line = one_line_error(err, "train")
+    assert code == 2 and str(agent) in line and "truncated" in line and "--restart" in line
+
+
+def test_unknown_budget_names_the_cli_fix_not_a_python_call(capsys, tmp_path):
+    code, out, err = run_cli(capsys, "train", *TINY, "--budget", "quik", "--out", tmp_path / "runs")
+    line = one_line_error(err, "train")
+    assert code == 2 and "unknown budget 'quik'" in line and "did you mean --budget quick" in line
+    assert "--episodes N --max-steps M" in line and "Budget(" not in line
+
+
+@pytest.mark.parametrize("argv", [["train", "--episodes", "0"], ["evaluate", "somerun", "--episodes", "0"],
+                                  ["baselines", "--nope"]])
+def test_a_bad_option_is_one_line_without_the_usage_text(capsys, argv):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert stop.value.code == 2 and len(lines) == 1 and "usage:" not in err
+    assert "--help" in lines[0]
+
+
+def test_output_onto_an_existing_file_or_folder(capsys, tmp_path):
+    image = tmp_path / "area.png"
+    img = np.full((40, 40, 3), 255, np.uint8)
+    img[5:35, 5:35] = (0, 0, 255)
+    cv2.imwrite(str(image), img)
+    gridmap = ["gridmap", image, "--cell-size", "10", "--metres-per-pixel", "1", "--median", "1",
+               "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255", "--no-preview"]
+    a_file = tmp_path / "taken.txt"
+    a_file.write_text("mine")
+    code, out, err = run_cli(capsys, *gridmap, "-o", a_file)
+    assert code == 2 and str(a_file) in one_line_error(err, "gridmap") and a_file.read_text() == "mine"
+    code, out, err = run_cli(capsys, "train", *TINY, "--out", a_file)
+    assert code == 2 and str(a_file) in one_line_error(err, "train")
+
+    folder = tmp_path / "area"
+    assert run_cli(capsys, *gridmap, "-o", folder)[0] == 0
+    grid = (folder / "grid.csv").read_text()
+    code, out, err = run_cli(capsys, *gridmap, "-o", folder, "--cell-size", "20")
+    line = one_line_error(err, "gridmap")
+    assert code == 2 and "already exists" in line and "--force" in line
+    assert (folder / "grid.csv").read_text() == grid        # untouched
+    assert run_cli(capsys, *gridmap, "-o", folder, "--cell-size", "20", "--force")[0] == 0
+    assert (folder / "grid.csv").read_text() != grid
+
+
+@pytest.mark.parametrize("checkpoint_saved", [False, True])
+def test_ctrl_c_says_whether_there_is_a_checkpoint_to_resume_from(capsys, tmp_path, monkeypatch,
+                                                                   checkpoint_saved):
+    import etnapatrol.training as training
+
+    out_dir = tmp_path / "runs"
+
+    def interrupted(run_config, runs_dir, **kwargs):
+        run_dir = out_dir / run_config.run_hash()
+        run_dir.mkdir(parents=True)
+        if checkpoint_saved:
+            (run_dir / training.CHECKPOINT_FILE).write_bytes(b"saved")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "train", interrupted)
+    code, out, err = run_cli(capsys, "train", *TINY, "--out", out_dir)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 130 and len(lines) == 1
+    if checkpoint_saved:
+        assert "resume from the checkpoint" in lines[0] and "checkpoint.pt" in lines[0]
+    else:
+        assert "before the first checkpoint" in lines[0] and "resume from" not in lines[0]
+
+
+def test_evaluate_prints_episodes_moves_and_the_mask_in_its_header(capsys, run_copy):
+    out_dir, run_dir = run_copy
+    code, out, err = run_cli(capsys, "evaluate", run_dir, "--episodes", "2", "--masked")
+    assert code == 0, err
+    header = out.splitlines()[1]
+    assert "2 episodes x 15 moves, action mask on" in header and "not comparable with 300-move" in header
+    code, out, err = run_cli(capsys, "evaluate", run_dir, "--episodes", "2", "--which", "last")
+    assert "2 episodes x 15 moves, action mask off" in out.splitlines()[1]
