@@ -64,6 +64,9 @@ __all__ = [
     "read_csv_matrix",
     "write_csv_matrix",
     "default_takeoff",
+    "map_frame",
+    "cell_centres_lonlat",
+    "lonlat_to_cell",
     "MAX_INTEREST",
 ]
 
@@ -359,15 +362,9 @@ class PatrolMap:
         raise MapError(f"unknown relevance {kind!r}; use 'interest' or 'homogeneous'")
 
     def cell_center_latlon(self, row: int, col: int) -> tuple[float, float]:
-        """(lat, lon) in degrees of a cell centre, from the metadata's NW-corner anchor.
-
-        Uses a local equirectangular approximation (good to metres over a few km).
-        """
-        anchor = self.metadata.get("anchor")
-        if not anchor:
-            raise MapError(f"map {self.name!r} has no geographic anchor in its metadata")
-        return metres_to_latlon(anchor["lat"], anchor["lon"],
-                                (col + 0.5) * self.cell_size_m, (row + 0.5) * self.cell_size_m)
+        """(lat, lon) in degrees (WGS 84) of a cell centre: :func:`cell_centres_lonlat`."""
+        lon, lat = cell_centres_lonlat(self, [row], [col])
+        return float(lat[0]), float(lon[0])
 
     def __repr__(self) -> str:
         return (f"PatrolMap(name={self.name!r}, shape={self.shape}, n_flyable={self.n_flyable}, "
@@ -536,6 +533,59 @@ def _nearest_flyable(grid: np.ndarray, row: float, col: float) -> tuple[int, int
 # --------------------------------------------------------------------------------------------
 # Geography
 # --------------------------------------------------------------------------------------------
+
+
+def map_frame(patrol_map: PatrolMap):
+    """The map's grid on the Earth: (transformer, crs, east0, north0).
+
+    The grid is laid north-up on the UTM zone of its anchor (the NW corner of cell (0, 0), WGS 84
+    latitude/longitude in ``metadata["anchor"]``): cell (r, c) spans easting east0 + c x cell_size
+    .. east0 + (c + 1) x cell_size and northing north0 - (r + 1) x cell_size .. north0 - r x cell_size.
+    The UTM zone is the one pyproj's database gives for the anchor; ``transformer`` maps
+    (easting, northing) to (lon, lat) and back (``direction="INVERSE"``). Within a UTM zone the
+    grid metre is the ground metre to 0.1 % (the zone's scale factor).
+    """
+    anchor = patrol_map.metadata.get("anchor")
+    if not anchor or "lat" not in anchor or "lon" not in anchor:
+        raise MapError(f"map {patrol_map.name!r} has no geographic anchor in its metadata; make the map with "
+                       f"`etnapatrol gridmap ... --anchor LAT,LON` (the NW corner of the map frame) or add "
+                       f'"anchor": {{"lat": ..., "lon": ...}} to its metadata.json')
+    lat0, lon0 = float(anchor["lat"]), float(anchor["lon"])
+    if not (-80.0 <= lat0 <= 84.0 and -180.0 <= lon0 <= 180.0):
+        raise MapError(f"map {patrol_map.name!r}: anchor ({lat0}, {lon0}) is not a latitude in -80..84 and a "
+                       f"longitude in -180..180 (UTM's range); check --anchor LAT,LON")
+    from pyproj import CRS, Transformer
+    from pyproj.aoi import AreaOfInterest
+    from pyproj.database import query_utm_crs_info
+
+    zones = query_utm_crs_info(datum_name="WGS 84",
+                               area_of_interest=AreaOfInterest(lon0, lat0, lon0, lat0))
+    crs = CRS.from_epsg(int(zones[0].code))
+    transformer = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
+    east0, north0 = transformer.transform(lon0, lat0, direction="INVERSE")
+    return transformer, crs, float(east0), float(north0)
+
+
+def cell_centres_lonlat(patrol_map: PatrolMap, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) arrays in degrees (WGS 84) of the centres of cells (rows[i], cols[i]) (see
+    :func:`map_frame`); raises :class:`MapError` naming ``gridmap --anchor`` for a map without an
+    anchor."""
+    transformer, _crs, east0, north0 = map_frame(patrol_map)
+    rows = np.asarray(rows, dtype=np.float64)
+    cols = np.asarray(cols, dtype=np.float64)
+    size = patrol_map.cell_size_m
+    lon, lat = transformer.transform(east0 + (cols + 0.5) * size, north0 - (rows + 0.5) * size)
+    return np.asarray(lon, dtype=np.float64), np.asarray(lat, dtype=np.float64)
+
+
+def lonlat_to_cell(patrol_map: PatrolMap, lon, lat) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`cell_centres_lonlat`: fractional (row, col) of points, where a cell
+    centre is at whole numbers."""
+    transformer, _crs, east0, north0 = map_frame(patrol_map)
+    east, north = transformer.transform(np.asarray(lon, np.float64), np.asarray(lat, np.float64),
+                                        direction="INVERSE")
+    size = patrol_map.cell_size_m
+    return (north0 - np.asarray(north)) / size - 0.5, (np.asarray(east) - east0) / size - 0.5
 
 
 def metres_per_degree(lat_deg: float) -> tuple[float, float]:

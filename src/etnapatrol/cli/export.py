@@ -1,0 +1,139 @@
+"""``etnapatrol export``: a policy's patrol on a map as GeoJSON, a QGroundControl .plan, a MAVLink
+WPL file or a PNG (:mod:`etnapatrol.export`).
+
+    etnapatrol export RUN [--dir runs] [--which best|last] [--map MAP] ... -o patrol.plan
+    etnapatrol export --policy tour --map etna --moves 300 --start 14,7 --altitude 60 -o tour.plan
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from . import UserError, int_at_least
+
+
+def _cell(text: str) -> tuple[int, int]:
+    try:
+        row, col = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not ROW,COL (two integers, e.g. 14,7)") from None
+    return row, col
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def register(subparsers) -> None:
+    """Add ``export`` to the ``etnapatrol`` command."""
+    from ..export import DEFAULT_ALTITUDE_M, FORMATS
+
+    p = subparsers.add_parser(
+        "export", help="write a patrol (a trained run or a baseline) as GeoJSON, .plan, WPL or PNG",
+        description="Fly a policy for --moves moves from --start on a map and write its path: GeoJSON "
+                    "(RFC 7946), a QGroundControl .plan (MAV_CMD_NAV_WAYPOINT items at --altitude "
+                    "metres above the take-off cell), a MAVLink QGC WPL 110 file, or a PNG over the "
+                    "map. The map needs a geographic anchor (`etnapatrol gridmap --anchor`).")
+    p.add_argument("run", nargs="?", metavar="RUN",
+                   help="a trained run: its folder, or its hash (prefix) under --dir; or give --policy")
+    p.add_argument("--policy", metavar="NAME",
+                   help="a baseline instead of a run: random, greedy, lawnmower, tour, or any name "
+                        "`etnapatrol baselines` knows")
+    p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
+    p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
+    p.add_argument("--map", default=None,
+                   help="map name or folder (default: the run's own map; etna for a --policy)")
+    p.add_argument("--moves", type=int_at_least(1), default=300, help="moves to fly (default: 300)")
+    p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL",
+                   help="start cell (default: the map's take-off cell)")
+    p.add_argument("--seed", type=int_at_least(0), default=0,
+                   help="episode seed: the random and greedy baselines' choices follow it (default: 0)")
+    p.add_argument("--altitude", type=_positive_float, default=DEFAULT_ALTITUDE_M, metavar="M",
+                   help=f"flight altitude above the take-off point, metres (default: {DEFAULT_ALTITUDE_M:g})")
+    p.add_argument("--hold", type=float, default=0.0, metavar="S", help="hold time at each waypoint, seconds "
+                                                                         "(default: 0)")
+    p.add_argument("--format", choices=tuple(FORMATS), default=None,
+                   help="file format (default: from the suffix of -o: "
+                        + ", ".join(f"{s} = {f}" for f, (_w, s) in FORMATS.items()) + ")")
+    p.add_argument("-o", "--out", type=Path, required=True, metavar="FILE", help="the file to write")
+    p.set_defaults(handler=run_export)
+
+
+def _format(args) -> str:
+    from ..export import FORMATS
+
+    if args.format:
+        return args.format
+    by_suffix = {suffix: name for name, (_writer, suffix) in FORMATS.items()}
+    by_suffix[".json"] = "geojson"
+    suffix = args.out.suffix.lower()
+    if suffix not in by_suffix:
+        raise UserError(f"-o {args.out}: cannot tell the format from the suffix {suffix or '(none)'}; "
+                        f"add --format {'|'.join(FORMATS)}")
+    return by_suffix[suffix]
+
+
+def run_export(args) -> int:
+    from ..export import patrol_path, write_patrol
+    from ..maps import load_map, map_frame
+
+    if (args.run is None) == (args.policy is None):
+        raise UserError("give a trained RUN or --policy NAME (one of the two), e.g. "
+                        "`etnapatrol export --policy tour --map etna -o tour.plan`")
+    if args.out.is_dir():
+        raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
+    fmt = _format(args)
+    if args.policy is not None:
+        from ..baselines import make_baseline
+
+        patrol_map = load_map(args.map or "etna")
+        map_frame(patrol_map)   # a map without an anchor fails before any flying
+        policy = make_baseline(args.policy)
+        path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
+    else:
+        path = _run_path(args)
+    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold)
+    steps, _cells = path.waypoints()
+    print(f"wrote {args.out} ({fmt}): {path.policy} on {path.patrol_map.name}, {path.moves} moves from "
+          f"{path.start}, {len(steps)} waypoints, {path.illegal_moves} illegal moves"
+          + (f", {args.altitude:g} m above take-off" if fmt in ("plan", "wpl") else ""))
+    return 0
+
+
+def _run_path(args):
+    from ..env import PatrolEnv
+    from ..export import patrol_path
+    from ..maps import load_map, map_frame
+    from ..training import CheckpointError, Run
+
+    try:
+        run = Run.open(args.run, args.dir)
+    except FileNotFoundError as exc:
+        raise UserError(f"{exc}; or export a baseline with --policy NAME") from None
+    env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start")}
+    patrol_map = load_map(args.map if args.map is not None else run.config.env.get("map", "etna"))
+    map_frame(patrol_map)
+    trained_env = run.make_env()
+    try:
+        try:
+            agent = run.load_agent(args.which, env=trained_env)
+        except (ValueError, CheckpointError) as exc:
+            raise UserError(f"{exc}; train it again with `etnapatrol train ... --restart`") from None
+        export_env = PatrolEnv(map=patrol_map, **env_kwargs)
+        wanted, got = trained_env.observation_space.shape, export_env.observation_space.shape
+        export_env.close()
+        if wanted != got:
+            raise UserError(f"run {run.hash} learned on {run.config.describe()} with observations of shape {wanted}; "
+                            f"map {patrol_map.name!r} gives {got}: export it on its own map (leave out --map) "
+                            f"or train on this map")
+    finally:
+        trained_env.close()
+    return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed,
+                       name=f"run {run.hash} ({args.which} weights)", **env_kwargs)

@@ -1,0 +1,298 @@
+"""Patrol export: the path of a policy on a map, written as files a rescue team can fly or read.
+
+The thesis stops at the simulator; a patrol that cannot leave it cannot be flown. This module
+runs any policy (a baseline by name, a trained agent) for N moves from a start cell and writes
+the cells it flies over as
+
+- GeoJSON (RFC 7946: WGS 84, positions ``[lon, lat]``): a LineString of the path and one Point
+  per step with its step index, cell and the cell's interest R_abs0;
+- a QGroundControl ``.plan`` (mission version 2): one ``SimpleItem`` per waypoint, command 16
+  (MAV_CMD_NAV_WAYPOINT), frame 3 (MAV_FRAME_GLOBAL_RELATIVE_ALT) at the chosen altitude and hold
+  time, ``plannedHomePosition`` at the take-off (start) cell;
+- a MAVLink ``QGC WPL 110`` waypoint file (item 0 the home position, then the waypoints;
+  latitude in param 5, longitude in param 6);
+- a PNG of the path over the map, coloured by step with numbered steps.
+
+Cell centres come from the map's anchor through pyproj (:func:`etnapatrol.maps.map_frame`).
+A mission item is a change of cell: a move that leaves the drone in place (an illegal move,
+counted in :attr:`PatrolPath.illegal_moves`) adds no waypoint.
+
+Example::
+
+    >>> from etnapatrol.baselines import make_baseline
+    >>> path = patrol_path(make_baseline("tour"), "etna", moves=300)
+    >>> write_plan(path, "etna-tour.plan", altitude_m=60)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .maps import MapError, PatrolMap, cell_centres_lonlat, load_map
+
+__all__ = ["PatrolPath", "patrol_path", "write_geojson", "write_plan", "write_wpl", "write_png",
+           "write_patrol", "FORMATS", "DEFAULT_ALTITUDE_M"]
+
+#: Default flight altitude above the take-off point, metres (frame 3 is relative to home).
+DEFAULT_ALTITUDE_M = 50.0
+
+# MAVLink numbers (common.xml): MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT.
+_NAV_WAYPOINT = 16
+_FRAME_GLOBAL = 0
+_FRAME_GLOBAL_RELATIVE_ALT = 3
+
+
+@dataclass(frozen=True, eq=False)
+class PatrolPath:
+    """The cells a policy flew over: ``cells[0]`` the start, ``cells[t]`` the cell after move t."""
+
+    patrol_map: PatrolMap
+    """The map flown over (its anchor places the cells on the Earth)."""
+    cells: np.ndarray
+    """int (moves + 1, 2): (row, col) of the start, then of the drone after each move."""
+    policy: str
+    """Name of the policy that flew it (a baseline's name, or ``run <hash> (<which> weights)``)."""
+    seed: int
+    """Seed of the episode (``env.reset(seed=...)``): the baselines' random choices follow it."""
+    illegal_moves: int
+    """Moves that would have left the area and left the drone in place instead."""
+
+    @property
+    def moves(self) -> int:
+        return len(self.cells) - 1
+
+    @property
+    def start(self) -> tuple[int, int]:
+        return int(self.cells[0, 0]), int(self.cells[0, 1])
+
+    def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """(steps, cells) of the mission: the start, then each step that changes the cell."""
+        changed = np.ones(len(self.cells), dtype=bool)
+        changed[1:] = (self.cells[1:] != self.cells[:-1]).any(axis=1)
+        steps = np.flatnonzero(changed)
+        return steps, self.cells[steps]
+
+    def lonlat(self, cells: np.ndarray | None = None) -> np.ndarray:
+        """float (N, 2) ``[lon, lat]`` of the centres of ``cells`` (default: every step's cell)."""
+        cells = self.cells if cells is None else np.asarray(cells)
+        lon, lat = cell_centres_lonlat(self.patrol_map, cells[:, 0], cells[:, 1])
+        return np.column_stack([lon, lat])
+
+
+def patrol_path(policy: Any, patrol_map: "str | os.PathLike | PatrolMap" = "etna", *, moves: int = 300,
+                start: tuple[int, int] | None = None, seed: int = 0, masked: bool = True,
+                name: str | None = None, **env_kwargs: Any) -> PatrolPath:
+    """Fly ``policy`` for ``moves`` moves from ``start`` (default: the map's take-off cell).
+
+    ``policy`` follows the PatrolPolicy interface (``reset(env)``, ``act(obs, env, action_mask)``):
+    a baseline from :func:`etnapatrol.baselines.make_baseline` or a trained ``DQNAgent``.
+    ``masked``: the policy chooses among legal moves (a mission never aims outside the area).
+    ``env_kwargs`` go to :class:`etnapatrol.env.PatrolEnv` (``obs``, ``relevance``, dynamics
+    parameters: a trained agent needs its run's, see ``Run.env_kwargs``).
+    """
+    from .env import PatrolEnv
+
+    if isinstance(moves, bool) or not isinstance(moves, (int, np.integer)) or moves < 1:
+        raise ValueError(f"moves must be a whole number >= 1, got {moves!r}")
+    base = load_map(patrol_map)
+    start_cell = base.takeoff if start is None else _check_start(base, start)
+    # The env starts at the take-off cell: a copy of the map whose take-off is the start cell.
+    flown = base if start_cell == base.takeoff else PatrolMap(
+        name=base.name, grid=base.grid, interest=base.interest, transit=base.transit,
+        cell_size_m=base.cell_size_m, takeoff=start_cell, metadata=base.metadata, folder=base.folder,
+        components=base.components)
+    env_kwargs = {k: v for k, v in env_kwargs.items() if k not in ("map", "max_steps", "start")}
+    env_kwargs.setdefault("obs", "position")
+    env = PatrolEnv(map=flown, max_steps=int(moves), start="takeoff", **env_kwargs)
+    try:
+        obs, _info = env.reset(seed=seed)
+        policy.reset(env)
+        width = base.shape[1]
+        positions = [int(env.dynamics.positions[0])]
+        for _ in range(int(moves)):
+            mask = env.action_masks() if masked else None
+            obs, _reward, terminated, truncated, info = env.step(policy.act(obs, env, action_mask=mask))
+            positions.append(int(env.dynamics.positions[0]))
+            if terminated:
+                break
+        illegal = int(info.get("illegal_moves", 0))
+    finally:
+        env.close()
+    cells = np.column_stack(np.divmod(np.asarray(positions, dtype=np.int64), width))
+    return PatrolPath(patrol_map=base, cells=cells, policy=name or getattr(policy, "name", type(policy).__name__),
+                      seed=int(seed), illegal_moves=illegal)
+
+
+def _check_start(patrol_map: PatrolMap, start) -> tuple[int, int]:
+    try:
+        row, col = (int(v) for v in start)
+    except (TypeError, ValueError):
+        raise MapError(f"the start cell must be ROW,COL (two integers), got {start!r}") from None
+    h, w = patrol_map.shape
+    if not (0 <= row < h and 0 <= col < w) or not patrol_map.grid[row, col]:
+        raise MapError(f"start cell ({row}, {col}) is not a flyable cell of map {patrol_map.name!r} "
+                       f"({h} rows x {w} columns); see `etnapatrol maps show {patrol_map.name}`")
+    if patrol_map.unreachable[row, col]:
+        raise MapError(f"start cell ({row}, {col}) lies outside the reachable area of map {patrol_map.name!r} "
+                       f"(areas {', '.join(map(str, patrol_map.area_sizes))}); start in the take-off cell's area")
+    return row, col
+
+
+# --------------------------------------------------------------------------------------------
+# Writers
+# --------------------------------------------------------------------------------------------
+
+
+def _geojson(path: PatrolPath) -> dict[str, Any]:
+    coords = path.lonlat()
+    interest = path.patrol_map.interest
+    line = {"type": "Feature",
+            "geometry": {"type": "LineString", "coordinates": coords.tolist()},
+            "properties": {"map": path.patrol_map.name, "policy": path.policy, "seed": path.seed,
+                           "moves": path.moves, "illegal_moves": path.illegal_moves,
+                           "cell_size_m": path.patrol_map.cell_size_m}}
+    points = [{"type": "Feature",
+               "geometry": {"type": "Point", "coordinates": coords[step].tolist()},
+               "properties": {"step": int(step), "row": int(r), "col": int(c),
+                              "interest": float(interest[r, c])}}
+              for step, (r, c) in enumerate(path.cells)]
+    return {"type": "FeatureCollection", "features": [line, *points]}
+
+
+def write_geojson(path: PatrolPath, file: str | os.PathLike) -> Path:
+    """RFC 7946 GeoJSON: a LineString of the path, then one Point per step (step, row, col, interest)."""
+    return _write_text(file, json.dumps(_geojson(path), indent=1) + "\n")
+
+
+def _plan(path: PatrolPath, altitude_m: float, hold_s: float) -> dict[str, Any]:
+    _steps, cells = path.waypoints()
+    coords = path.lonlat(cells)
+    home_lon, home_lat = path.lonlat(cells[:1])[0]
+    items = [{"AMSLAltAboveTerrain": None, "Altitude": altitude_m, "AltitudeMode": 1, "autoContinue": True,
+              "command": _NAV_WAYPOINT, "doJumpId": i + 1, "frame": _FRAME_GLOBAL_RELATIVE_ALT,
+              # hold, acceptance radius, pass radius, yaw (NaN: unchanged), lat, lon, alt
+              "params": [hold_s, 0, 0, None, float(lat), float(lon), altitude_m], "type": "SimpleItem"}
+             for i, (lon, lat) in enumerate(coords)]
+    return {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+            "mission": {"version": 2, "firmwareType": 12, "vehicleType": 2, "cruiseSpeed": 15,
+                        "hoverSpeed": 5, "plannedHomePosition": [float(home_lat), float(home_lon), 0],
+                        "items": items},
+            "geoFence": {"circles": [], "polygons": [], "version": 2},
+            "rallyPoints": {"points": [], "version": 2}}
+
+
+def write_plan(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float = DEFAULT_ALTITUDE_M,
+               hold_s: float = 0.0) -> Path:
+    """A QGroundControl mission (``.plan``, mission version 2) of the path's waypoints.
+
+    Firmware PX4 (12) and a multirotor (2); every item a MAV_CMD_NAV_WAYPOINT at ``altitude_m``
+    above home (frame 3) with ``hold_s`` seconds of hold; home is the start cell at altitude 0
+    (relative). The yaw param is written as JSON null, as QGroundControl writes NaN.
+    """
+    _check_flight(altitude_m, hold_s)
+    return _write_text(file, json.dumps(_plan(path, float(altitude_m), float(hold_s)), indent=4) + "\n")
+
+
+def write_wpl(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float = DEFAULT_ALTITUDE_M,
+              hold_s: float = 0.0) -> Path:
+    """A MAVLink ``QGC WPL 110`` file: item 0 home (the start cell, frame 0, current), then one
+    waypoint per cell change (frame 3, ``altitude_m`` above home, ``hold_s`` hold).
+
+    Columns (tab-separated): INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE.
+    """
+    _check_flight(altitude_m, hold_s)
+    _steps, cells = path.waypoints()
+    coords = path.lonlat(cells)
+    rows = [(0, 1, _FRAME_GLOBAL, _NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, coords[0, 1], coords[0, 0], 0.0, 1)]
+    rows += [(i, 0, _FRAME_GLOBAL_RELATIVE_ALT, _NAV_WAYPOINT, hold_s, 0.0, 0.0, 0.0, lat, lon, altitude_m, 1)
+             for i, (lon, lat) in enumerate(coords, start=1)]
+    lines = ["QGC WPL 110"] + ["\t".join(_wpl_field(v) for v in row) for row in rows]
+    return _write_text(file, "\n".join(lines) + "\n")
+
+
+def _wpl_field(value: Any) -> str:
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return f"{float(value):.8f}"
+
+
+def write_png(path: PatrolPath, file: str | os.PathLike, *, label_every: int | None = None) -> Path:
+    """The path over the map's interest picture: segments coloured by step (a colour bar of the
+    step), the start and end marked, and step numbers at every ``label_every``-th waypoint
+    (default: about 25 labels)."""
+    from matplotlib.collections import LineCollection
+
+    from . import plotting
+
+    m = path.patrol_map
+    fig = plotting.interest_map(m, title=f"{m.name}: {path.policy}, {path.moves} moves from {path.start} "
+                                          f"(seed {path.seed})")
+    ax = fig.axes[0]
+    steps, cells = path.waypoints()
+    xy = cells[:, ::-1].astype(np.float64)       # (col, row) = (x, y) on the picture
+    if len(xy) > 1:
+        segments = np.stack([xy[:-1], xy[1:]], axis=1)
+        lines = LineCollection(segments, cmap="viridis", linewidths=2.0, alpha=0.9)
+        lines.set_array(steps[1:].astype(np.float64))
+        ax.add_collection(lines)
+        fig.colorbar(lines, ax=ax, shrink=0.85, label="step")
+    every = label_every or max(1, int(np.ceil(len(steps) / 25)))
+    for k in range(0, len(steps), every):
+        ax.annotate(str(int(steps[k])), xy[k], xytext=(3, 3), textcoords="offset points", fontsize=6,
+                    color="black", bbox={"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.7})
+    ax.plot(*xy[0], marker="o", markersize=9, color="#2171b5", markeredgecolor="white", linestyle="none",
+            label=f"start {path.start}")
+    ax.plot(*xy[-1], marker="s", markersize=8, color="black", markeredgecolor="white", linestyle="none",
+            label=f"end, step {path.moves}")
+    ax.legend(loc="lower left", fontsize=7)
+    file = _output(file)
+    plotting.save_figure(fig, file)
+    return file
+
+
+def _check_flight(altitude_m: float, hold_s: float) -> None:
+    if not (np.isfinite(altitude_m) and altitude_m > 0):
+        raise ValueError(f"--altitude {altitude_m!r}: give a positive height in metres above the take-off point")
+    if not (np.isfinite(hold_s) and hold_s >= 0):
+        raise ValueError(f"--hold {hold_s!r}: give a hold time in seconds >= 0")
+
+
+def _output(file: str | os.PathLike) -> Path:
+    file = Path(file)
+    if file.is_dir():
+        raise MapError(f"-o {file} is a folder; give a file name, e.g. {file / 'patrol'}")
+    if not file.parent.is_dir():
+        file.parent.mkdir(parents=True, exist_ok=True)
+    return file
+
+
+def _write_text(file: str | os.PathLike, text: str) -> Path:
+    file = _output(file)
+    file.write_text(text, encoding="utf-8")
+    return file
+
+
+#: Writer by format name (``etnapatrol export --format``) and the file suffix it expects.
+FORMATS: dict[str, tuple[Callable[..., Path], str]] = {
+    "geojson": (write_geojson, ".geojson"),
+    "plan": (write_plan, ".plan"),
+    "wpl": (write_wpl, ".waypoints"),
+    "png": (write_png, ".png"),
+}
+
+
+def write_patrol(path: PatrolPath, file: str | os.PathLike, format: str, *,
+                 altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0) -> Path:
+    """Write ``path`` in ``format`` (a key of :data:`FORMATS`); returns the file."""
+    if format not in FORMATS:
+        raise ValueError(f"unknown export format {format!r}; choose one of {', '.join(FORMATS)}")
+    writer, _suffix = FORMATS[format]
+    if format in ("plan", "wpl"):
+        return writer(path, file, altitude_m=altitude_m, hold_s=hold_s)
+    return writer(path, file)
