@@ -47,19 +47,33 @@ def tour_path(etna):
 # ---- the projection -------------------------------------------------------------------------
 
 
-def test_cells_are_laid_on_the_utm_zone_of_the_anchor(etna):
-    _transformer, crs, _e, _n = map_frame(etna)
-    assert crs.to_epsg() == 32633                       # 14.955 E, 37.78 N: UTM zone 33 north
+def test_cells_are_laid_north_up_on_a_plane_at_the_anchor(etna):
     # the NW corner of cell (0, 0) is the anchor (a cell centre is at whole row/col numbers)
     row, col = lonlat_to_cell(etna, 14.955, 37.78)
     assert row == pytest.approx(-0.5, abs=1e-9) and col == pytest.approx(-0.5, abs=1e-9)
-    lon, lat = centres(etna, [(6, 6), (6, 7), (7, 6)])
-    # neighbouring centres are one cell apart: 500 m on the UTM grid, 500 m +- 0.1 % on the ground
-    assert metres_between(lon[0], lat[0], lon[1:], lat[1:]) == pytest.approx([500, 500], rel=1e-3)
-    assert lat[1] == pytest.approx(lat[0], abs=1e-3) and lat[2] < lat[0]   # east, then south
-    # and the local plane of the gridmap pipeline (maps.latlon_to_metres) agrees to a few metres
-    east, south = latlon_to_metres(37.78, 14.955, lat[0], lon[0])
-    assert np.hypot(east - 6.5 * 500, south - 6.5 * 500) < 5
+    lon, lat = centres(etna, [(0, 0), (0, 14), (15, 0)])
+    # ground metres: 14 cells east and 15 cells south are 7,000 m and 7,500 m on the ellipsoid
+    assert metres_between(lon[0], lat[0], lon[1:], lat[1:]) == pytest.approx([7000, 7500], rel=1e-4)
+    assert lon[2] == pytest.approx(lon[0], abs=1e-5) and lat[1] == pytest.approx(lat[0], abs=1e-4)  # north-up
+    # and the gridmap pipeline's local equirectangular plane (maps.latlon_to_metres, which placed
+    # the craters in their cells) agrees to within 10 m over the whole map (7.5 m at the far
+    # corner: that plane's own error, its cos(lat) fixed at the anchor)
+    for r, c in [(6, 6), (15, 14), (0, 14)]:
+        (plon,), (plat,) = centres(etna, [(r, c)])
+        east, south = latlon_to_metres(37.78, 14.955, plat, plon)
+        assert np.hypot(east - (c + 0.5) * 500, south - (r + 0.5) * 500) < 10
+
+
+def test_a_utm_frame_uses_the_anchors_zone():
+    m = PatrolMap.from_arrays(np.ones((3, 4)), cell_size_m=1000,
+                              metadata={"anchor": {"lat": 46.84, "lon": 9.77, "frame": "utm"}})
+    transformer, crs, east0, north0 = map_frame(m)
+    assert crs.to_epsg() == 32632                        # 9.77 E: UTM zone 32 north
+    (lon,), (lat,) = centres(m, [(0, 0)])
+    east, north = transformer.transform(lon, lat, direction="INVERSE")
+    assert (east - east0, north0 - north) == pytest.approx((500, 500), abs=1e-6)
+    with pytest.raises(MapError, match="frame 'lambert' is unknown"):
+        map_frame(PatrolMap.from_arrays(np.ones((2, 2)), metadata={"anchor": {"lat": 1, "lon": 1, "frame": "lambert"}}))
 
 
 def test_a_map_without_an_anchor_names_the_gridmap_option():

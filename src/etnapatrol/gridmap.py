@@ -57,6 +57,7 @@ from .maps import (
     INTEREST_FILE,
     METADATA_FILE,
     MapError,
+    FRAMES,
     MapWarning,
     PatrolMap,
     _check_takeoff,
@@ -497,7 +498,7 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
              roi: Sequence[int] | None = None,
              takeoff: tuple[int, int] | str | None = None, name: str | None = None,
              anchor: tuple[float, float] | dict | None = None,
-             places: Sequence[dict] | None = None, components: str = "exclude",
+             places: Sequence[dict] | None = None, components: str = "exclude", frame: str | None = None,
              extra_metadata: dict | None = None, preview: bool = True) -> PatrolMap:
     """Make a map folder from an image (thesis 4.1.1) and return the map read back from it.
 
@@ -512,7 +513,9 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
     ``median_ksize`` the odd median kernel (1 = none); ``roi`` the (x0, y0, x1, y1) pixel box of
     the map frame in the image (default: the whole image); ``takeoff`` a (row, col), the name of a
     place in ``places`` (the flyable cell nearest it) or None (the flyable cell nearest the
-    centroid); ``anchor`` the (lat, lon) of the frame's NW corner (WGS84); ``places`` dicts with
+    centroid); ``anchor`` the (lat, lon) of the frame's NW corner (WGS84) and ``frame`` how the grid
+    lies on the Earth (``"local"``, the default, or ``"utm"``: :func:`etnapatrol.maps.map_frame`),
+    recorded in the anchor; ``places`` dicts with
     ``name``, ``lat``, ``lon`` (and any other keys, e.g. ``kind``); ``components`` what the map
     does with flyable cells its main area cannot reach (:mod:`etnapatrol.maps`, "Reachability"),
     recorded in metadata.json; ``extra_metadata`` more top-level metadata (title, provenance, ...).
@@ -528,8 +531,19 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
         anchor_d = {"corner": "NW", "lat": float(lat), "lon": float(lon)}
     else:
         anchor_d = None
+    if frame is not None:
+        if anchor_d is None:
+            raise MapError(f"frame={frame!r} places the grid on the Earth from its anchor; give the anchor too "
+                           f"(`gridmap --anchor LAT,LON`)")
+        if frame not in FRAMES:
+            raise MapError(f"unknown frame {frame!r}; use one of {', '.join(FRAMES)}")
+        anchor_d["frame"] = frame
     if anchor_d is not None:
         anchor_d.setdefault("corner", "NW")
+        if anchor_d.get("frame", "local") == "utm":
+            anchor_d.setdefault("crs", "WGS84 (EPSG:4326) latitude/longitude of the grid's NW corner; the grid is "
+                                       "laid north-up on the UTM zone of that corner (grid north), rows grow "
+                                       "southwards")
         anchor_d.setdefault("crs", "WGS84 (EPSG:4326) latitude/longitude of the grid's NW corner; the grid is "
                                    "north-up, rows grow southwards, and metres are measured on a local "
                                    "equirectangular plane at the anchor")

@@ -65,6 +65,7 @@ __all__ = [
     "write_csv_matrix",
     "default_takeoff",
     "map_frame",
+    "FRAMES",
     "cell_centres_lonlat",
     "lonlat_to_cell",
     "MAX_INTEREST",
@@ -535,15 +536,26 @@ def _nearest_flyable(grid: np.ndarray, row: float, col: float) -> tuple[int, int
 # --------------------------------------------------------------------------------------------
 
 
+#: How a map's grid lies on the Earth (``metadata["anchor"]["frame"]``), see :func:`map_frame`.
+FRAMES = ("local", "utm")
+
+
 def map_frame(patrol_map: PatrolMap):
     """The map's grid on the Earth: (transformer, crs, east0, north0).
 
-    The grid is laid north-up on the UTM zone of its anchor (the NW corner of cell (0, 0), WGS 84
-    latitude/longitude in ``metadata["anchor"]``): cell (r, c) spans easting east0 + c x cell_size
-    .. east0 + (c + 1) x cell_size and northing north0 - (r + 1) x cell_size .. north0 - r x cell_size.
-    The UTM zone is the one pyproj's database gives for the anchor; ``transformer`` maps
-    (easting, northing) to (lon, lat) and back (``direction="INVERSE"``). Within a UTM zone the
-    grid metre is the ground metre to 0.1 % (the zone's scale factor).
+    The anchor (``metadata["anchor"]``: WGS 84 ``lat``, ``lon`` of the NW corner of cell (0, 0))
+    and its ``frame`` say where the grid lies. Cell (r, c) spans easting east0 + c x cell_size ..
+    east0 + (c + 1) x cell_size and northing north0 - (r + 1) x cell_size .. north0 - r x cell_size
+    in the frame's projected metres:
+
+    - ``"local"`` (default, what the gridmap pipeline's metadata describes: "north-up, metres on a
+      local plane at the anchor"): a transverse Mercator projection centred on the anchor (scale 1
+      there), so the grid is true-north-up and its metres are ground metres near the map;
+    - ``"utm"``: the UTM zone pyproj's database gives for the anchor (a grid drawn on a UTM map
+      sheet); its north is grid north, which turns from true north away from the zone's meridian
+      (0.56 degrees at the Alps map's 9.77 E, about 60 m over its 7.8 km).
+
+    ``transformer`` maps (easting, northing) to (lon, lat), and back with ``direction="INVERSE"``.
     """
     anchor = patrol_map.metadata.get("anchor")
     if not anchor or "lat" not in anchor or "lon" not in anchor:
@@ -551,16 +563,25 @@ def map_frame(patrol_map: PatrolMap):
                        f"`etnapatrol gridmap ... --anchor LAT,LON` (the NW corner of the map frame) or add "
                        f'"anchor": {{"lat": ..., "lon": ...}} to its metadata.json')
     lat0, lon0 = float(anchor["lat"]), float(anchor["lon"])
+    frame = anchor.get("frame", "local")
+    if frame not in FRAMES:
+        raise MapError(f"map {patrol_map.name!r}: anchor frame {frame!r} is unknown; use one of {', '.join(FRAMES)} "
+                       f"(`gridmap --frame`)")
     if not (-80.0 <= lat0 <= 84.0 and -180.0 <= lon0 <= 180.0):
         raise MapError(f"map {patrol_map.name!r}: anchor ({lat0}, {lon0}) is not a latitude in -80..84 and a "
-                       f"longitude in -180..180 (UTM's range); check --anchor LAT,LON")
+                       f"longitude in -180..180; check --anchor LAT,LON")
     from pyproj import CRS, Transformer
-    from pyproj.aoi import AreaOfInterest
-    from pyproj.database import query_utm_crs_info
 
-    zones = query_utm_crs_info(datum_name="WGS 84",
-                               area_of_interest=AreaOfInterest(lon0, lat0, lon0, lat0))
-    crs = CRS.from_epsg(int(zones[0].code))
+    if frame == "local":
+        crs = CRS.from_proj4(f"+proj=tmerc +lat_0={lat0!r} +lon_0={lon0!r} +k_0=1 +x_0=0 +y_0=0 "
+                             f"+datum=WGS84 +units=m +no_defs")
+    else:
+        from pyproj.aoi import AreaOfInterest
+        from pyproj.database import query_utm_crs_info
+
+        zones = query_utm_crs_info(datum_name="WGS 84",
+                                   area_of_interest=AreaOfInterest(lon0, lat0, lon0, lat0))
+        crs = CRS.from_epsg(int(zones[0].code))
     transformer = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
     east0, north0 = transformer.transform(lon0, lat0, direction="INVERSE")
     return transformer, crs, float(east0), float(north0)

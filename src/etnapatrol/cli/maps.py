@@ -76,6 +76,9 @@ def register(subparsers) -> None:
                    help="take-off cell (default: the flyable cell nearest the centroid of the area)")
     g.add_argument("--anchor", type=_latlon, metavar="LAT,LON",
                    help="WGS84 latitude, longitude of the frame's NW corner (recorded in metadata.json)")
+    g.add_argument("--frame", choices=("local", "utm"), default=None,
+                   help="how the image lies on the Earth from --anchor: local = north-up, metres on a plane at "
+                        "the anchor (default); utm = a UTM map sheet (grid north of the anchor's UTM zone)")
     g.add_argument("--name", help="map name (default: the folder name)")
     g.add_argument("--components", choices=COMPONENT_CHOICES, default="exclude",
                    help="flyable cells that 8-neighbour moves cannot reach from the main area (the take-off's): "
@@ -129,7 +132,7 @@ def run_gridmap(args) -> int:
                  hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), interest_classes=classes,
                  fill_threshold=args.fill_threshold,
                  median_ksize=args.median, roi=args.roi, takeoff=args.takeoff, anchor=args.anchor,
-                 name=args.name, preview=not args.no_preview, components=args.components,
+                 name=args.name, preview=not args.no_preview, components=args.components, frame=args.frame,
                  extra_metadata={"provenance": f"made by `etnapatrol gridmap` from {args.image.name}"})
     print(f"wrote {args.out}: {m.shape[0]} rows x {m.shape[1]} columns of {m.cell_size_m:g} m, "
           f"{m.n_flyable} flyable cells, take-off {m.takeoff}"
