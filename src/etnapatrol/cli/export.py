@@ -42,7 +42,7 @@ def register(subparsers) -> None:
                     "metres above the take-off cell), a MAVLink QGC WPL 110 file, or a PNG over the "
                     "map. The map needs a geographic anchor (`etnapatrol gridmap --anchor`).")
     p.add_argument("run", nargs="?", metavar="RUN",
-                   help="a trained run: its folder, or its hash (prefix) under --dir; or give --policy")
+                   help="a trained run: its folder, its hash (prefix) under --dir, or latest; or give --policy")
     p.add_argument("--policy", metavar="NAME",
                    help="a baseline instead of a run: random, greedy, lawnmower, tour, or any name "
                         "`etnapatrol baselines` knows")
@@ -111,10 +111,11 @@ def _run_path(args):
     from ..env import PatrolEnv
     from ..export import patrol_path
     from ..maps import load_map, map_frame
-    from ..training import CheckpointError, Run
+    from ..training import CheckpointError
+    from .train import open_run
 
     try:
-        run = Run.open(args.run, args.dir)
+        run = open_run(args.run, args.dir)
     except FileNotFoundError as exc:
         raise UserError(f"{exc}; or export a baseline with --policy NAME") from None
     env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start")}

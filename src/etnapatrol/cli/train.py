@@ -225,6 +225,18 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def open_run(run: str, runs_dir: str) -> Any:
+    """``Run.open``, plus ``latest``: the run most recently started under ``runs_dir``."""
+    from etnapatrol.training import CONFIG_FILE, Run
+
+    if str(run) == "latest" and not (Path(run) / CONFIG_FILE).exists():
+        folders = [p for p in Path(runs_dir).glob(f"*/{CONFIG_FILE}")] if Path(runs_dir).is_dir() else []
+        if not folders:
+            raise FileNotFoundError(f"no run under {runs_dir} yet; train one with `etnapatrol train --out {runs_dir}`")
+        return Run(max(folders, key=lambda p: p.stat().st_mtime_ns).parent)
+    return Run.open(run, runs_dir)
+
+
 def _build_run_config(args: argparse.Namespace) -> Any:
     from etnapatrol.agent import DQNConfig
     from etnapatrol.training import Budget, RunConfig, get_budget
@@ -331,7 +343,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     user_errors = _user_errors()
     try:
-        run = Run.open(args.run, args.dir)
+        run = open_run(args.run, args.dir)
         env = run.make_env()
         agent = run.load_agent(args.which, env=env)
         policy = _as_policy(agent)
@@ -391,7 +403,7 @@ def _cmd_runs_plot(args: argparse.Namespace) -> int:
 
     user_errors = _user_errors()
     try:
-        run = Run.open(args.run, args.dir)
+        run = open_run(args.run, args.dir)
         episodes = run.episodes
     except user_errors as exc:
         return _error("runs plot", exc)
@@ -461,7 +473,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "evaluate",
         help="evaluate a trained run over N seeded episodes (kappa, T_mean, T_eff, illegal moves)",
     )
-    p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
+    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, or latest")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--episodes", type=_positive_int, default=20, help="evaluation episodes (default: 20)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes' starts (default: 0)")
@@ -476,7 +488,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     _set_handler(p, _cmd_runs_list)
     p = runs_sub.add_parser("plot", help="learning curves of a run, finished or still training (PNG)")
-    p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
+    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, or latest")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("-o", "--output", default=None, metavar="FILE",
                    help="PNG to write (default: training.png in the run folder)")
