@@ -158,3 +158,7 @@ def test_gridmap_and_maps_show_report_the_areas_and_the_warning_is_one_line(tmp_
     assert "sizes 68, 12" in shown and shown.count("x") >= ISLAND_CELLS
     assert main(["maps", "show", str(out), "--components", "error"]) == 2
     assert "2 areas" in capsys.readouterr().err
+    # train reads the map several times (its hash, its env): the warning is said once
+    assert main(["train", "--map", str(out), "--obs", "position", "--budget", "smoke", "--episodes", "1",
+                 "--max-steps", "5", "--out", str(tmp_path / "runs"), "--no-progress"]) == 0
+    assert capsys.readouterr().err.count("warning: map 'marsh'") == 1

@@ -72,12 +72,17 @@ def main(argv: list[str] | None = None) -> int:
 
     from etnapatrol.maps import MapError, MapWarning
 
+    shown: set[str] = set()
+
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
-        print(f"etnapatrol {args.command}: warning: {message}", file=sys.stderr)
+        text = " ".join(str(message).split())
+        if text not in shown:  # a map read twice (the run's hash, then its env) warns once
+            shown.add(text)
+            print(f"etnapatrol {args.command}: warning: {text}", file=sys.stderr)
 
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("default", MapWarning)  # each distinct warning once
+            warnings.simplefilter("always", MapWarning)
             warnings.showwarning = one_line_warning
             return int(args.handler(args) or 0)
     except (UserError, MapError, ValueError, TypeError, FileNotFoundError) as exc:
