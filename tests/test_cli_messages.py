@@ -80,6 +80,17 @@ def test_a_finished_run_with_a_truncated_agent_file_is_not_returned_as_done(caps
     assert code == 2 and str(agent) in line and "truncated" in line and "--restart" in line
 
 
+@pytest.mark.parametrize("command", ["evaluate", "export"])
+def test_unreadable_weights_name_the_file_and_restart(capsys, run_copy, command, tmp_path):
+    out_dir, run_dir = run_copy
+    agent = run_dir / "agent.pt"
+    agent.write_bytes(b"not weights\nat all")
+    extra = ["--episodes", "1"] if command == "evaluate" else ["-o", tmp_path / "x.plan"]
+    code, out, err = run_cli(capsys, command, run_dir, *extra)
+    line = one_line_error(err, command)
+    assert code == 2 and str(agent) in line and "--restart" in line and "DQNAgent.save" not in line.split(";")[-1]
+
+
 def test_unknown_budget_names_the_cli_fix_not_a_python_call(capsys, tmp_path):
     code, out, err = run_cli(capsys, "train", *TINY, "--budget", "quik", "--out", tmp_path / "runs")
     line = one_line_error(err, "train")

@@ -162,3 +162,15 @@ def test_gridmap_and_maps_show_report_the_areas_and_the_warning_is_one_line(tmp_
     assert main(["train", "--map", str(out), "--obs", "position", "--budget", "smoke", "--episodes", "1",
                  "--max-steps", "5", "--out", str(tmp_path / "runs"), "--no-progress"]) == 0
     assert capsys.readouterr().err.count("warning: map 'marsh'") == 1
+
+
+def test_gridmap_refuses_a_map_with_no_legal_move_in_one_line(tmp_path, capsys):
+    img = np.full((30, 30, 3), 255, np.uint8)
+    img[10:20, 10:20] = RED          # one cell of 10 m: the drone could never move
+    cv2.imwrite(str(tmp_path / "dot.png"), img)
+    code = main(["gridmap", str(tmp_path / "dot.png"), "-o", str(tmp_path / "dot"), "--cell-size", "10",
+                 "--metres-per-pixel", "1", "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255",
+                 "--median", "1", "--no-preview"])
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "no legal move" in lines[0] and "--cell-size" in lines[0]
+    assert not (tmp_path / "dot").exists()

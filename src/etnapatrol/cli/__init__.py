@@ -16,6 +16,12 @@ class UserError(Exception):
     """An error in what the user asked for; its message says what is wrong and how to fix it."""
 
 
+def one_line(message: object) -> str:
+    """A message on one line: a wrapped library error (torch's unpickling errors span several
+    lines) must not break the CLI's one-line promise."""
+    return " ".join(str(message).split())
+
+
 def int_at_least(minimum: int):
     """An argparse ``type``: a whole number >= ``minimum``, with a message naming the problem."""
 
@@ -87,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             return int(args.handler(args) or 0)
     except (UserError, MapError, ValueError, TypeError, FileNotFoundError) as exc:
         # Library boundaries raise these with messages written for the user.
-        print(f"etnapatrol {args.command}: error: {exc}", file=sys.stderr)
+        print(f"etnapatrol {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"etnapatrol {args.command}: interrupted", file=sys.stderr)

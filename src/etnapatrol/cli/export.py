@@ -111,8 +111,7 @@ def _run_path(args):
     from ..env import PatrolEnv
     from ..export import patrol_path
     from ..maps import load_map, map_frame
-    from ..training import CheckpointError
-    from .train import open_run
+    from .train import load_run_agent, open_run
 
     try:
         run = open_run(args.run, args.dir)
@@ -123,10 +122,7 @@ def _run_path(args):
     map_frame(patrol_map)
     trained_env = run.make_env()
     try:
-        try:
-            agent = run.load_agent(args.which, env=trained_env)
-        except (ValueError, CheckpointError) as exc:
-            raise UserError(f"{exc}; train it again with `etnapatrol train ... --restart`") from None
+        agent = load_run_agent(run, args.which, trained_env)
         export_env = PatrolEnv(map=patrol_map, **env_kwargs)
         wanted, got = trained_env.observation_space.shape, export_env.observation_space.shape
         export_env.close()

@@ -25,7 +25,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from . import int_at_least
+from . import int_at_least, one_line
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
@@ -207,7 +207,7 @@ def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]
 
 
 def _error(command: str, exc: BaseException | str) -> int:
-    print(f"etnapatrol {command}: error: {exc}", file=sys.stderr)
+    print(f"etnapatrol {command}: error: {one_line(exc)}", file=sys.stderr)
     return 2
 
 
@@ -235,6 +235,17 @@ def open_run(run: str, runs_dir: str) -> Any:
             raise FileNotFoundError(f"no run under {runs_dir} yet; train one with `etnapatrol train --out {runs_dir}`")
         return Run(max(folders, key=lambda p: p.stat().st_mtime_ns).parent)
     return Run.open(run, runs_dir)
+
+
+def load_run_agent(run: Any, which: str, env: Any) -> Any:
+    """``run.load_agent``, with the command-line fix for weights that cannot be read."""
+    try:
+        return run.load_agent(which, env=env)
+    except ValueError as exc:
+        if "agent file" not in str(exc):
+            raise
+        raise UsageError(f"run {run.hash}: its weights {run.agent_path} cannot be read ({one_line(exc)[:200]}); "
+                         f"train it again with `etnapatrol train ... --restart`") from None
 
 
 def _build_run_config(args: argparse.Namespace) -> Any:
@@ -345,7 +356,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     try:
         run = open_run(args.run, args.dir)
         env = run.make_env()
-        agent = run.load_agent(args.which, env=env)
+        agent = load_run_agent(run, args.which, env)
         policy = _as_policy(agent)
     except user_errors as exc:
         return _error("evaluate", exc)
