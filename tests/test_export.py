@@ -237,3 +237,14 @@ def test_export_errors_are_one_line(capsys, tmp_path, trained_runs):
     assert main(["export", "--policy", "tour", "--map", str(bare), "-o", str(tmp_path / "x.plan")]) == 2
     assert "--anchor LAT,LON" in capsys.readouterr().err
     assert not (tmp_path / "x.plan").exists()
+
+
+def test_a_run_cannot_be_exported_on_a_map_its_network_cannot_read(capsys, tmp_path):
+    # an rgb state is the map's own shape: Etna's 16 x 15 network cannot read the Alps' 15 x 16
+    out = tmp_path / "runs"
+    assert main(["train", "--map", "etna", "--obs", "rgb", "--budget", "smoke", "--episodes", "1",
+                 "--max-steps", "5", "--set", "network_size=0.1", "--no-progress", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert main(["export", "latest", "--dir", str(out), "--map", "alps", "-o", str(tmp_path / "x.plan")]) == 2
+    line = capsys.readouterr().err.strip()
+    assert "observations of shape (3, 16, 15)" in line and "(3, 15, 16)" in line and "leave out --map" in line
