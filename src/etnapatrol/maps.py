@@ -46,6 +46,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -299,8 +300,6 @@ class PatrolMap:
                 transit = transit | unreachable
                 interest = np.where(unreachable, 0.0, interest)
             if lost.any():
-                import warnings
-
                 what = "removed from the area" if self.components == "largest" else \
                     "kept as transit cells: in no metric, never a start"
                 others = "' or '".join(c for c in COMPONENT_CHOICES if c != self.components)
