@@ -23,6 +23,22 @@ Transit cells (beyond the thesis, SPEC §1) are flyable cells that carry no inte
 (R_abs0 = 0) and count in no metric. The Alps map joins its disconnected area to the rest with
 low-interest "connector" cells (thesis 5.5 workaround); ``load_map("alps", connectors="transit")``
 turns those connectors into transit cells instead.
+
+Reachability (SPEC §1: a move goes to one of the 8 neighbouring cells). A map whose flyable cells
+form several 8-connected areas cannot be patrolled as one: from the take-off cell the drone never
+reaches the other areas. Every map is checked when it is made or read, and its ``components``
+option says what happens to the cells outside the *main area* (the area of the take-off cell when
+one is given, else the largest area, ties to the first in row-major order):
+
+- ``"exclude"`` (default): they stay on the map but become transit cells (R_abs0 = 0, in no
+  metric, never a random start), and a :class:`MapWarning` says so: kappa's denominator, the
+  random starts and the baselines' routes are the reachable area only;
+- ``"largest"``: they are removed from the area (the grid is 0 there);
+- ``"error"``: the map is refused with a :class:`MapError`.
+
+Join the areas instead with connector cells (the Alps map, thesis 5.5). A map folder records its
+choice as ``"components"`` in metadata.json (``etnapatrol gridmap --components``); ``load_map(...,
+components=...)`` overrides it. A main area of one cell (no legal move) is always refused.
 """
 
 from __future__ import annotations
@@ -30,6 +46,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -38,6 +55,9 @@ import numpy as np
 
 __all__ = [
     "MapError",
+    "MapWarning",
+    "COMPONENT_CHOICES",
+    "flyable_components",
     "PatrolMap",
     "load_map",
     "list_maps",
@@ -45,6 +65,10 @@ __all__ = [
     "read_csv_matrix",
     "write_csv_matrix",
     "default_takeoff",
+    "map_frame",
+    "FRAMES",
+    "cell_centres_lonlat",
+    "lonlat_to_cell",
     "MAX_INTEREST",
 ]
 
@@ -60,10 +84,18 @@ METADATA_FILE = "metadata.json"
 
 Relevance = Literal["interest", "homogeneous"]
 Connectors = Literal["interest", "transit"]
+Components = Literal["exclude", "largest", "error"]
+
+#: What a map does with flyable cells it cannot reach from its main area (module docstring).
+COMPONENT_CHOICES = ("exclude", "largest", "error")
 
 
 class MapError(ValueError):
     """A map, a map file or a gridmap parameter is unusable; the message names the input and the fix."""
+
+
+class MapWarning(UserWarning):
+    """A usable map with a part the drone cannot reach (see the module docstring, "Reachability")."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -141,6 +173,57 @@ def default_takeoff(grid: np.ndarray) -> tuple[int, int]:
     return int(rows[best]), int(cols[best])
 
 
+def flyable_components(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 8-connected areas of the flyable cells, the env's moves (SPEC §1).
+
+    Returns ``labels`` int (H, W): 0 outside the area, 1..K for the K areas numbered in row-major
+    order of their first cell, and ``sizes`` int (K,): the cells of area k at ``sizes[k - 1]``.
+    """
+    from scipy import ndimage
+
+    labels, n = ndimage.label(np.asarray(grid, dtype=bool), structure=np.ones((3, 3), dtype=int))
+    sizes = np.bincount(labels.reshape(-1), minlength=n + 1)[1:]
+    return labels, sizes
+
+
+def _main_area(grid: np.ndarray, takeoff, components: str, *, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """(main, sizes): the bool mask of the main area (module docstring) and all the area sizes.
+
+    Raises :class:`MapError` for ``components="error"`` on a split map and for a main area of one
+    cell (no legal move from it).
+    """
+    if components not in COMPONENT_CHOICES:
+        raise MapError(f"{where}: unknown components option {components!r}; use one of "
+                       f"{', '.join(COMPONENT_CHOICES)}")
+    labels, sizes = flyable_components(grid)
+    if takeoff is not None:
+        label = int(labels[tuple(takeoff)])
+    else:
+        label = int(np.argmax(sizes)) + 1  # argmax takes the first of equal sizes
+    main = labels == label
+    split = len(sizes) > 1
+    if split and components == "error":
+        raise MapError(f"{where}: the flyable cells form {len(sizes)} areas that 8-neighbour moves do not join "
+                       f"(sizes {_sizes_text(sizes)}); join them with flyable or connector cells, or choose "
+                       f"components 'exclude' or 'largest' (`etnapatrol gridmap --components`)")
+    if split and components == "largest" and takeoff is not None and sizes[label - 1] < sizes.max():
+        raise MapError(f"{where}: the take-off cell {tuple(takeoff)} lies in an area of {sizes[label - 1]} cells, "
+                       f"not in the largest ({sizes.max()} cells); move the take-off cell or choose "
+                       f"components 'exclude'")
+    if sizes[label - 1] < 2:
+        cell = tuple(int(v) for v in np.argwhere(main)[0])
+        raise MapError(f"{where}: no legal move: the area of cell {cell} is that one cell (no flyable neighbour"
+                       + (f"; the map has {len(sizes)} areas, sizes {_sizes_text(sizes)}" if split else "")
+                       + "); mark more cells flyable, or use a smaller cell size (`gridmap --cell-size`)")
+    return main, sizes
+
+
+def _sizes_text(sizes: np.ndarray, limit: int = 6) -> str:
+    ordered = sorted((int(v) for v in sizes), reverse=True)
+    text = ", ".join(str(v) for v in ordered[:limit])
+    return text + (f", ... ({len(ordered)} areas)" if len(ordered) > limit else "")
+
+
 def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, copy=True)
     a.setflags(write=False)
@@ -171,6 +254,14 @@ class PatrolMap:
     """The map's metadata.json contents (anchor, provenance, pipeline parameters, ...)."""
     folder: Path | None = None
     """The map folder it was read from, or None for a map made from arrays."""
+    components: Components = "exclude"
+    """What to do with flyable cells outside the main area: ``"exclude"`` (make them transit),
+    ``"largest"`` (drop them) or ``"error"`` (refuse the map); see the module docstring."""
+    unreachable: np.ndarray = field(init=False, repr=False)
+    """bool (H, W): flyable cells (as given) that the main area does not reach under 8-neighbour
+    moves; transit cells with ``components="exclude"``, outside the grid with ``"largest"``."""
+    area_sizes: tuple[int, ...] = field(init=False, repr=False)
+    """Cells in each 8-connected area of the flyable cells as given, largest first."""
 
     def __post_init__(self) -> None:
         grid = np.asarray(self.grid)
@@ -196,10 +287,33 @@ class PatrolMap:
                 and math.isfinite(self.cell_size_m) and self.cell_size_m > 0):
             raise MapError(f"map {self.name!r}: cell_size_m must be a positive number of metres, "
                            f"got {self.cell_size_m!r}")
-        if self.takeoff is None:
-            takeoff = default_takeoff(grid)
-        else:
-            takeoff = _check_takeoff(self.takeoff, grid, where=f"map {self.name!r}")
+        takeoff = None if self.takeoff is None else _check_takeoff(self.takeoff, grid, where=f"map {self.name!r}")
+        main, sizes = _main_area(grid, takeoff, self.components, where=f"map {self.name!r}")
+        unreachable = grid & ~main
+        if unreachable.any():
+            lost = unreachable & ~transit
+            if self.components == "largest":
+                grid = main
+                transit = transit & main
+                interest = np.where(main, interest, 0.0)
+            else:  # "exclude": reachable from nowhere the drone starts, so in no metric
+                transit = transit | unreachable
+                interest = np.where(unreachable, 0.0, interest)
+            if lost.any():
+                what = "removed from the area" if self.components == "largest" else \
+                    "kept as transit cells: in no metric, never a start"
+                others = "' or '".join(c for c in COMPONENT_CHOICES if c != self.components)
+                main_kind = "the take-off cell's" if self.takeoff is not None else "the largest"
+                warnings.warn(
+                    f"map {self.name!r}: the flyable cells form {len(sizes)} areas that 8-neighbour moves do not "
+                    f"join (sizes {_sizes_text(sizes)}); the {int(lost.sum())} cells outside {main_kind} area "
+                    f"({int(main.sum())} cells) are {what} (components={self.components!r}); join the areas "
+                    f"with connector cells, or choose components '{others}' (`gridmap --components`)",
+                    MapWarning, stacklevel=4)
+        if takeoff is None:
+            takeoff = default_takeoff(main)
+        object.__setattr__(self, "unreachable", _readonly(unreachable))
+        object.__setattr__(self, "area_sizes", tuple(sorted((int(v) for v in sizes), reverse=True)))
         object.__setattr__(self, "grid", _readonly(grid))
         object.__setattr__(self, "interest", _readonly(interest))
         object.__setattr__(self, "transit", _readonly(transit))
@@ -211,7 +325,7 @@ class PatrolMap:
     def __reduce__(self):
         # Rebuild through __init__ so that a copy or an unpickled map is validated and read-only too.
         return (type(self), (self.name, self.grid, self.interest, self.transit, self.cell_size_m,
-                             self.takeoff, self.metadata, self.folder))
+                             self.takeoff, self.metadata, self.folder, self.components))
 
     # ---- views -------------------------------------------------------------------------------
 
@@ -248,15 +362,9 @@ class PatrolMap:
         raise MapError(f"unknown relevance {kind!r}; use 'interest' or 'homogeneous'")
 
     def cell_center_latlon(self, row: int, col: int) -> tuple[float, float]:
-        """(lat, lon) in degrees of a cell centre, from the metadata's NW-corner anchor.
-
-        Uses a local equirectangular approximation (good to metres over a few km).
-        """
-        anchor = self.metadata.get("anchor")
-        if not anchor:
-            raise MapError(f"map {self.name!r} has no geographic anchor in its metadata")
-        return metres_to_latlon(anchor["lat"], anchor["lon"],
-                                (col + 0.5) * self.cell_size_m, (row + 0.5) * self.cell_size_m)
+        """(lat, lon) in degrees (WGS 84) of a cell centre: :func:`cell_centres_lonlat`."""
+        lon, lat = cell_centres_lonlat(self, [row], [col])
+        return float(lat[0]), float(lon[0])
 
     def __repr__(self) -> str:
         return (f"PatrolMap(name={self.name!r}, shape={self.shape}, n_flyable={self.n_flyable}, "
@@ -268,13 +376,15 @@ class PatrolMap:
     @classmethod
     def from_arrays(cls, grid, interest=None, *, name: str = "custom",
                     takeoff: tuple[int, int] | None = None, transit=None,
-                    cell_size_m: float = 500.0, metadata: dict | None = None) -> "PatrolMap":
+                    cell_size_m: float = 500.0, metadata: dict | None = None,
+                    components: Components = "exclude") -> "PatrolMap":
         """A map from arrays.
 
         ``grid``: (H, W) of 0/1 or bool, 1 = flyable. ``interest``: R_abs0 in 0..255, 0 outside the
         area; None gives the homogeneous 255 on every flyable cell. ``transit``: bool mask of
         flyable cells that count in no metric; their interest is set to 0. ``takeoff``: (row, col)
-        of a flyable cell; None gives :func:`default_takeoff`.
+        of a flyable cell; None gives :func:`default_takeoff` of the main area. ``components``:
+        what to do with cells the main area does not reach (module docstring, "Reachability").
         """
         grid = np.asarray(grid)
         if grid.ndim != 2 or grid.size == 0:
@@ -291,17 +401,19 @@ class PatrolMap:
         transit = np.asarray(transit, dtype=bool)
         if interest.shape == grid.shape and transit.shape == grid.shape:
             interest[transit] = 0.0
-        if takeoff is None:
-            takeoff = default_takeoff(grid)
         return cls(name=name, grid=grid, interest=interest, transit=transit,
-                   cell_size_m=cell_size_m, takeoff=takeoff, metadata=dict(metadata or {}))
+                   cell_size_m=cell_size_m, takeoff=takeoff, metadata=dict(metadata or {}),
+                   components=components)
 
     @classmethod
-    def from_folder(cls, path: str | os.PathLike, *, connectors: Connectors = "interest") -> "PatrolMap":
+    def from_folder(cls, path: str | os.PathLike, *, connectors: Connectors = "interest",
+                    components: Components | None = None) -> "PatrolMap":
         """Read a map folder (``grid.csv``, ``metadata.json``, optional ``interest.csv``).
 
         ``connectors``: ``"interest"`` keeps the pipeline's connector cells as low-interest
         flyable cells (thesis 5.5 workaround); ``"transit"`` makes them transit cells.
+        ``components``: cells the main area does not reach (module docstring); None takes the
+        folder's ``"components"`` metadata, else ``"exclude"``.
         """
         folder = Path(path)
         if not folder.is_dir():
@@ -349,17 +461,22 @@ class PatrolMap:
             raise MapError(f"unknown connectors option {connectors!r}; use 'interest' (thesis 5.5: "
                            f"low-interest cells) or 'transit' (flyable cells that count in no metric)")
         takeoff = metadata.get("takeoff")
-        if takeoff is None:
-            takeoff = default_takeoff(grid)
-        else:
+        if takeoff is not None:
             takeoff = _check_takeoff(takeoff, grid, where=f"{meta_path} 'takeoff'")
+        if components is None:
+            components = metadata.get("components", "exclude")
+            if components not in COMPONENT_CHOICES:
+                raise MapError(f"{meta_path}: 'components' is {components!r}; use one of "
+                               f"{', '.join(COMPONENT_CHOICES)}")
         return cls(name=name, grid=grid, interest=interest, transit=transit,
-                   cell_size_m=float(cell_size), takeoff=takeoff, metadata=metadata, folder=folder)
+                   cell_size_m=float(cell_size), takeoff=takeoff, metadata=metadata, folder=folder,
+                   components=components)
 
     def save(self, folder: str | os.PathLike) -> Path:
         """Write this map as a folder (grid.csv, interest.csv, metadata.json); returns the folder.
 
-        Interest is written rounded to integers; transit cells are written as connector cells.
+        Interest is written rounded to integers; transit cells are written as connector cells,
+        except the unreachable ones (``components="exclude"``), which read back as unreachable again.
         """
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
@@ -367,9 +484,9 @@ class PatrolMap:
         write_csv_matrix(folder / INTEREST_FILE, np.rint(self.interest).astype(int))
         meta = dict(self.metadata)
         meta.update(name=self.name, cell_size_m=self.cell_size_m, shape=list(self.shape),
-                    takeoff=list(self.takeoff))
-        if self.transit.any():
-            meta["connector_cells"] = [[int(r), int(c)] for r, c in np.argwhere(self.transit)]
+                    takeoff=list(self.takeoff), components=self.components)
+        if (self.transit & ~self.unreachable).any():
+            meta["connector_cells"] = [[int(r), int(c)] for r, c in np.argwhere(self.transit & ~self.unreachable)]
         (folder / METADATA_FILE).write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         return folder
 
@@ -416,6 +533,79 @@ def _nearest_flyable(grid: np.ndarray, row: float, col: float) -> tuple[int, int
 # --------------------------------------------------------------------------------------------
 # Geography
 # --------------------------------------------------------------------------------------------
+
+
+#: How a map's grid lies on the Earth (``metadata["anchor"]["frame"]``), see :func:`map_frame`.
+FRAMES = ("local", "utm")
+
+
+def map_frame(patrol_map: PatrolMap):
+    """The map's grid on the Earth: (transformer, crs, east0, north0).
+
+    The anchor (``metadata["anchor"]``: WGS 84 ``lat``, ``lon`` of the NW corner of cell (0, 0))
+    and its ``frame`` say where the grid lies. Cell (r, c) spans easting east0 + c x cell_size ..
+    east0 + (c + 1) x cell_size and northing north0 - (r + 1) x cell_size .. north0 - r x cell_size
+    in the frame's projected metres:
+
+    - ``"local"`` (default, what the gridmap pipeline's metadata describes: "north-up, metres on a
+      local plane at the anchor"): a transverse Mercator projection centred on the anchor (scale 1
+      there), so the grid is true-north-up and its metres are ground metres near the map;
+    - ``"utm"``: the UTM zone pyproj's database gives for the anchor (a grid drawn on a UTM map
+      sheet); its north is grid north, which turns from true north away from the zone's meridian
+      (0.56 degrees at the Alps map's 9.77 E, about 60 m over its 7.8 km).
+
+    ``transformer`` maps (easting, northing) to (lon, lat), and back with ``direction="INVERSE"``.
+    """
+    anchor = patrol_map.metadata.get("anchor")
+    if not anchor or "lat" not in anchor or "lon" not in anchor:
+        raise MapError(f"map {patrol_map.name!r} has no geographic anchor in its metadata; make the map with "
+                       f"`etnapatrol gridmap ... --anchor LAT,LON` (the NW corner of the map frame) or add "
+                       f'"anchor": {{"lat": ..., "lon": ...}} to its metadata.json')
+    lat0, lon0 = float(anchor["lat"]), float(anchor["lon"])
+    frame = anchor.get("frame", "local")
+    if frame not in FRAMES:
+        raise MapError(f"map {patrol_map.name!r}: anchor frame {frame!r} is unknown; use one of {', '.join(FRAMES)} "
+                       f"(`gridmap --frame`)")
+    if not (-80.0 <= lat0 <= 84.0 and -180.0 <= lon0 <= 180.0):
+        raise MapError(f"map {patrol_map.name!r}: anchor ({lat0}, {lon0}) is not a latitude in -80..84 and a "
+                       f"longitude in -180..180; check --anchor LAT,LON")
+    from pyproj import CRS, Transformer
+
+    if frame == "local":
+        crs = CRS.from_proj4(f"+proj=tmerc +lat_0={lat0!r} +lon_0={lon0!r} +k_0=1 +x_0=0 +y_0=0 "
+                             f"+datum=WGS84 +units=m +no_defs")
+    else:
+        from pyproj.aoi import AreaOfInterest
+        from pyproj.database import query_utm_crs_info
+
+        zones = query_utm_crs_info(datum_name="WGS 84",
+                                   area_of_interest=AreaOfInterest(lon0, lat0, lon0, lat0))
+        crs = CRS.from_epsg(int(zones[0].code))
+    transformer = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
+    east0, north0 = transformer.transform(lon0, lat0, direction="INVERSE")
+    return transformer, crs, float(east0), float(north0)
+
+
+def cell_centres_lonlat(patrol_map: PatrolMap, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) arrays in degrees (WGS 84) of the centres of cells (rows[i], cols[i]) (see
+    :func:`map_frame`); raises :class:`MapError` naming ``gridmap --anchor`` for a map without an
+    anchor."""
+    transformer, _crs, east0, north0 = map_frame(patrol_map)
+    rows = np.asarray(rows, dtype=np.float64)
+    cols = np.asarray(cols, dtype=np.float64)
+    size = patrol_map.cell_size_m
+    lon, lat = transformer.transform(east0 + (cols + 0.5) * size, north0 - (rows + 0.5) * size)
+    return np.asarray(lon, dtype=np.float64), np.asarray(lat, dtype=np.float64)
+
+
+def lonlat_to_cell(patrol_map: PatrolMap, lon, lat) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`cell_centres_lonlat`: fractional (row, col) of points, where a cell
+    centre is at whole numbers."""
+    transformer, _crs, east0, north0 = map_frame(patrol_map)
+    east, north = transformer.transform(np.asarray(lon, np.float64), np.asarray(lat, np.float64),
+                                        direction="INVERSE")
+    size = patrol_map.cell_size_m
+    return (north0 - np.asarray(north)) / size - 0.5, (np.asarray(east) - east0) / size - 0.5
 
 
 def metres_per_degree(lat_deg: float) -> tuple[float, float]:
@@ -467,17 +657,21 @@ def list_maps() -> list[str]:
     return sorted(p.name for p in root.iterdir() if (p / GRID_FILE).is_file())
 
 
-def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = "interest") -> PatrolMap:
+def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = "interest",
+             components: Components | None = None) -> PatrolMap:
     """A :class:`PatrolMap` from a map name under :func:`maps_dir`, a map folder, or a PatrolMap.
 
     ``connectors="transit"`` turns the map's connector cells (thesis 5.5 workaround, listed in its
-    metadata) into transit cells: flyable, R_abs0 = 0, counted in no metric.
-    A PatrolMap is returned as it is (``connectors`` must then be left at its default).
+    metadata) into transit cells: flyable, R_abs0 = 0, counted in no metric. ``components``: what
+    to do with cells the main area does not reach (module docstring, "Reachability"); None takes
+    the folder's metadata, else ``"exclude"``.
+    A PatrolMap is returned as it is (``connectors`` and ``components`` must then be left at
+    their defaults).
     """
     if isinstance(spec, PatrolMap):
-        if connectors != "interest":
-            raise MapError("connectors= applies when reading a map folder; build the PatrolMap with "
-                           "transit= instead")
+        if connectors != "interest" or components is not None:
+            raise MapError("connectors= and components= apply when reading a map folder; build the PatrolMap "
+                           "with transit= and components= instead")
         return spec
     if not isinstance(spec, (str, os.PathLike)):
         raise MapError(f"a map is a name, a folder path or a PatrolMap, not {type(spec).__name__}")
@@ -485,7 +679,7 @@ def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = 
     path = Path(text)
     looks_like_path = isinstance(spec, os.PathLike) or os.sep in text or "/" in text or text.startswith(".")
     if path.is_dir() and (looks_like_path or not (maps_dir() / text).is_dir()):
-        return PatrolMap.from_folder(path, connectors=connectors)
+        return PatrolMap.from_folder(path, connectors=connectors, components=components)
     if looks_like_path:
         raise MapError(f"no map folder at {text}; give an existing folder holding grid.csv and "
                        f"metadata.json, or a map name ({', '.join(list_maps()) or 'none found'})")
@@ -494,4 +688,4 @@ def load_map(spec: "str | os.PathLike | PatrolMap", *, connectors: Connectors = 
         known = list_maps()
         raise MapError(f"unknown map {text!r}; known maps: {', '.join(known) if known else 'none'} "
                        f"(in {maps_dir()}); or give the path of a map folder")
-    return PatrolMap.from_folder(folder, connectors=connectors)
+    return PatrolMap.from_folder(folder, connectors=connectors, components=components)

@@ -25,7 +25,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from . import int_at_least
+from . import int_at_least, one_line
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
@@ -207,7 +207,7 @@ def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]
 
 
 def _error(command: str, exc: BaseException | str) -> int:
-    print(f"etnapatrol {command}: error: {exc}", file=sys.stderr)
+    print(f"etnapatrol {command}: error: {one_line(exc)}", file=sys.stderr)
     return 2
 
 
@@ -225,10 +225,39 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def open_run(run: str, runs_dir: str) -> Any:
+    """``Run.open``, plus ``latest``: the run most recently started under ``runs_dir``."""
+    from etnapatrol.training import CONFIG_FILE, Run
+
+    if str(run) == "latest" and not (Path(run) / CONFIG_FILE).exists():
+        folders = [p for p in Path(runs_dir).glob(f"*/{CONFIG_FILE}")] if Path(runs_dir).is_dir() else []
+        if not folders:
+            raise FileNotFoundError(f"no run under {runs_dir} yet; train one with `etnapatrol train --out {runs_dir}`")
+        return Run(max(folders, key=lambda p: p.stat().st_mtime_ns).parent)
+    return Run.open(run, runs_dir)
+
+
+def load_run_agent(run: Any, which: str, env: Any) -> Any:
+    """``run.load_agent``, with the command-line fix for weights that cannot be read."""
+    try:
+        return run.load_agent(which, env=env)
+    except ValueError as exc:
+        if "agent file" not in str(exc):
+            raise
+        raise UsageError(f"run {run.hash}: its weights {run.agent_path} cannot be read ({one_line(exc)[:200]}); "
+                         f"train it again with `etnapatrol train ... --restart`") from None
+
+
 def _build_run_config(args: argparse.Namespace) -> Any:
-    from etnapatrol.training import Budget, RunConfig, get_budget
+    from etnapatrol.training import BUDGETS, Budget, RunConfig, get_budget
 
     agent_overrides, env_params = parse_set_options(args.set or [])
+    if args.budget not in BUDGETS:
+        known = ", ".join(f"{b.name} ({b.episodes} episodes x {b.max_steps} moves)" for b in BUDGETS.values())
+        close = difflib.get_close_matches(args.budget, list(BUDGETS), n=1)
+        hint = f"did you mean --budget {close[0]}? " if close else ""
+        raise UsageError(f"--budget {args.budget}: unknown budget {args.budget!r}; {hint}known budgets: {known}; "
+                         f"or give --episodes N --max-steps M for a custom one")
     budget = get_budget(args.budget)
     if args.episodes is not None or args.max_steps is not None:
         budget = Budget(
@@ -245,6 +274,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from etnapatrol.training import prepare, train
 
     user_errors = _user_errors()
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return _error("train", f"--out {out} is a file; give a folder for the run folders (it is made if missing)")
     try:
         run_config = _build_run_config(args)
         # Build env and agent once: an impossible value fails here, before any training.
@@ -265,10 +297,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except user_errors as exc:
         return _error("train", exc)
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted; run it again to resume from the last checkpoint ({args.out})",
-            file=sys.stderr,
-        )
+        print(_interrupted_message(run_config, args), file=sys.stderr)
         return 130
     done = run.done_info or {}
     episodes = run.episodes
@@ -284,6 +313,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for label, value in lines:
         print(f"  {label:<22}{value}")
     return 0
+
+
+def _interrupted_message(run_config: Any, args: argparse.Namespace) -> str:
+    """One line after Ctrl-C: where the run can resume from, or that nothing was saved yet."""
+    from etnapatrol.training import CHECKPOINT_FILE, _apply_device
+
+    run_dir = Path(args.out) / _apply_device(run_config, args.device).run_hash()
+    checkpoint = run_dir / CHECKPOINT_FILE
+    if checkpoint.exists():
+        return (f"etnapatrol train: interrupted; run the same command again to resume from the checkpoint "
+                f"{checkpoint}, or add --restart to start over")
+    return (f"etnapatrol train: interrupted before the first checkpoint (written every "
+            f"{args.checkpoint_every} episodes, --checkpoint-every); nothing to resume: the same command "
+            f"starts {run_dir} afresh")
 
 
 _METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"),
@@ -310,19 +353,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etnapatrol.training import Run
 
     user_errors = _user_errors()
-    if args.episodes < 1:
-        return _error("evaluate", f"--episodes must be >= 1, got {args.episodes}")
     try:
-        run = Run.open(args.run, args.dir)
+        run = open_run(args.run, args.dir)
         env = run.make_env()
-        agent = run.load_agent(args.which, env=env)
+        agent = load_run_agent(run, args.which, env)
         policy = _as_policy(agent)
     except user_errors as exc:
         return _error("evaluate", exc)
     result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked)
     summary = result.summary()
-    mask = "with the legal-move mask" if args.masked else "unmasked"
-    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights, {args.episodes} episodes, {mask}")
+    mask = "on (legal moves only)" if args.masked else "off (illegal moves possible)"
+    from etnapatrol.dynamics import PatrolParams
+
+    moves, thesis_moves = env.params.max_steps, PatrolParams().max_steps
+    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights")
+    print(f"  {args.episodes} episodes x {moves} moves, action mask {mask}"
+          + ("" if moves == thesis_moves else
+             f"; not comparable with {thesis_moves}-move episodes (the thesis', `etnapatrol baselines`')"))
     print(f"  {'metric':<14}{'mean':>10}{'std':>10}{'95% CI':>22}")
     for key, label in _METRICS:
         if key not in summary:
@@ -367,7 +414,7 @@ def _cmd_runs_plot(args: argparse.Namespace) -> int:
 
     user_errors = _user_errors()
     try:
-        run = Run.open(args.run, args.dir)
+        run = open_run(args.run, args.dir)
         episodes = run.episodes
     except user_errors as exc:
         return _error("runs plot", exc)
@@ -441,9 +488,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "evaluate",
         help="evaluate a trained run over N seeded episodes (kappa, T_mean, T_eff, illegal moves)",
     )
-    p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
+    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, or latest")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
-    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes (default: 20)")
+    p.add_argument("--episodes", type=_positive_int, default=20, help="evaluation episodes (default: 20)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes' starts (default: 0)")
     p.add_argument("--masked", action="store_true", help="choose among legal moves only (action mask)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="weights to evaluate (default: best)")
@@ -456,7 +503,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     _set_handler(p, _cmd_runs_list)
     p = runs_sub.add_parser("plot", help="learning curves of a run, finished or still training (PNG)")
-    p.add_argument("run", metavar="RUN", help="a run folder, or a run hash (prefix) under --dir")
+    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, or latest")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("-o", "--output", default=None, metavar="FILE",
                    help="PNG to write (default: training.png in the run folder)")
