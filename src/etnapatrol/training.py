@@ -354,12 +354,16 @@ def _jsonable(value: Any, where: str) -> Any:
 #: deliberate departure from SPEC §4 for speed, recorded in every run's config and hash. A
 #: fresh-clone ``make reproduce`` took 39 minutes with it (53 at ``replay_ratio=0.25``, a timing
 #: that shared the cores with another run), and 25 to 28 minutes since the fused step and the
-#: target cache (commits 638f3be, 6da707e). ``smoke`` is plumbing only (it ends before the memory
-#: holds a batch, so no gradient step is taken).
+#: target cache (commits 638f3be, 6da707e). ``smoke`` checks the plumbing in seconds: its 120
+#: moves cannot fill the nominal batch of 256, so it trains at batch 16 (``SMOKE_BATCH_SIZE``:
+#: learning starts at move 16, then one gradient step per move, 105 steps a run) so that the
+#: shortest run is a trained network and DQN and DDQN differ (its ``batch_size`` override replaces
+#: every experiment's own, so notebook 04's batch sweep is one run at ``smoke``).
+SMOKE_BATCH_SIZE = 16
 BUDGETS: dict[str, Budget] = {
     "thesis": Budget("thesis", episodes=1500, max_steps=300),
     "quick": Budget("quick", episodes=80, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.2}),
-    "smoke": Budget("smoke", episodes=4, max_steps=30),
+    "smoke": Budget("smoke", episodes=4, max_steps=30, agent_overrides={"batch_size": SMOKE_BATCH_SIZE}),
 }
 
 
@@ -959,14 +963,36 @@ def progress_enabled(progress: bool = True) -> bool:
     return _in_notebook() or bool(getattr(sys.stderr, "isatty", lambda: False)())
 
 
-def _make_bar(enabled: bool, total: int, initial: int, desc: str) -> Any:
+def _make_bar(enabled: bool, total: int, initial: int, desc: str, unit: str = "ep") -> Any:
     if not enabled:
         return None
     from tqdm.auto import tqdm
 
     # In a notebook every refresh is kept in the cell's output: refresh rarely there.
     mininterval = 5.0 if _in_notebook() else 0.5
-    return tqdm(total=total, initial=initial, desc=desc, unit="ep", mininterval=mininterval, dynamic_ncols=True)
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit, mininterval=mininterval, dynamic_ncols=True)
+
+
+def _episode_note(run_hash: str, episode: int, total: int, filtered: float | None,
+                  record: Mapping[str, Any]) -> dict[str, Any]:
+    """What one logged episode tells a plan's bar (:func:`train_many`): picklable plain data."""
+    kappa, sps = record.get("kappa"), record.get("sps")
+    return {"run": run_hash, "episode": int(episode), "episodes": int(total),
+            "filtered_reward": None if filtered is None else float(filtered),
+            "kappa": None if kappa is None else float(kappa), "sps": None if sps is None else float(sps)}
+
+
+def _plan_postfix(note: Mapping[str, Any], running: int = 1) -> dict[str, str]:
+    """The plan bar's postfix: the current run's episode, filtered reward, kappa and steps/s."""
+    def fmt(value, spec):
+        return "-" if value is None else format(value, spec)
+
+    postfix = {"run": note["run"], "episode": f"{note['episode']}/{note['episodes']}",
+               "filtered reward": fmt(note["filtered_reward"], ".2f"), "kappa": fmt(note["kappa"], ".2f"),
+               "steps/s": fmt(note["sps"], ".0f")}
+    if running > 1:
+        postfix["training"] = str(running)
+    return postfix
 
 
 # --------------------------------------------------------------------------------------------
@@ -1019,7 +1045,8 @@ class _EpisodeLog:
     """The learn() callback: CSV row, progress bar, periodic checkpoints."""
 
     def __init__(self, run_dir: Path, run_hash: str, rows: int, filtered: float | None,
-                 wall_offset: float, checkpoint_every: int, bar: Any, n_envs: int = 1):
+                 wall_offset: float, checkpoint_every: int, bar: Any, n_envs: int = 1,
+                 total: int = 0, listener: Any = None):
         self.run_dir = run_dir
         self.run_hash = run_hash
         self.rows = rows
@@ -1032,6 +1059,8 @@ class _EpisodeLog:
         self.last_checkpoint_rows = rows
         self.checkpoint_due = False
         self.n_envs = max(1, int(n_envs))
+        self.total = int(total)
+        self.listener = listener
 
     def wall_time(self) -> float:
         return self.wall_offset + time.perf_counter() - self.start
@@ -1062,9 +1091,13 @@ class _EpisodeLog:
                 refresh=False,
             )
             self.bar.update(1)
-        if _episode_queue is not None:
-            with contextlib.suppress(Exception):
-                _episode_queue.put_nowait(1)
+        if self.listener is not None or _episode_queue is not None:
+            note = _episode_note(self.run_hash, int(agent.episode), self.total, self.filtered, record)
+            if self.listener is not None:
+                self.listener(note)
+            if _episode_queue is not None:
+                with contextlib.suppress(Exception):
+                    _episode_queue.put_nowait(note)
         if self.rows % self.checkpoint_every == 0:
             self.checkpoint_due = True
         # With a vector env, checkpoint only once every sub-env has ended its episode (they end
@@ -1139,6 +1172,8 @@ def train(
     checkpoint_every: int = 10,
     device: str | None = None,
     force: bool = False,
+    keep_checkpoint: bool = True,
+    on_episode: Any = None,
 ) -> Run:
     """Train one run into ``runs_dir/<hash>/`` and return it; a finished run returns at once.
 
@@ -1156,6 +1191,11 @@ def train(
             has ended its episode.
         device: override the agent config's device (``cpu``, ``cuda``, ``auto``); part of the hash.
         force: retrain a finished run from scratch.
+        keep_checkpoint: keep ``checkpoint.pt`` once the run is done (False: remove it; a
+            finished run is a cache hit and never resumes, and the checkpoint is the largest
+            file of the folder: the weights three times, Adam's two moments and the replay memory).
+        on_episode: called after each logged episode with a dict (run, episode, episodes,
+            filtered_reward, kappa, sps); :func:`train_many` draws its plan's bar with it.
 
     Raises:
         CheckpointError: the partial run's checkpoint is unreadable (delete it or resume=False).
@@ -1175,14 +1215,16 @@ def train(
     env, agent = prepare(run_config)  # validates before the folder is touched
     try:
         _train_locked(run, run_config, agent, resume=resume, progress=progress,
-                      checkpoint_every=checkpoint_every, force=force)
+                      checkpoint_every=checkpoint_every, force=force, keep_checkpoint=keep_checkpoint,
+                      on_episode=on_episode)
     finally:
         _close_env(env)
     return run
 
 
 def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, progress: bool,
-                  checkpoint_every: int, force: bool) -> None:
+                  checkpoint_every: int, force: bool, keep_checkpoint: bool = True,
+                  on_episode: Any = None) -> None:
     run_dir, run_hash = run.path, run.hash
     run_dir.mkdir(parents=True, exist_ok=True)
     with _run_lock(run_dir):
@@ -1209,7 +1251,7 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
         total = run_config.budget.episodes
         bar = _make_bar(progress_enabled(progress), total, int(agent.episode), f"run {run_hash}")
         log = _EpisodeLog(run_dir, run_hash, rows, filtered, wall_offset, checkpoint_every, bar,
-                          n_envs=run_config.num_envs)
+                          n_envs=run_config.num_envs, total=total, listener=on_episode)
         try:
             remaining = total - int(agent.episode)
             if remaining > 0:
@@ -1233,6 +1275,9 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
                 "finished": _now(),
             },
         )
+        if not keep_checkpoint:
+            with contextlib.suppress(FileNotFoundError):
+                checkpoint_path.unlink()
 
 
 def _close_env(env: Any) -> None:
@@ -1310,15 +1355,55 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
             process.join(timeout=10)
 
 
-def _drain(episode_queue: Any) -> int:
+def _drain(episode_queue: Any) -> list[dict[str, Any]]:
+    """The episode notes the workers have sent since the last call."""
     import queue
 
-    n = 0
+    notes = []
     with contextlib.suppress(queue.Empty, OSError, EOFError):
         while True:
-            episode_queue.get_nowait()
-            n += 1
-    return n
+            notes.append(episode_queue.get_nowait())
+    return notes
+
+
+def _train_in_pool(pending: Mapping[str, RunConfig], runs_dir: Path, workers: int, kwargs: dict[str, Any],
+                   failures: dict[str, BaseException], bar: Any, show: Any) -> None:
+    """:func:`train_many` with ``workers`` spawned processes; failures are collected by hash."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    context = multiprocessing.get_context("spawn")
+    episode_queue = context.Queue()
+    try:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(pending)),
+            mp_context=context,
+            initializer=_init_worker,
+            initargs=(episode_queue,),
+        ) as pool:
+            futures = {pool.submit(_train_in_worker, c.to_dict(), str(runs_dir), kwargs): h
+                       for h, c in pending.items()}
+            waiting = set(futures)
+            try:
+                while waiting:
+                    done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
+                    for future in done_now:
+                        try:
+                            future.result()
+                        except Exception as exc:  # noqa: BLE001 - reported below with its hash
+                            failures[futures[future]] = exc
+                    notes = _drain(episode_queue)
+                    if notes:
+                        show(notes[-1], running=min(workers, len(waiting)))
+                    if bar is not None and done_now:
+                        bar.update(len(done_now))
+            except BaseException:
+                # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather
+                # than wait for their runs; each resumes from its last checkpoint next time.
+                _stop_workers(pool)
+                raise
+    finally:
+        episode_queue.close()
 
 
 def train_many(
@@ -1330,14 +1415,17 @@ def train_many(
     resume: bool = True,
     checkpoint_every: int = 10,
     device: str | None = None,
+    keep_checkpoint: bool = True,
 ) -> list[Run]:
     """Train independent runs in ``workers`` processes; return their Runs in input order.
 
     Finished runs are cache hits and start no process; the same config given twice trains once.
-    Each worker runs torch on one thread (spawned processes, safe in notebooks); one bar counts
-    the episodes of all runs. With ``workers=1`` the runs train here, one after the other. One
-    failing run does not stop the others: when all are done, :class:`TrainManyError` names each
-    failed run's hash and carries the finished Runs.
+    Each worker runs torch on one thread (spawned processes, safe in notebooks); one bar stands
+    for the whole plan: runs done of runs planned (cached ones count as done), with the current
+    run's hash, episode, filtered reward, kappa and steps/s. With ``workers=1`` the runs train
+    here, one after the other. One failing run does not stop the others: when all are done,
+    :class:`TrainManyError` names each failed run's hash and carries the finished Runs.
+    ``keep_checkpoint=False`` removes each finished run's ``checkpoint.pt`` (see :func:`train`).
 
     In a script, call it under ``if __name__ == "__main__":`` (spawned workers import the script).
     """
@@ -1350,58 +1438,32 @@ def train_many(
     for h, c in zip(hashes, configs):
         if not Run(runs_dir / h, c).is_done:
             pending.setdefault(h, c)
-    kwargs = {"resume": resume, "checkpoint_every": checkpoint_every}
+    planned = len(set(hashes))
+    kwargs = {"resume": resume, "checkpoint_every": checkpoint_every, "keep_checkpoint": keep_checkpoint}
     failures: dict[str, BaseException] = {}
-    if workers == 1 or len(pending) <= 1:
-        # In this process, one run after the other, each with its own bar.
-        for h, c in pending.items():
-            try:
-                train(c, runs_dir, progress=progress, **kwargs)
-            except Exception as exc:  # noqa: BLE001 - reported below with its hash
-                failures[h] = exc
-    else:
-        import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, wait
+    bar = _make_bar(progress_enabled(progress) and bool(pending), planned, planned - len(pending),
+                    f"{planned} runs", unit="run") if pending else None
 
-        context = multiprocessing.get_context("spawn")
-        episode_queue = context.Queue()
-        total = sum(c.budget.episodes - len(read_episodes(runs_dir / h)["reward"]) for h, c in pending.items())
-        bar = _make_bar(progress_enabled(progress), max(total, 0), 0, f"{len(pending)} runs")
-        try:
-            with ProcessPoolExecutor(
-                max_workers=min(workers, len(pending)),
-                mp_context=context,
-                initializer=_init_worker,
-                initargs=(episode_queue,),
-            ) as pool:
-                futures = {
-                    pool.submit(_train_in_worker, c.to_dict(), str(runs_dir), kwargs): h
-                    for h, c in pending.items()
-                }
-                waiting = set(futures)
-                finished = 0
+    def show(note: Mapping[str, Any], running: int = 1) -> None:
+        if bar is not None:
+            bar.set_postfix(_plan_postfix(note, running), refresh=False)
+            bar.update(0)  # redraws when mininterval has passed (tqdm's rate limit)
+
+    try:
+        if workers == 1 or len(pending) <= 1:
+            # In this process, one run after the other.
+            for h, c in pending.items():
                 try:
-                    while waiting:
-                        done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
-                        for future in done_now:
-                            finished += 1
-                            try:
-                                future.result()
-                            except Exception as exc:  # noqa: BLE001 - reported below with its hash
-                                failures[futures[future]] = exc
-                        if bar is not None:
-                            bar.update(_drain(episode_queue))
-                            bar.set_postfix(runs=f"{finished}/{len(futures)}", failed=len(failures),
-                                            refresh=False)
-                except BaseException:
-                    # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather
-                    # than wait for their runs; each resumes from its last checkpoint next time.
-                    _stop_workers(pool)
-                    raise
-        finally:
-            if bar is not None:
-                bar.close()
-            episode_queue.close()
+                    train(c, runs_dir, progress=False, on_episode=show, **kwargs)
+                except Exception as exc:  # noqa: BLE001 - reported below with its hash
+                    failures[h] = exc
+                if bar is not None:
+                    bar.update(1)
+        else:
+            _train_in_pool(pending, runs_dir, workers, kwargs, failures, bar, show)
+    finally:
+        if bar is not None:
+            bar.close()
     runs: list[Run | None] = [
         None if h in failures else Run(runs_dir / h, c) for h, c in zip(hashes, configs)
     ]
