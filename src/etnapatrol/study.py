@@ -326,6 +326,11 @@ class Experiment:
         return [self.run_config(budget, s) for s in seeds]
 
 
+#: notebook -> the map its ``map`` parameter replaces (the map of the thesis in that role): 01
+#: draws the gridmap figures of Etna, 05 transfers the tuned DDQN from Etna to the Alps.
+MAP_PARAMETERS: dict[str, str] = {_NB1: "etna", _NB5: "alps"}
+
+
 #: DQNConfig fields every run of the study takes at a budget, before the experiment's own
 #: (e.g. ``{"quick": {"bf16": True}}`` for the AMX speed-up, or a ``replay_ratio`` below the
 #: thesis' 1). Empty: every budget trains the thesis' algorithm, only shorter (SPEC §5).
@@ -488,7 +493,28 @@ class StudyContext:
     device: str = "cpu"
     """Torch device of the agents (``cpu``, ``cuda``, ``auto``); not ``cpu`` changes the run hashes."""
     progress: bool = False
-    """Show tqdm progress bars while training (off under papermill)."""
+    """Show one progress bar per training cell (the notebooks' ``progress`` parameter: on in
+    JupyterLab; ``etnapatrol reproduce`` sets it off unless ``--progress``, since papermill keeps
+    every refresh of a bar in the executed notebook)."""
+    map: str | None = None
+    """A user's map (name or folder) in place of the thesis' map of :data:`MAP_PARAMETERS`, or
+    None. Its figures and kept weights go to ``<results_dir>/executed/map-<name>/``, never over
+    the study's own."""
+
+    @property
+    def map_name(self) -> str:
+        """The label of the notebook's own map: the user's map folder name, else the thesis' map."""
+        if self.map is None:
+            return MAP_PARAMETERS.get(self.notebook, "etna").capitalize()
+        return Path(str(self.map)).name
+
+    @property
+    def output_dir(self) -> Path:
+        """Where this context's figures, tables, records and weights go: ``results_dir``, or for a
+        user's map ``results_dir/executed/map-<name>`` (git-ignored)."""
+        if self.map is None:
+            return self.results_dir
+        return self.results_dir / "executed" / f"map-{self.map_name}"
 
     @property
     def figures_dir(self) -> Path:
@@ -507,7 +533,14 @@ class StudyContext:
         unknown = [n for n in names if n not in EXPERIMENTS]
         if unknown:
             raise KeyError(f"unknown experiments {unknown}; see etnapatrol.study.EXPERIMENTS")
-        return {n: EXPERIMENTS[n].run_configs(self.budget, seeds) for n in names}
+        return {n: self._experiment(n).run_configs(self.budget, seeds) for n in names}
+
+    def _experiment(self, name: str) -> Experiment:
+        """The experiment, on the user's map where it trains on the map the ``map`` parameter replaces."""
+        experiment = EXPERIMENTS[name]
+        if self.map is not None and experiment.map == MAP_PARAMETERS.get(self.notebook):
+            return dataclasses.replace(experiment, map=str(self.map))
+        return experiment
 
     def train(self, names: Iterable[str] | None = None, seeds: Sequence[int] | None = None) -> dict[str, list[Any]]:
         """Train (or fetch from the run cache) the runs of ``names`` (default: the notebook's),
@@ -517,8 +550,9 @@ class StudyContext:
 
         configs = self.run_configs(names, seeds)
         flat = [c for cs in configs.values() for c in cs]
+        # A finished run never resumes: its checkpoint (the largest file of the folder) goes.
         runs = train_many(flat, self.runs_dir, workers=self.workers, progress=self.progress,
-                          device=None if self.device == "cpu" else self.device)
+                          device=None if self.device == "cpu" else self.device, keep_checkpoint=False)
         out: dict[str, list[Any]] = {}
         i = 0
         for name, cs in configs.items():
@@ -538,14 +572,16 @@ class StudyContext:
 
         if (table is None) if spec.is_table else (figure is None):
             raise ValueError(f"{fig_id} is a {'table: pass table=plotting.Table(...)' if spec.is_table else 'figure: pass the matplotlib Figure'}")
-        root = self.results_dir
+        note = _override_note(fig_id, self.budget, note)
+        root = self.output_dir
         kept = read_records(root, spec.notebook).get(fig_id)
         if kept is not None and BUDGET_RANK.get(kept.get("budget"), 1) > BUDGET_RANK.get(self.budget, 1):
             # Never overwrite a result of a larger budget (a notebook run as it is in JupyterLab
             # is at the smoke budget): this one goes to the git-ignored scratch folder.
-            root = self.results_dir / "executed" / f"scratch-{self.budget}"
             note = (f"{note + ' ' if note else ''}Kept the {kept['budget']}-budget result in "
-                    f"{spec.relpath()}; this {self.budget}-budget one is in {root.relative_to(self.results_dir)}/.")
+                    f"{_shown_path(root / spec.relpath(), self.results_dir)}; the {self.budget}-budget one "
+                    f"shown here went to the scratch file named above.")
+            root = root / "executed" / f"scratch-{self.budget}"
         if spec.is_table:
             plotting.write_table(table, root / "tables" / spec.file)
             image = root / "tables" / f"{spec.file}.png"
@@ -553,7 +589,7 @@ class StudyContext:
             image = plotting.save_figure(figure, root / "figures" / spec.file)
         entry = record_figure(fig_id, root, ours=ours, budget=self.budget,
                               seeds=list(self.seeds if seeds is None else seeds), note=note)
-        return Published(spec, entry, image, table)
+        return Published(spec, entry, image, table, self.results_dir)
 
     def keep_weights(self, name: str, runs: Sequence[Any], which: str = "best") -> list[Path]:
         """Save the greedy network of a headline setting's runs (the ``best``-reward weights, as
@@ -561,12 +597,12 @@ class StudyContext:
         them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back."""
         import torch
 
-        root = self.results_dir
+        root = self.output_dir
         listing_path = root / "records" / f"{self.notebook}.weights.json"
         listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
         if any(w["experiment"] == name and BUDGET_RANK.get(w["budget"], 1) > BUDGET_RANK.get(self.budget, 1)
                for w in listing.values()):  # keep the larger budget's weights (see publish)
-            root = self.results_dir / "executed" / f"scratch-{self.budget}"
+            root = root / "executed" / f"scratch-{self.budget}"
             listing_path = root / "records" / f"{self.notebook}.weights.json"
             listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
         folder = root / "weights"
@@ -594,11 +630,14 @@ class StudyContext:
         """A figure another notebook made (e.g. the Alps maps of notebook 01 in notebook 05),
         with its record; a note when it has not been made yet."""
         spec = _figure(fig_id)
+        if self.map is not None and spec.notebook != self.notebook:
+            return (f"Fig. {fig_id} shows the thesis' map; run notebook {spec.notebook} with "
+                    f"map={str(self.map)!r} to draw {self.map_name} the same way.")
         entry = read_records(self.results_dir, spec.notebook).get(fig_id)
         image = (self.tables_dir / f"{spec.file}.png") if spec.is_table else self.figures_dir / spec.file
         if entry is None or not image.exists():
             return f"Fig. {fig_id} is made by notebook {spec.notebook}; run it first."
-        return Published(spec, entry, image)
+        return Published(spec, entry, image, None, self.results_dir)
 
 
 #: Format tag of the files :meth:`StudyContext.keep_weights` writes.
@@ -629,12 +668,14 @@ def load_kept_policy(path: str | os.PathLike) -> Any:
 def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
           results_dir: str | os.PathLike = "../results", runs_dir: str | os.PathLike | None = None,
           workers: int = 1, device: str = "cpu", base_dir: str | os.PathLike | None = None,
-          progress: bool = False) -> StudyContext:
+          progress: bool = False, map: str | os.PathLike | None = None) -> StudyContext:  # noqa: A002
     """Open a notebook's :class:`StudyContext` from its parameters (checked here, once).
 
     ``results_dir`` and ``runs_dir`` may be relative to ``base_dir`` (default: the working
     directory, which is ``notebooks/`` under JupyterLab and papermill); ``runs_dir`` defaults to
-    ``<results_dir>/../runs``. Sets one torch thread per worker process.
+    ``<results_dir>/../runs``. Sets one torch thread per worker process. ``progress`` shows one
+    bar per training cell. ``map`` (notebooks of :data:`MAP_PARAMETERS` only) is a map name or
+    folder in place of the thesis' map; the thesis' own map gives None (the study as committed).
     """
     from .training import get_budget
 
@@ -652,8 +693,51 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
     runs = _resolve_dir(runs_dir, base_dir) if runs_dir else results.parent / "runs"
     for d in (results / "figures", results / "tables", results / "records", runs):
         d.mkdir(parents=True, exist_ok=True)
+    user_map = _user_map(notebook, map, base_dir)
     _set_torch_threads(1)
-    return StudyContext(notebook, budget_name, seeds, results, runs, int(workers), str(device), progress)
+    return StudyContext(notebook, budget_name, seeds, results, runs, int(workers), str(device), bool(progress),
+                        user_map)
+
+
+def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:  # noqa: A002
+    """The ``map`` parameter checked: None for the thesis' map, else the map's name or its
+    folder made absolute (papermill runs the kernel in ``notebooks/``)."""
+    default = MAP_PARAMETERS.get(notebook)
+    if map_value is None or str(map_value) == default:
+        return None
+    if default is None:
+        raise ValueError(f"notebook {notebook} has no map parameter (its experiments need the thesis' maps); "
+                         f"the notebooks with one are {', '.join(MAP_PARAMETERS)}")
+    from .maps import load_map
+
+    candidate = _resolve_dir(map_value, base_dir)
+    value = str(candidate) if candidate.is_dir() else str(map_value)
+    load_map(value)  # the map module's own one-line error for a missing or broken map
+    return value
+
+
+def _override_note(fig_id: str, budget: str, note: str | None) -> str | None:
+    """``note``, plus a sentence when the budget itself sets the parameter a sweep figure varies
+    (``smoke`` trains every run at batch 16: the batch-size curves are then one run)."""
+    from .training import get_budget
+
+    overrides = dict(get_budget(budget).agent_overrides)
+    for sweep in SWEEPS.values():
+        if fig_id in (sweep.training_figure, sweep.merit_figure) and sweep.parameter in overrides:
+            extra = (f"At the {budget} budget every run trains at {sweep.parameter} = "
+                     f"{overrides[sweep.parameter]} (the budget's override), so every point of this "
+                     f"sweep is the same run.")
+            return f"{note} {extra}" if note else extra
+    return note
+
+
+def _shown_path(path: Path, results_dir: Path) -> str:
+    """A written file as a caption names it: relative to the results folder's parent (so it
+    reads ``results/figures/...``), or absolute when outside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path(results_dir).resolve().parent))
+    except ValueError:
+        return str(path)
 
 
 def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, which: str = "best",
@@ -884,15 +968,39 @@ class Published:
     entry: dict[str, Any]
     image: Path
     table: Any = None
+    results_dir: Path | None = None
+    """The context's results folder: the caption names ``image`` relative to its parent."""
+
+    @property
+    def shown_file(self) -> str:
+        """The file the figure on screen was read from (``results/figures/...``, or the scratch
+        or map folder it went to), as the caption names it."""
+        if self.results_dir is None:
+            return str(self.image)
+        return _shown_path(self.image, self.results_dir)
+
+    @property
+    def budget_text(self) -> str:
+        """The budget the figure stands at, with its size (``smoke (4 episodes x 30 moves, ...)``)."""
+        from .training import get_budget
+
+        name = self.entry.get("budget")
+        try:
+            return str(get_budget(name))
+        except ValueError:
+            return str(name)
 
     def markdown(self) -> str:
-        return comparison_markdown(self.entry)
+        return (f"**{_title_of(self.spec.id)}** · {self.spec.caption} File: `{self.shown_file}`, budget "
+                f"**{self.budget_text}**, seeds {self.entry['seeds']}.\n\n" + comparison_markdown(self.entry))
 
     def _repr_markdown_(self) -> str:  # a fallback where HTML is not shown
         return self.markdown()
 
     def _repr_html_(self) -> str:
-        parts = [f"<p><b>{html.escape(self.spec.caption)}</b> <code>{html.escape(self.entry['file'])}</code></p>"]
+        parts = [f"<p><b>{html.escape(_title_of(self.spec.id))} · {html.escape(self.spec.caption)}</b><br/>"
+                 f"File: <code>{html.escape(self.shown_file)}</code> · budget "
+                 f"<b>{html.escape(self.budget_text)}</b>, seeds {html.escape(str(self.entry['seeds']))}</p>"]
         if self.image.exists():
             data = base64.b64encode(self.image.read_bytes()).decode("ascii")
             parts.append(f'<img src="data:image/png;base64,{data}" style="max-width:100%"/>')
@@ -909,7 +1017,13 @@ class Published:
         return "\n".join(parts)
 
     def __repr__(self) -> str:
-        return f"Published({self.spec.id!r}, {self.entry['file']!r})"
+        return f"Published({self.spec.id!r}, {self.shown_file!r})"
+
+
+def _title_of(fig_id: str) -> str:
+    if fig_id.startswith("table"):
+        return f"Table {fig_id[5:]}"
+    return fig_id if fig_id.startswith("beyond") else f"Fig. {fig_id}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -1138,10 +1252,11 @@ def tuned_table(budget: Any) -> Any:
                  rows, "Table 5.2: tuned hyperparameters")
 
 
-def transfer_numbers(etna: Sequence[Any], alps: Sequence[Any]) -> dict[str, Any]:
-    """Fig. 5.33: kappa and T_eff on both maps and the Alps / Etna ratio of T_eff."""
-    out = merit_numbers({"Etna": etna, "Alps": alps})
-    out["Alps / Etna T_eff"] = round(pooled_summary(alps, "t_eff")["mean"] / pooled_summary(etna, "t_eff")["mean"], 3)
+def transfer_numbers(etna: Sequence[Any], alps: Sequence[Any], label: str = "Alps") -> dict[str, Any]:
+    """Fig. 5.33: kappa and T_eff on both maps and the ``label`` / Etna ratio of T_eff (``label``:
+    the transfer map's name, ``Alps`` in the thesis)."""
+    out = merit_numbers({"Etna": etna, label: alps})
+    out[f"{label} / Etna T_eff"] = round(pooled_summary(alps, "t_eff")["mean"] / pooled_summary(etna, "t_eff")["mean"], 3)
     return out
 
 
