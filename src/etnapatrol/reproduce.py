@@ -156,9 +156,11 @@ def notebook_parameters(notebook: str, *, budget: str, results_dir: Path, runs_d
                         device: str, seeds: Sequence[int] | None = None,
                         extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The parameters reproduce injects into a notebook (``seeds`` only when given: each notebook
-    has its own default, notebook 06 several)."""
+    has its own default, notebook 06 several). ``progress`` is always False: papermill would
+    keep every refresh of the kernel's bars in the executed notebook; reproduce draws its own
+    bar in the terminal instead (:class:`_PlanBar`)."""
     params: dict[str, Any] = {"budget": budget, "results_dir": str(results_dir), "runs_dir": str(runs_dir),
-                              "workers": int(workers), "device": device}
+                              "workers": int(workers), "device": device, "progress": False}
     if seeds is not None:
         params["seeds"] = [int(s) for s in seeds]
     params.update(dict(extra or {}))
@@ -175,8 +177,12 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
               notebooks_dir: str | os.PathLike | None = None, seeds: Sequence[int] | None = None,
               device: str = "cpu", cell_timeout: int | None | str = "budget",
               extra_parameters: Mapping[str, Any] | None = None, stop_on_error: bool = True,
-              log: Callable[[str], None] | None = print) -> dict[str, Any]:
+              log: Callable[[str], None] | None = print, progress: bool | None = None) -> dict[str, Any]:
     """Execute the study notebooks at ``budget`` and write the manifest and README.
+
+    ``progress`` (default: when stderr is a terminal, or ``ETNAPATROL_PROGRESS=1``) draws one bar
+    in the terminal for the whole plan: runs done of runs planned, with the training run's
+    episode, filtered reward, kappa and steps/s, read from the run folders while papermill runs.
 
     Returns the manifest dict. A failing notebook stops the run (``stop_on_error``) after the
     manifest is written with what completed; :class:`ReproduceError` for requests that cannot
@@ -214,9 +220,19 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     runs.mkdir(parents=True, exist_ok=True)
     done: list[NotebookRun] = []
     failure: BaseException | None = None
-    with _scratch_environment(threads=1):
+    from .training import progress_enabled
+
+    show = progress_enabled(True if progress is None else progress)
+    bar = _PlanBar(_plan_runs(budget, names, seeds, runs, nb_dir), runs) if show else None
+    if bar is not None and log is not None:
+        def say(msg: str) -> None:  # the log lines above the bar, not through it
+            with bar.bar.external_write_mode():
+                log(msg)
+    with _scratch_environment(threads=1), (bar if bar is not None else _nothing()):
         for name, path, params in plan:
             out = executed_dir / f"{name}.ipynb"
+            if bar is not None:
+                bar.notebook = name
             say(f"[reproduce] {name} at budget {budget} ...")
             start = time.perf_counter()
             try:
@@ -239,6 +255,80 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
         raise RuntimeError(f"notebook {done[-1].name} failed: {done[-1].error}; executed copy with the "
                            f"traceback: {done[-1].executed}") from failure
     return manifest
+
+
+@contextmanager
+def _nothing():
+    yield None
+
+
+def _plan_runs(budget: str, names: Sequence[str], seeds: Sequence[int] | None, runs_dir: Path,
+               notebooks_dir: Path) -> dict[str, int]:
+    """run hash -> episodes, of every run the notebooks will train (:func:`plan`)."""
+    from .training import get_budget
+
+    episodes = get_budget(budget).episodes
+    return {r["hash"]: episodes for r in plan(budget, only=names, seeds=seeds, runs_dir=runs_dir,
+                                              notebooks_dir=notebooks_dir)}
+
+
+class _PlanBar:
+    """reproduce's terminal bar: a thread that reads the run folders every few seconds (the
+    notebooks train in papermill's kernel, out of reach): runs done (``done.json``) of runs
+    planned, and the last row of the run being trained (the newest ``episodes.csv``)."""
+
+    def __init__(self, runs: Mapping[str, int], runs_dir: Path, interval: float = 2.0):
+        import threading
+
+        from tqdm.auto import tqdm
+
+        self.runs, self.runs_dir, self.interval = dict(runs), Path(runs_dir), interval
+        self.notebook = ""
+        self.bar = tqdm(total=len(self.runs), initial=self._done(), desc="reproduce", unit="run",
+                        mininterval=0.5, dynamic_ncols=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _done(self) -> int:
+        return sum((self.runs_dir / h / "done.json").exists() for h in self.runs)
+
+    def _current(self) -> dict[str, str]:
+        from .training import read_episodes
+
+        training = [self.runs_dir / h / "episodes.csv" for h in self.runs
+                    if not (self.runs_dir / h / "done.json").exists() and (self.runs_dir / h / "episodes.csv").exists()]
+        if not training:
+            return {"notebook": self.notebook}
+        newest = max(training, key=lambda p: p.stat().st_mtime)
+        ep = read_episodes(newest)
+        if not len(ep["episode"]):
+            return {"notebook": self.notebook, "run": newest.parent.name}
+        return {"notebook": self.notebook, "run": newest.parent.name,
+                "episode": f"{int(ep['episode'][-1])}/{self.runs[newest.parent.name]}",
+                "filtered reward": f"{ep['filtered_reward'][-1]:.2f}", "kappa": f"{ep['kappa'][-1]:.2f}",
+                "steps/s": f"{ep['sps'][-1]:.0f}"}
+
+    def refresh(self) -> None:
+        try:
+            self.bar.n = self._done()
+            self.bar.set_postfix(self._current(), refresh=False)
+            self.bar.refresh()
+        except (OSError, ValueError, KeyError, IndexError):  # a file being written: next time
+            pass
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.refresh()
+
+    def __enter__(self) -> "_PlanBar":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.refresh()
+        self.bar.close()
 
 
 def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Sequence[int] | None = None,

@@ -50,6 +50,9 @@ def register(subparsers) -> None:
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"), help="torch device")
     p.add_argument("--cell-timeout", type=_positive, default=None,
                    help="seconds a notebook cell may run (default: by budget)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="one bar for the whole plan: runs done of planned, the current run's episode, kappa "
+                        "and steps/s (default: on in a terminal)")
     p.add_argument("--dry-run", action="store_true",
                    help="list the training runs it would make (cached or not) and stop")
     p.set_defaults(handler=_run)
@@ -67,7 +70,7 @@ def _run(args: argparse.Namespace) -> int:
                          runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
                          device=args.device,
                          cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,
-                         log=lambda msg: print(msg, file=sys.stderr))
+                         log=lambda msg: print(msg, file=sys.stderr), progress=args.progress)
     made = len(manifest["figures"]) - len(manifest["missing"])
     print(f"{made} of {len(manifest['figures'])} figures and tables at {args.results_dir}/ "
           f"({manifest['total_wall_time_s'] / 60:.1f} min of notebooks); see {args.results_dir}/README.md")
