@@ -6,7 +6,12 @@ BUDGET ?= quick
 WORKERS ?= 2
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test test-fast reproduce reproduce-smoke benchmarks lab-check lock strip clean-venv
+.PHONY: setup kernel kernel-user test test-fast reproduce reproduce-smoke benchmarks lab-check lock strip clean-venv
+
+# The project kernel the notebooks name (scripts/notebook_metadata.py holds the same two strings).
+KERNEL_NAME    := etnapatrol
+KERNEL_DISPLAY := Python 3 (etnapatrol)
+KERNEL_SPEC    := $(VENV)/share/jupyter/kernels/$(KERNEL_NAME)/kernel.json
 
 # The venv is rebuilt only when environment.lock or pyproject.toml change (idempotent).
 $(STAMP): environment.lock pyproject.toml
@@ -16,7 +21,18 @@ $(STAMP): environment.lock pyproject.toml
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
-setup: $(STAMP)
+setup: $(STAMP) $(KERNEL_SPEC)
+
+# The kernel "Python 3 (etnapatrol)" in the venv's Jupyter data: a JupyterLab started from .venv
+# lists it. It runs .venv/bin/python, so it imports etnapatrol.
+$(KERNEL_SPEC): $(STAMP)
+	$(PY) -m ipykernel install --sys-prefix --name $(KERNEL_NAME) --display-name "$(KERNEL_DISPLAY)"
+
+kernel: $(KERNEL_SPEC)
+
+# The same kernel for a JupyterLab installed elsewhere (your user's Jupyter data folder).
+kernel-user: $(STAMP)
+	$(PY) -m ipykernel install --user --name $(KERNEL_NAME) --display-name "$(KERNEL_DISPLAY)"
 
 test: setup
 	$(PY) -m pytest
@@ -46,8 +62,11 @@ lock:
 	$(PYTHON) -m piptools compile --generate-hashes --allow-unsafe --strip-extras \
 		--no-emit-index-url --no-emit-find-links -o environment.lock requirements.in
 
+# outputs and execution counts out, cell ids, tags and the metadata JupyterLab writes back in
+# (kernelspec, language_info: opening then saving a notebook leaves git diff empty)
 strip: setup
 	$(VENV)/bin/nbstripout --keep-id notebooks/*.ipynb
+	$(PY) scripts/notebook_metadata.py notebooks/*.ipynb
 
 clean-venv:
 	rm -rf $(VENV)

@@ -20,7 +20,9 @@ import pytest
 from etnapatrol import reproduce, study
 
 NOTEBOOKS_DIR = reproduce.default_notebooks_dir()
-REQUIRED_PARAMETERS = {"budget", "seeds", "results_dir", "runs_dir", "device", "workers"}
+REQUIRED_PARAMETERS = {"budget", "seeds", "results_dir", "runs_dir", "device", "workers", "progress"}
+#: What JupyterLab writes back on open (the project kernel of `make kernel`; see scripts/notebook_metadata.py).
+KERNELSPEC = {"display_name": "Python 3 (etnapatrol)", "language": "python", "name": "etnapatrol"}
 
 
 def _read(name: str):
@@ -38,7 +40,6 @@ def test_the_notebooks_are_the_study_notebooks():
 def test_hygiene(name):
     nb = _read(name)
     nbformat.validate(nb)
-    assert nb.metadata["kernelspec"]["name"] == "python3"
     for cell in nb.cells:
         if cell.cell_type == "code":
             assert cell.outputs == [] and cell.execution_count is None, f"{name}: outputs not stripped"
@@ -52,6 +53,32 @@ def test_hygiene(name):
         values[node.targets[0].id] = ast.literal_eval(node.value)
     assert REQUIRED_PARAMETERS <= set(values)
     assert values["budget"] == "smoke" and values["workers"] == 1 and values["device"] == "cpu"
+    assert values["progress"] is True  # on in JupyterLab; reproduce injects False
+    if name in study.MAP_PARAMETERS:
+        assert values["map"] == study.MAP_PARAMETERS[name]
+
+
+@pytest.mark.parametrize("name", study.NOTEBOOKS)
+def test_committed_with_the_metadata_jupyterlab_writes_back(name):
+    """kernelspec and language_info as JupyterLab fills them in on open, so that saving changes
+    nothing (tests/test_lab_save.py checks the round trip through a Jupyter server)."""
+    from ipykernel.ipkernel import IPythonKernel
+
+    metadata = _read(name).metadata
+    assert metadata["kernelspec"] == KERNELSPEC
+    expected = dict(IPythonKernel.language_info)
+    info = dict(metadata["language_info"])
+    # the patch release is the committer's venv's; the minor one is the lock's
+    assert info.pop("version").split(".")[:2] == expected.pop("version").split(".")[:2]
+    assert info == expected
+
+
+def test_notebooks_are_stripped_as_make_strip_leaves_them():
+    """`make strip` would change nothing: no outputs, no execution counts, ids and tags kept."""
+    paths = [str(NOTEBOOKS_DIR / f"{n}.ipynb") for n in study.NOTEBOOKS]
+    nbstripout = Path(sys.executable).with_name("nbstripout")
+    proc = subprocess.run([str(nbstripout), "--keep-id", "--verify", *paths], capture_output=True, text=True)
+    assert proc.returncode == 0, f"run `make strip`: {proc.stdout}{proc.stderr}"
 
 
 @pytest.mark.parametrize("name", study.NOTEBOOKS)
@@ -143,10 +170,12 @@ def test_nbval_lax_over_smoke_copies(smoke_manifest, scratch):
     copies.mkdir()
     for name in study.NOTEBOOKS:
         nb = parameterize_notebook(load_notebook_node(str(NOTEBOOKS_DIR / f"{name}.ipynb")), {"budget": "smoke", "results_dir": str(scratch / "nbval-results"),
-                                                 "runs_dir": str(scratch / "runs")})
+                                                 "runs_dir": str(scratch / "runs"), "progress": False})
         nbformat.write(nb, copies / f"{name}.ipynb")
     env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "pytest", "--nbval-lax", "-q", "-p", "no:cacheprovider",
+    # the generic kernel of this Python: the notebooks' own (etnapatrol) needs `make kernel`
+    proc = subprocess.run([sys.executable, "-m", "pytest", "--nbval-lax", "--nbval-kernel-name", "python3", "-q",
+                           "-p", "no:cacheprovider",
                            "--rootdir", str(copies), "--nbval-cell-timeout", "600", str(copies)],
                           cwd=copies, env=env, capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
