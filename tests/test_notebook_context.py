@@ -61,10 +61,11 @@ def test_one_bar_for_the_whole_plan(tmp_path, monkeypatch, capsys):
     train_many(configs[:1], tmp_path, workers=1, progress=False)  # cached: counts as done
     train_many(configs, tmp_path, workers=1, progress=True)
     err = capsys.readouterr().err.replace("\r", "\n")
-    last = [line for line in err.splitlines() if "2 runs" in line][-1]
-    assert "2/2" in last and f"run={configs[1].run_hash()}" in last and "episode=4/4" in last
+    last = [line for line in err.splitlines() if "runs done" in line][-1]
+    assert last.startswith("2 of 2 runs done: 100%")
+    assert f"run={configs[1].run_hash()}" in last and "episode=4/4" in last
     assert "kappa=" in last and "steps/s=" in last
-    assert "1/2" in err  # it started with the cached run done
+    assert "1 of 2 runs done:  50%" in err  # it started with the cached run done
 
 
 def test_reproduce_turns_the_kernels_bars_off():

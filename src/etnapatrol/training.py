@@ -1366,8 +1366,48 @@ def _drain(episode_queue: Any) -> list[dict[str, Any]]:
     return notes
 
 
+class _PlanBar:
+    """:func:`train_many`'s bar: runs done of runs planned in its description, the current run's
+    episode, filtered reward, kappa and steps/s after it; the bar itself moves with the episodes
+    (a run in training counts for its share of episodes done), so it never sits at 0% for the
+    length of a run. Does nothing when ``enabled`` is False."""
+
+    def __init__(self, enabled: bool, planned: int, done: int):
+        self.planned, self.done = planned, done
+        self.share: dict[str, float] = {}  # run hash -> share of its episodes done
+        self.bar = _make_bar(enabled, planned, done, self._description(), unit="run")
+        if self.bar is not None:
+            self.bar.bar_format = "{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]"
+            self.bar.refresh()
+
+    def _description(self) -> str:
+        return f"{self.done} of {self.planned} runs done"
+
+    def episode(self, note: Mapping[str, Any], running: int = 1) -> None:
+        if self.bar is None:
+            return
+        self.share[note["run"]] = note["episode"] / max(1, note["episodes"])
+        self.bar.set_postfix(_plan_postfix(note, running), refresh=False)
+        self._move()
+
+    def run_done(self, run_hash: str) -> None:
+        self.share.pop(run_hash, None)
+        self.done += 1
+        if self.bar is not None:
+            self.bar.set_description_str(self._description(), refresh=False)
+            self._move()
+
+    def _move(self) -> None:
+        # update() redraws only when tqdm's mininterval has passed (a notebook keeps every redraw)
+        self.bar.update(min(self.planned, self.done + sum(self.share.values())) - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def _train_in_pool(pending: Mapping[str, RunConfig], runs_dir: Path, workers: int, kwargs: dict[str, Any],
-                   failures: dict[str, BaseException], bar: Any, show: Any) -> None:
+                   failures: dict[str, BaseException], bar: _PlanBar) -> None:
     """:func:`train_many` with ``workers`` spawned processes; failures are collected by hash."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, wait
@@ -1387,16 +1427,14 @@ def _train_in_pool(pending: Mapping[str, RunConfig], runs_dir: Path, workers: in
             try:
                 while waiting:
                     done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
+                    for note in _drain(episode_queue):
+                        bar.episode(note, running=min(workers, len(waiting) + len(done_now)))
                     for future in done_now:
                         try:
                             future.result()
                         except Exception as exc:  # noqa: BLE001 - reported below with its hash
                             failures[futures[future]] = exc
-                    notes = _drain(episode_queue)
-                    if notes:
-                        show(notes[-1], running=min(workers, len(waiting)))
-                    if bar is not None and done_now:
-                        bar.update(len(done_now))
+                        bar.run_done(futures[future])
             except BaseException:
                 # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather
                 # than wait for their runs; each resumes from its last checkpoint next time.
@@ -1441,29 +1479,20 @@ def train_many(
     planned = len(set(hashes))
     kwargs = {"resume": resume, "checkpoint_every": checkpoint_every, "keep_checkpoint": keep_checkpoint}
     failures: dict[str, BaseException] = {}
-    bar = _make_bar(progress_enabled(progress) and bool(pending), planned, planned - len(pending),
-                    f"{planned} runs", unit="run") if pending else None
-
-    def show(note: Mapping[str, Any], running: int = 1) -> None:
-        if bar is not None:
-            bar.set_postfix(_plan_postfix(note, running), refresh=False)
-            bar.update(0)  # redraws when mininterval has passed (tqdm's rate limit)
-
+    bar = _PlanBar(progress_enabled(progress) and bool(pending), planned, planned - len(pending))
     try:
         if workers == 1 or len(pending) <= 1:
             # In this process, one run after the other.
             for h, c in pending.items():
                 try:
-                    train(c, runs_dir, progress=False, on_episode=show, **kwargs)
+                    train(c, runs_dir, progress=False, on_episode=bar.episode, **kwargs)
                 except Exception as exc:  # noqa: BLE001 - reported below with its hash
                     failures[h] = exc
-                if bar is not None:
-                    bar.update(1)
+                bar.run_done(h)
         else:
-            _train_in_pool(pending, runs_dir, workers, kwargs, failures, bar, show)
+            _train_in_pool(pending, runs_dir, workers, kwargs, failures, bar)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     runs: list[Run | None] = [
         None if h in failures else Run(runs_dir / h, c) for h, c in zip(hashes, configs)
     ]
