@@ -43,6 +43,7 @@ __all__ = [
     "Experiment",
     "FIGURES",
     "FigureSpec",
+    "MAP_PARAMETERS",
     "NOTEBOOKS",
     "NOTEBOOK_EXPERIMENTS",
     "REWARD_SWEEPS",
@@ -699,7 +700,7 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
                         user_map)
 
 
-def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:  # noqa: A002
+def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:
     """The ``map`` parameter checked: None for the thesis' map, else the map's name or its
     folder made absolute (papermill runs the kernel in ``notebooks/``)."""
     default = MAP_PARAMETERS.get(notebook)
