@@ -128,7 +128,7 @@ _HASH_LENGTH = 12
 #: choose *how* the gradient step is computed (the same update to float32 rounding).
 _HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True, "keep_best": "reward",
                           "eval_every": 10, "eval_episodes": 8, "eval_metric": "weighted_idleness",
-                          "budget_overrides": True}
+                          "budget_overrides": True, "augment": "none"}
 
 
 class CheckpointError(RuntimeError):
