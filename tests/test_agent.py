@@ -313,6 +313,61 @@ def test_bootstrap_through_truncation_not_termination():
     assert np.allclose(discounts[~last], 0.9)
 
 
+def test_truncation_ends_the_return_when_asked():
+    """bootstrap_truncation=False (an observation that carries the time left): no bootstrap at
+    the battery limit either."""
+    agent = DQNAgent(CounterEnv(), small(gamma=0.9, bootstrap_truncation=False)).learn(6)
+    m = agent.memory
+    episode, t_next, discounts = m.obs[:m.size, 0], m.next_obs[:m.size, 1], m.discounts[:m.size]
+    last = np.array([t_next[i] == t_next[episode == episode[i]].max() for i in range(m.size)])
+    assert np.all(discounts[last] == 0.0) and np.allclose(discounts[~last], 0.9)
+
+
+def test_mirrors_store_each_transition_with_its_mirror_images():
+    from etnapatrol import PatrolEnv, PatrolMap
+    from etnapatrol.dynamics import MIRRORS
+
+    grid = np.ones((3, 4), bool)
+    env = PatrolEnv(map=PatrolMap.from_arrays(grid, np.arange(12).reshape(3, 4) * 20.0), obs="ego", max_steps=5)
+    agent = DQNAgent(env, small(augment="mirrors", network="conv", conv_padding=2), seed=0).learn(1)
+    m = agent.memory
+    assert m.size == 4 * agent.env_steps == 20
+    # rows come in groups of four: as flown, then each mirror image with its move mirrored
+    for k, (axes, permutation) in enumerate(MIRRORS, start=1):
+        np.testing.assert_array_equal(m.obs[k], np.flip(m.obs[0], axes))
+        np.testing.assert_array_equal(m.next_obs[k], np.flip(m.next_obs[0], axes))
+        assert m.actions[k] == permutation[m.actions[0]] and m.rewards[k] == m.rewards[0]
+    with pytest.raises(ValueError, match="augment"):
+        DQNAgent(CounterEnv(), small(augment="mirrors"))
+
+
+def test_evaluation_selected_weights_are_the_best_evaluation(tmp_path):
+    """keep_best="evaluation": the kept weights are those of the best periodic greedy evaluation
+    on held-out starts (evaluations.csv), not those of the best training episode."""
+    import csv
+
+    from etnapatrol import PatrolMap
+    from etnapatrol.evaluation import evaluate_policy
+    from etnapatrol.training import EVAL_SEED, Budget, RunConfig, train
+
+    grid = np.ones((4, 4), bool)
+    m = PatrolMap.from_arrays(grid, np.arange(16).reshape(4, 4) * 15.0 + 15, name="square")
+    config = RunConfig(env={"map": m, "obs": "position"}, budget=Budget("custom", 6, 20),
+                       agent=DQNConfig(**{**dataclasses.asdict(small(network="mlp")), "keep_best": "evaluation",
+                                          "eval_every": 2, "eval_episodes": 3, "eval_metric": "kappa"}))
+    run = train(config, tmp_path, progress=False)
+    rows = list(csv.DictReader(open(run.path / "evaluations.csv")))
+    assert [int(r["episode"]) for r in rows] == [2, 4, 6]
+    assert {r["metric"] for r in rows} == {"kappa"}
+    scores = [float(r["value"]) for r in rows]
+    kept = [int(r["kept"]) for r in rows]
+    assert kept[0] == 1 and all(k == (s > max(scores[:i], default=-1)) for i, (s, k) in enumerate(zip(scores, kept)))
+    agent = run.load_agent("best", env=run.make_env())
+    assert agent.best_reward == pytest.approx(max(scores), abs=1e-8)
+    again = evaluate_policy(agent.policy("best"), run.make_env(), n_episodes=3, seed=EVAL_SEED)
+    assert again.metrics["kappa"].mean() == pytest.approx(max(scores), abs=1e-6)
+
+
 def test_learn_returns_self_and_records_every_episode():
     records = []
     agent = DQNAgent(CounterEnv(), small())

@@ -120,14 +120,16 @@ def test_ego_observation_by_hand():
     grid = np.array([[1, 1, 0], [1, 1, 1]], bool)
     interest = np.array([[255, 128, 0], [64, 191, 255]])
     m = PatrolMap.from_arrays(grid, interest=interest, takeoff=(0, 0))
-    env = PatrolEnv(map=m, obs="ego", start="takeoff")
+    env = PatrolEnv(map=m, obs="ego", start="takeoff", max_steps=4)
     obs, _ = env.reset(seed=0)
-    assert obs.shape == env.observation_space.shape == (4, 3, 5)
+    assert obs.shape == env.observation_space.shape == (5, 3, 5)
+    assert (obs[4] == 1).all()  # the battery is full
     # The drone at (0, 0) sits at the centre (1, 2): the map fills rows 1..2, columns 2..4.
     np.testing.assert_array_equal(obs[0], [[0, 0, 0, 0, 0], [0, 0, 1, 1, 0], [0, 0, 1, 1, 1]])
     np.testing.assert_array_equal(obs[1], [[0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 0]])
     np.testing.assert_allclose(obs[3, 1:, 2:], [[204 / 255, 128 / 255, 0], [64 / 255, 191 / 255, 1]], atol=1e-6)
     obs, *_ = env.step(SE)  # now at (1, 1): the map shifts up-left by one row and one column
+    np.testing.assert_allclose(obs[4], 0.75)  # one move of four flown
     np.testing.assert_array_equal(obs[0], [[0, 1, 1, 0, 0], [0, 1, 1, 1, 0], [0, 0, 0, 0, 0]])
     np.testing.assert_array_equal(obs[1, 0:2, 1:4], [[1, 0, 0], [0, 1, 0]])
     # R/255 beside the channels observation's, shifted

@@ -150,6 +150,11 @@ class DQNConfig:
     """Keep Q(s', . ; theta^-) per replay slot between target updates (:class:`TargetQCache`):
     the same targets, without evaluating the target network on rows it has seen. Off by itself
     when the target network changes at every step."""
+    bootstrap_truncation: bool = True
+    """Bootstrap through a truncation (the battery limit), as SPEC §4 asks: right when the time
+    left is not in the observation. False: a truncation ends the return like a termination,
+    which is right when the observation carries the battery (the ``ego`` view; Pardo et al.
+    2018, "Time limits in reinforcement learning")."""
     augment: Literal["none", "mirrors"] = "none"
     """"mirrors": store each transition four times, as flown and mirrored left-right, up-down and
     both (images, with the moves mirrored: :data:`etnapatrol.dynamics.MIRRORS`), so that what is
@@ -855,6 +860,8 @@ class DQNAgent:
     def _remember(self, obs, actions, rewards, next_obs, terminated, truncated, valid) -> None:
         """Store the valid rows of a step (and their mirror images with ``augment="mirrors"``)."""
         memory = self.memory
+        if not self.config.bootstrap_truncation:
+            terminated = terminated | truncated
         if valid.all() and self.config.augment == "none":
             memory.add(obs, actions, rewards, next_obs, terminated, truncated)
             return

@@ -361,11 +361,13 @@ def _channels_obs_kernel(cells_i, cells_f, env_i, flyable, delta, scale, out):
 
 
 @njit(cache=True)
-def _ego_obs_kernel(cells_i, cells_f, env_i, flyable, height, delta, scale, out):
-    """The drone-centred view, out (B, 4, 2H-1, 2W-1): flyable mask, visited mask, R/255 and
-    R_abs/255 shifted so that the drone sits at the centre (H-1, W-1). Everything beyond the
-    map's edge reads as impassable (flyable 0), so every cell of the map is in view from
-    anywhere and a move's effect looks the same wherever the drone is."""
+def _ego_obs_kernel(cells_i, cells_f, env_i, flyable, height, delta, scale, max_steps, out):
+    """The drone-centred view, out (B, 5, 2H-1, 2W-1): flyable mask, visited mask, R/255 and
+    R_abs/255 shifted so that the drone sits at the centre (H-1, W-1), and the battery left
+    (1 - t / max_steps, the same everywhere). Everything beyond the map's edge reads as
+    impassable (flyable 0), so every cell of the map is in view from anywhere and a move's
+    effect looks the same wherever the drone is; with the battery, the state is Markov in the
+    episode's time limit."""
     width = (out.shape[3] + 1) // 2
     for b in range(out.shape[0]):
         t = env_i[b, _T]
@@ -373,6 +375,7 @@ def _ego_obs_kernel(cells_i, cells_f, env_i, flyable, height, delta, scale, out)
         row0 = height - 1 - pos // width
         col0 = width - 1 - pos % width
         out[b] = 0.0
+        out[b, 4] = 1.0 - t / max_steps
         for c in range(flyable.shape[0]):
             if not flyable[c]:
                 continue
@@ -495,7 +498,7 @@ class PatrolDynamics:
         if kind == "channels":
             return (5, self.height, self.width)
         if kind == "ego":
-            return (4, 2 * self.height - 1, 2 * self.width - 1)
+            return (5, 2 * self.height - 1, 2 * self.width - 1)
         raise ValueError(f"unknown observation {kind!r}: choose one of {self.OBS_KINDS}")
 
     def observe(self, kind: str, out: np.ndarray) -> np.ndarray:
@@ -509,7 +512,8 @@ class PatrolDynamics:
         elif kind == "channels":
             _channels_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, delta, scale, out)
         elif kind == "ego":
-            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, delta, scale, out)
+            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, delta, scale,
+                            float(self.params.max_steps), out)
         else:
             raise ValueError(f"unknown observation {kind!r}: choose one of {self.OBS_KINDS}")
         return out

@@ -89,8 +89,8 @@ class PatrolEnv(_PatrolCommon, gymnasium.Env):
         relevance: ``"interest"`` (the map's R_abs0) or ``"homogeneous"`` (255 on every cell, thesis 5.1).
         obs: ``"rgb"`` (thesis 5.1.1, (3, H, W)), ``"position"`` ((row, col) / (H-1, W-1)) or
             ``"channels"`` ((5, H, W): flyable, agent, visited, R/255, R_abs/255) or ``"ego"``
-            ((4, 2H-1, 2W-1): flyable, visited, R/255, R_abs/255 centred on the drone; beyond the
-            map's edge reads as impassable).
+            ((5, 2H-1, 2W-1): flyable, visited, R/255, R_abs/255 centred on the drone, beyond the
+            map's edge impassable, and the battery left 1 - t / max_steps).
         preset: ``"thesis"`` (defaults) or ``"ancestor"`` (the 2020 code the thesis builds on).
         connectors: for a map with connector cells (the Alps): ``"interest"`` (minimal interest,
             the thesis' workaround) or ``"transit"`` (flyable, R_abs0 = 0, counted in no metric).

@@ -128,7 +128,8 @@ _HASH_LENGTH = 12
 #: choose *how* the gradient step is computed (the same update to float32 rounding).
 _HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True, "keep_best": "reward",
                           "eval_every": 10, "eval_episodes": 8, "eval_metric": "weighted_idleness",
-                          "budget_overrides": True, "augment": "none"}
+                          "budget_overrides": True, "augment": "none",
+                          "bootstrap_truncation": True}
 
 
 #: The fix for a run folder whose files cannot be resumed from: the CLI's and the library's words.
@@ -1215,9 +1216,9 @@ class _KeepBestEvaluator:
         new = not self.path.exists()
         with open(self.path, "a") as f:
             if new:
-                f.write(f"episode,{self.metric},kappa,t_eff,kept\n")
-            f.write(f"{int(agent.episode)},{value:.6g},{np.mean(result.metrics['kappa']):.6g},"
-                    f"{np.mean(result.metrics['t_eff']):.6g},{int(kept)}\n")
+                f.write("episode,metric,value,kappa,t_eff,kept\n")
+            f.write(f"{int(agent.episode)},{self.metric},{value:.9g},{np.mean(result.metrics['kappa']):.9g},"
+                    f"{np.mean(result.metrics['t_eff']):.9g},{int(kept)}\n")
 
 
 def _save_weights(agent: Any, run_dir: Path) -> None:
