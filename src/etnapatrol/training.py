@@ -600,11 +600,13 @@ class RunConfig:
 #: What a preset sets beyond its DQNConfig: environment parameters and parallel envs. The
 #: appendix code ran the ancestor's environment, whose reward scale ([-6, 5], illegal -10) its
 #: reported rewards (Fig. 5.15: about 700) need; the patrol agent reads the drone-centred view,
-#: learns from the relevance each move collects, and collects with 8 envs.
+#: learns from the relevance each move collects (an empty cell costs r_min = -0.5, so that a loop
+#: over just-visited cells is paid for: with r_min = 0 the greedy policy looped on 40% of its
+#: moves), and collects with 8 envs.
 PRESET_RUN: dict[str, dict[str, Any]] = {
     "appendix": {"env": {"preset": "ancestor"}},
     "appendix-tuned": {"env": {"preset": "ancestor"}},
-    "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": 0.0}, "num_envs": 8},
+    "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5}, "num_envs": 8},
 }
 
 
