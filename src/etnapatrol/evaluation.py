@@ -35,6 +35,18 @@ def confidence_interval(values: np.ndarray, confidence: float = 0.95, n_resample
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
+def seed_interval(seed_means: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of the mean over training seeds (one value per seed): with five seeds a
+    bootstrap of five numbers is too coarse; the t interval is the usual choice (Henderson et al.
+    2018, "Deep RL that matters")."""
+    values = np.asarray(seed_means, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if values.size < 2:
+        return (float(values[0]), float(values[0])) if values.size else (float("nan"), float("nan"))
+    half = stats.t.ppf(0.5 + confidence / 2, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size)
+    return float(values.mean() - half), float(values.mean() + half)
+
+
 def summarize(values: np.ndarray) -> dict[str, float]:
     """mean, std, 95% bootstrap interval (and n) of one metric over episodes."""
     values = np.asarray(values, dtype=np.float64)
