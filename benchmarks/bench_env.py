@@ -2,8 +2,8 @@
 
     python benchmarks/bench_env.py [--map etna] [--seconds 2]
 
-Prints single-env steps/s (PatrolEnv.step with rgb and position observations, random legal and
-illegal moves alike) and vector-env env-steps/s (PatrolVectorEnv.step) at 1, 64 and 1024 envs,
+Prints single-env steps/s (PatrolEnv.step with rgb, position and the drone-centred ego
+observations, random legal and illegal moves alike) and vector-env env-steps/s (PatrolVectorEnv.step) at 1, 64 and 1024 envs,
 beside the plain full-matrix reference model of the tests.
 Targets: single >= 50,000 (position) and 20,000 (rgb) steps/s; vector at 1024 envs
 >= 1,000,000 (position) and 200,000 (rgb) env-steps/s.
@@ -77,9 +77,9 @@ def main(argv=None):
           f"python {platform.python_version()}, numpy {np.__version__}")
     print(f"# command: python benchmarks/bench_env.py --map {args.map} --seconds {args.seconds}")
     rows = []
-    for obs in ("position", "rgb"):
+    for obs in ("position", "rgb", "ego"):
         rows.append(("single", obs, 1, bench_single(args.map, obs, args.seconds)))
-    for obs in ("position", "rgb"):
+    for obs in ("position", "rgb", "ego"):
         for n in (1, 64, 1024):
             rows.append((f"vector{n}" if n == 1024 else f"vector{n}", obs, n, bench_vector(args.map, obs, n, args.seconds)))
     rows.append(("reference model (full-matrix numpy)", "R matrix", 1, bench_reference(args.map, args.seconds)))
