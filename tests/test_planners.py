@@ -65,19 +65,26 @@ TWO_PARTS = np.array([[1, 1, 0, 0, 1],
 
 
 @pytest.mark.parametrize("name", ["planner", "planner-revisit"])
-def test_planners_stay_in_their_part_of_a_split_area_and_fly_legally(name):
-    patrol_map = PatrolMap.from_arrays(TWO_PARTS, np.where(TWO_PARTS, np.arange(15).reshape(3, 5) * 15.0 + 30, 0))
+@pytest.mark.parametrize("takeoff", [(0, 0), (0, 4)])
+def test_planners_stay_in_their_part_of_a_split_area_and_fly_legally(name, takeoff):
+    """Each part in turn as the map's main area (the take-off cell's; maps.py makes the other
+    part transit cells, never a start): the planners cover their part, never leave it, and make
+    no illegal move."""
+    from etnapatrol.maps import MapWarning
+
+    with pytest.warns(MapWarning, match="2 areas"):
+        patrol_map = PatrolMap.from_arrays(TWO_PARTS, np.where(TWO_PARTS, np.arange(15).reshape(3, 5) * 15.0 + 30, 0),
+                                           takeoff=takeoff)
     env = PatrolEnv(map=patrol_map, obs="position", max_steps=60)
     res = evaluate_policy(make_baseline(name), env, n_episodes=8, seed=0)
     assert (res.metrics["illegal_moves"] == 0).all()
     left = np.zeros_like(TWO_PARTS)
     left[:2, :2] = True
+    part = left if takeoff == (0, 0) else TWO_PARTS & ~left
     for paths, visits in zip(res.paths, res.visit_counts):
-        part = left if left[tuple(paths[0])] else TWO_PARTS & ~left
+        assert part[tuple(paths[0])]               # every start in the take-off cell's part
         assert (visits[~part] == 0).all()          # never left its part
         assert (visits[part] > 0).all()            # and covered all of it
-    starts = {bool(left[tuple(p[0])]) for p in res.paths}
-    assert starts == {True, False}                 # both parts were tried
 
 
 def test_planners_are_registered_baselines():

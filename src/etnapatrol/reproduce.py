@@ -489,6 +489,18 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
         lines += [f"| [{_title(e['id'])}](#{_anchor(e)}) | {q} | {t} | {o} | {e['budget']} |"
                   for e, q, t, o in headline]
         lines.append("")
+    anchor = manifest["figures"].get("beyond.baselines")
+    if anchor and anchor.get("budget"):
+        lines += ["## The thesis and our agents beside the classical anchor", "",
+                  "The thesis compares its agents with nothing. Here every learned agent stands beside the "
+                  "classical policies on the same episodes (notebook 06, budget "
+                  f"**{anchor['budget']}**, seeds {anchor.get('seeds')}; the thesis' tuned DDQN reports "
+                  "kappa about 0.90 and T_eff about 83 on the agencies' Etna map, Fig. 5.29). Weighted "
+                  "idleness is the stuck-proof figure of merit (lower is better; a stuck drone scores "
+                  "about 300). " + (str(anchor.get("note") or "")), "",
+                  "| policy, map | kappa | T_eff | weighted idleness |", "|---|---|---|---|"]
+        lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in study.anchor_rows(anchor)]
+        lines.append("")
     for nb in study.NOTEBOOKS:
         entries = [e for e in manifest["figures"].values() if e["notebook"] == nb]
         if not entries:

@@ -483,10 +483,20 @@ def reward_law_experiments() -> dict[str, str]:
     return out
 
 
+#: notebook -> the experiments it trains at its first seed only (06: the patrol agent under each
+#: reward law; its own law is the patrol_etna of NOTEBOOK_EXPERIMENTS).
+NOTEBOOK_FIRST_SEED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
+    _NB6: tuple(name for name in reward_law_experiments().values() if name not in NOTEBOOK_EXPERIMENTS[_NB6]),
+}
+
+
 def notebook_run_configs(notebook: str, budget: Any, seeds: Sequence[int]) -> dict[str, list[Any]]:
     """experiment name -> its RunConfigs (one per seed) for the runs a notebook trains."""
     _check_notebook(notebook)
-    return {name: EXPERIMENTS[name].run_configs(budget, seeds) for name in NOTEBOOK_EXPERIMENTS[notebook]}
+    out = {name: EXPERIMENTS[name].run_configs(budget, seeds) for name in NOTEBOOK_EXPERIMENTS[notebook]}
+    for name in NOTEBOOK_FIRST_SEED_EXPERIMENTS.get(notebook, ()):
+        out[name] = EXPERIMENTS[name].run_configs(budget, list(seeds)[:1])
+    return out
 
 
 def eval_episodes(budget: Any, n_thesis: int = 20) -> int:
@@ -972,6 +982,24 @@ def record_figure(fig_id: str, results_dir: str | os.PathLike, *, ours: Mapping[
     tmp.write_text(json.dumps(records, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     os.replace(tmp, path)
     return entry
+
+
+def anchor_rows(entry: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "T_eff", "weighted_idleness")
+                ) -> list[tuple[str, list[str]]]:
+    """Rows of the results README's "against the classical anchor" table from the record of
+    ``beyond.baselines``: ("<policy>, <map>", [mean [95% CI] per metric])."""
+    ours = entry.get("ours") or {}
+    labels = list(dict.fromkeys(k.split(": ", 1)[0] for k in ours))
+    rows = []
+    for label in labels:
+        cells = []
+        for m in metrics:
+            mean, ci = ours.get(f"{label}: {m} (mean)"), ours.get(f"{label}: {m} (95% CI)")
+            digits = 3 if m == "kappa" else 1
+            cells.append("" if mean is None else f"{mean:.{digits}f}" + (
+                f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else ""))
+        rows.append((label, cells))
+    return rows
 
 
 def format_value(value: Any) -> str:
