@@ -116,6 +116,23 @@ def test_relevance_reward_by_hand():
     assert r == pytest.approx(0.0)
 
 
+@pytest.mark.parametrize("s_reset, same", [(0.0, True), (0.1, False)])
+def test_the_gradient_law_is_the_relevance_law_when_s_resets_to_zero(s_reset, same):
+    """Finding: with s_reset = 0 the drone's own cell has R = 0 at every move (it was reset when
+    the drone arrived), so the thesis' gradient R(p') - R(p) is the relevance R(p') collected."""
+    rng = np.random.default_rng(0)
+    grid = rng.random((5, 6)) < 0.8
+    grid[2, 2] = True
+    interest = np.where(grid, rng.choice([64, 128, 191, 255], size=grid.shape), 0)
+    m = PatrolMap.from_arrays(grid, interest, takeoff=(2, 2))
+    envs = [PatrolEnv(map=m, obs="position", start="takeoff", reward=law, s_reset=s_reset)
+            for law in ("gradient", "relevance")]
+    for env in envs:
+        env.reset(seed=0)
+    rewards = np.array([[env.step(a)[1] for env in envs] for a in rng.integers(8, size=300)])
+    assert np.array_equal(rewards[:, 0], rewards[:, 1]) == same
+
+
 def test_ego_observation_by_hand():
     grid = np.array([[1, 1, 0], [1, 1, 1]], bool)
     interest = np.array([[255, 128, 0], [64, 191, 255]])

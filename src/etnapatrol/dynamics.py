@@ -89,8 +89,9 @@ class PatrolParams:
     r = (5.505 / 255) (dR - 255) + 5 clipped to [-6, 5], is ``zero_reward=-0.505``."""
     reward: Literal["gradient", "relevance"] = "gradient"
     """What the reward line is read at: "gradient" = R(p') - R(p), the thesis' law (eqs. 4.3-4.4);
-    "relevance" = R(p'), the relevance the move collects (beyond the thesis: it does not pay for
-    leaving a rich cell, so it is aligned with coverage and with revisiting relevant cells)."""
+    "relevance" = R(p'), the relevance the move collects. With the thesis' s_reset = 0 the two are
+    the same law: the drone's own cell was reset when it arrived, so R(p) is 0 at every move (a
+    finding, tested). They differ where s_reset > 0 (the ancestor's 0.1)."""
     illegal_penalty: float = 5.0
     """C_illegal in eq. 4.4: an illegal move is rewarded -C_illegal (five times a new cell, thesis 4.2)."""
     first_visit_reward: Literal["gradient", "max"] = "gradient"
