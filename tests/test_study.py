@@ -290,3 +290,20 @@ def test_drl_vs_baselines_note_reads_the_intervals():
     note = study.drl_vs_baselines_note(drl, classical)
     assert "best classical policy (tour) at kappa 1.00" in note
     assert "worse in kappa and worse in T_eff" in note
+
+
+def test_anchor_sentences_read_a_t_eff_won_by_not_covering_as_no_win():
+    """The results README's anchor sentences: the anchors for T_eff and idleness are the classical
+    policies that cover the area; a lower T_eff at a low kappa is called what it is."""
+    ours = {}
+    for label, (k, t, w) in {"tuned DDQN, etna": (0.10, 30.0, 280.0), "patrol DDQN, etna": (0.78, 62.0, 164.0),
+                             "greedy, etna": (0.83, 58.0, 152.0), "tour, etna": (1.0, 58.5, 142.0),
+                             "planner, etna": (1.0, 34.0, 157.0)}.items():
+        ours.update({f"{label}: kappa (mean)": k, f"{label}: T_eff (mean)": t,
+                     f"{label}: weighted_idleness (mean)": w})
+    text = study.anchor_sentences({"ours": ours})
+    assert "etna, tuned DDQN: kappa 0.100 against 1.000 (tour): does not beat it" in text
+    assert "T_eff 30.0 against 34.0 (planner): lower, but at kappa 0.10" in text  # greedy (0.83) is no anchor
+    assert "weighted idleness 164.0 against 142.0 (tour): does not beat it" in text
+    rows = dict(study.anchor_rows({"ours": ours}))
+    assert rows["planner, etna"] == ["1.000", "34.0", "157.0"]

@@ -497,7 +497,9 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
                   f"**{anchor['budget']}**, seeds {anchor.get('seeds')}; the thesis' tuned DDQN reports "
                   "kappa about 0.90 and T_eff about 83 on the agencies' Etna map, Fig. 5.29). Weighted "
                   "idleness is the stuck-proof figure of merit (lower is better; a stuck drone scores "
-                  "about 300). " + (str(anchor.get("note") or "")), "",
+                  "about 300); the T_eff and idleness anchors are the best classical policies that cover "
+                  "the whole area (kappa >= 0.95), since a T_eff can be won by not covering it. "
+                  + study.anchor_sentences(anchor), "",
                   "| policy, map | kappa | T_eff | weighted idleness |", "|---|---|---|---|"]
         lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in study.anchor_rows(anchor)]
         lines.append("")

@@ -1002,6 +1002,45 @@ def anchor_rows(entry: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "T_
     return rows
 
 
+def anchor_sentences(entry: Mapping[str, Any], agents: Sequence[str] = ("tuned DDQN", "patrol DDQN")) -> str:
+    """One sentence per agent and map from the record of ``beyond.baselines``: the agent against
+    the best classical policy on each figure (kappa: highest; T_eff and the weighted idleness:
+    lowest among the policies that cover the whole area), so that a T_eff won by not covering
+    the area is read as such."""
+    ours = entry.get("ours") or {}
+
+    def mean(label: str, metric: str) -> float | None:
+        return ours.get(f"{label}: {metric} (mean)")
+
+    labels = list(dict.fromkeys(k.split(": ", 1)[0] for k in ours))
+    sentences = []
+    for label in labels:
+        agent, _, map_name = label.rpartition(", ")
+        if agent not in agents:
+            continue
+        classical = [c for c in labels if c.endswith(f", {map_name}") and c.rpartition(", ")[0] not in agents]
+        covering = [c for c in classical if (mean(c, "kappa") or 0) >= 0.95]
+        parts = []
+        for metric, name, pool, better in (("kappa", "kappa", classical, max),
+                                           ("T_eff", "T_eff", covering, min),
+                                           ("weighted_idleness", "weighted idleness", covering, min)):
+            values = {c: mean(c, metric) for c in pool if mean(c, metric) is not None}
+            mine = mean(label, metric)
+            if not values or mine is None:
+                continue
+            best = better(values, key=values.get)
+            digits = 3 if metric == "kappa" else 1
+            verdict = "beats it" if better(mine, values[best]) == mine and mine != values[best] else "does not beat it"
+            if metric == "T_eff" and verdict == "beats it" and (mean(label, "kappa") or 0) < 0.95:
+                verdict = (f"lower, but at kappa {mean(label, 'kappa'):.2f}: T_eff averages over the visited "
+                           "cells only, so this is no win")
+            parts.append(f"{name} {mine:.{digits}f} against {values[best]:.{digits}f} ({best.rpartition(', ')[0]}): "
+                         f"{verdict}")
+        if parts:
+            sentences.append(f"{map_name}, {agent}: " + "; ".join(parts) + ".")
+    return " ".join(sentences)
+
+
 def format_value(value: Any) -> str:
     """A number as the README shows it: shares as percentages when in (0, 1], else 3 significant digits."""
     if value is None:
