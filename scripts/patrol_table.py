@@ -1,7 +1,10 @@
 """The README's table of the patrol agent against the classical policies, from the JSON files that
 `etnapatrol evaluate RUN --json` and `etnapatrol baselines --json` write (results/patrol/).
 
-    python scripts/patrol_table.py [--dir results/patrol] [--seeds 0,1,2,3,4]
+    python scripts/patrol_table.py [--dir results/patrol] [--seeds 0,1,2,3,4] [--variant firstmax]
+
+``--variant V`` reads ``<map>_V_seed<S>.json`` and ``baselines_<map>_V.json`` instead (a patrol
+agent trained under another reward law, beside the classical policies on that law).
 
 Agent rows: mean over the training seeds with a 95% Student-t interval over the seed means, and
 the per-seed means; classical rows: mean with the 95% bootstrap interval over their 20 episodes.
@@ -48,20 +51,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dir", default="results/patrol")
     parser.add_argument("--seeds", default="0,1,2,3,4")
+    parser.add_argument("--variant", default="", help="file-name part of a variant (e.g. firstmax)")
     args = parser.parse_args()
+    tag = f"_{args.variant}" if args.variant else ""
     folder = Path(args.dir)
     seeds = [int(s) for s in args.seeds.split(",")]
     for map_name in ("etna", "alps"):
+        if not (folder / f"baselines_{map_name}{tag}.json").exists():
+            continue
         print(f"\n{map_name}, interest relevance, 20 greedy episodes of 300 moves (seeds 0..19)\n")
         print("| policy | kappa | T_eff | weighted idleness | stuck steps |")
         print("|---|---|---|---|---|")
         rows = []
         for which, label in (("", "patrol DDQN, evaluation-selected weights"), ("_last", "patrol DDQN, last weights")):
-            files = [folder / f"{map_name}_seed{s}{which}.json" for s in seeds]
+            files = [folder / f"{map_name}{tag}_seed{s}{which}.json" for s in seeds]
             files = [f for f in files if f.exists()]
             if files:
                 rows.append(_agent_row(files, label))
-        rows += _baseline_rows(folder / f"baselines_{map_name}.json")
+        rows += _baseline_rows(folder / f"baselines_{map_name}{tag}.json")
         for row in rows:
             print("| " + " | ".join(row) + " |")
 
