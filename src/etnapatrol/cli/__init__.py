@@ -22,6 +22,22 @@ def one_line(message: object) -> str:
     return " ".join(str(message).split())
 
 
+def comma_ints(n: int, what: str):
+    """An argparse ``type``: ``n`` comma-separated whole numbers (``"14,7"``), with a message
+    ``'<text>' is not <what>`` otherwise."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            values = tuple(int(v) for v in text.split(","))
+            if len(values) != n:
+                raise ValueError
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        return values
+
+    return parse
+
+
 def int_at_least(minimum: int):
     """An argparse ``type``: a whole number >= ``minimum``, with a message naming the problem."""
 

@@ -10,15 +10,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import UserError, int_at_least
+from . import UserError, comma_ints, int_at_least
 
 
-def _cell(text: str) -> tuple[int, int]:
-    try:
-        row, col = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not ROW,COL (two integers, e.g. 14,7)") from None
-    return row, col
+_cell = comma_ints(2, "ROW,COL (two integers, e.g. 14,7)")
 
 
 def _positive_float(text: str) -> float:

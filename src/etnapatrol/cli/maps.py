@@ -9,16 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from ..maps import COMPONENT_CHOICES, MapError, PatrolMap, list_maps, load_map, maps_dir
+from . import comma_ints
 
 
-def _triple(text: str) -> tuple[int, int, int]:
-    try:
-        values = tuple(int(v) for v in text.split(","))
-        if len(values) != 3:
-            raise ValueError
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not H,S,V (three integers, e.g. 0,120,150)") from None
-    return values  # type: ignore[return-value]
+_triple = comma_ints(3, "H,S,V (three integers, e.g. 0,120,150)")
 
 
 def _latlon(text: str) -> tuple[float, float]:
@@ -27,18 +21,6 @@ def _latlon(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON (two numbers, e.g. 37.78,14.955)") from None
     return lat, lon
-
-
-def _ints(n: int, what: str):
-    def parse(text: str) -> tuple[int, ...]:
-        try:
-            values = tuple(int(v) for v in text.split(","))
-            if len(values) != n:
-                raise ValueError
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
-        return values
-    return parse
 
 
 def register(subparsers) -> None:
@@ -70,9 +52,9 @@ def register(subparsers) -> None:
     g.add_argument("--fill-threshold", type=float, default=0.5, metavar="F",
                    help="share of selected pixels that makes a cell flyable (default 0.5)")
     g.add_argument("--median", type=int, default=5, metavar="K", help="odd median kernel, 1 = none (default 5)")
-    g.add_argument("--roi", type=_ints(4, "X0,Y0,X1,Y1 (four pixel coordinates)"), metavar="X0,Y0,X1,Y1",
+    g.add_argument("--roi", type=comma_ints(4, "X0,Y0,X1,Y1 (four pixel coordinates)"), metavar="X0,Y0,X1,Y1",
                    help="pixel box of the map frame in the image (default: the whole image)")
-    g.add_argument("--takeoff", type=_ints(2, "ROW,COL (two integers)"), metavar="ROW,COL",
+    g.add_argument("--takeoff", type=comma_ints(2, "ROW,COL (two integers)"), metavar="ROW,COL",
                    help="take-off cell (default: the flyable cell nearest the centroid of the area)")
     g.add_argument("--anchor", type=_latlon, metavar="LAT,LON",
                    help="WGS84 latitude, longitude of the frame's NW corner (recorded in metadata.json)")
