@@ -1385,13 +1385,14 @@ BASELINE_NAMES = ("random", "greedy", "lawnmower", "tour", "planner", "planner-r
 
 
 def evaluate_baselines(map: str, n_episodes: int, *, relevance: str = "interest", max_steps: int = 300,
-                       names: Sequence[str] = BASELINE_NAMES, seed: int = 0) -> dict[str, Any]:
-    """Each classical baseline over ``n_episodes`` seeded episodes of ``max_steps`` moves."""
+                       names: Sequence[str] = BASELINE_NAMES, seed: int = 0, **env_params: Any) -> dict[str, Any]:
+    """Each classical baseline over ``n_episodes`` seeded episodes of ``max_steps`` moves
+    (``env_params``: environment parameters, e.g. a reward law; greedy is greedy on it)."""
     from .baselines import make_baseline
     from .env import PatrolEnv
     from .evaluation import evaluate_policy
 
-    env = PatrolEnv(map=map, relevance=relevance, obs="position", max_steps=max_steps)
+    env = PatrolEnv(map=map, relevance=relevance, obs="position", max_steps=max_steps, **env_params)
     return {name: evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=seed) for name in names}
 
 
@@ -1517,9 +1518,6 @@ def reward_law_table(map: str, n_episodes: int, agents: Mapping[str, Sequence[An
                      max_steps: int = 300, names: Sequence[str] = ("greedy", "tour")) -> Any:
     """The reward laws side by side: for each law, the classical policies (greedy is greedy on that
     law) and the patrol agent trained under it: return, kappa, T_eff, weighted idleness."""
-    from .baselines import make_baseline
-    from .env import PatrolEnv
-    from .evaluation import evaluate_policy
     from .plotting import Table
     from .training import preset_env
 
@@ -1527,8 +1525,8 @@ def reward_law_table(map: str, n_episodes: int, agents: Mapping[str, Sequence[An
     for law, env_params in REWARD_LAWS.items():
         params = {**preset_env("patrol"), **env_params}
         params.pop("obs", None)
-        env = PatrolEnv(map=map, obs="position", max_steps=max_steps, **params)
-        entries = [(name, [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes)]) for name in names]
+        classical = evaluate_baselines(map, n_episodes, max_steps=max_steps, names=names, **params)
+        entries = [(name, [res]) for name, res in classical.items()]
         entries += [("patrol DDQN", list(agents.get(law, [])))]
         for name, res in entries:
             if not res:
