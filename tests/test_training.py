@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from etnapatrol import training
+from etnapatrol import runstore, training
 from etnapatrol.agent import DQNAgent, DQNConfig
 from etnapatrol.maps import PatrolMap
 from etnapatrol.training import (
@@ -310,7 +310,7 @@ def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path):
 
 def test_checkpoint_is_replaced_atomically(tmp_path, monkeypatch):
     target = tmp_path / "checkpoint.pt"
-    training._torch_save_atomic({"episode": torch.tensor(1)}, target)
+    runstore.torch_save_atomic({"episode": torch.tensor(1)}, target)
     real_save = torch.save
 
     def crashing_save(obj, path, *args, **kwargs):
@@ -319,7 +319,7 @@ def test_checkpoint_is_replaced_atomically(tmp_path, monkeypatch):
 
     monkeypatch.setattr(torch, "save", crashing_save)
     with pytest.raises(OSError, match="disk full"):
-        training._torch_save_atomic({"episode": torch.tensor(2)}, target)
+        runstore.torch_save_atomic({"episode": torch.tensor(2)}, target)
     monkeypatch.setattr(torch, "save", real_save)
     assert torch.load(target, weights_only=True)["episode"].item() == 1  # the old one, whole
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary file left

@@ -379,7 +379,7 @@ def _short_error(exc: BaseException) -> str:
 
 def _git_commit(root: Path) -> str | None:
     """``<commit>`` or ``<commit>-dirty`` of the checkout at ``root`` (results/ does not count)."""
-    from .training import _git_commit as git_state
+    from .runstore import git_commit as git_state
 
     state = git_state(root)
     return None if state is None else state["commit"] + ("-dirty" if state["dirty"] else "")

@@ -317,9 +317,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _interrupted_message(run_config: Any, args: argparse.Namespace) -> str:
     """One line after Ctrl-C: where the run can resume from, or that nothing was saved yet."""
-    from etnapatrol.training import CHECKPOINT_FILE, _apply_device
+    from etnapatrol.training import CHECKPOINT_FILE, apply_device
 
-    run_dir = Path(args.out) / _apply_device(run_config, args.device).run_hash()
+    run_dir = Path(args.out) / apply_device(run_config, args.device).run_hash()
     checkpoint = run_dir / CHECKPOINT_FILE
     if checkpoint.exists():
         return (f"etnapatrol train: interrupted; run the same command again to resume from the checkpoint "

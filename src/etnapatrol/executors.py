@@ -1,0 +1,386 @@
+"""Run executors: train many independent runs, here or on a Ray cluster.
+
+:func:`train_many` takes run configs and an executor: ``backend="local"`` trains in this process
+(``workers=1``) or in spawned processes (one torch thread each); ``backend="ray"`` submits one Ray
+task per run (one CPU each) to a local Ray started on demand or to a cluster (``address``). Every
+backend calls the same :func:`etnapatrol.training.train`, so a run has the same hash and the same
+result wherever it trains; finished runs are cache hits and a killed run resumes from its last
+checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterable, Mapping
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from .runconfig import RunConfig
+from .runstore import Run
+from .progress import PlanBar, progress_enabled
+from .training import apply_device, as_run_config, train
+
+__all__ = [
+    "BACKENDS",
+    "Executor",
+    "LocalExecutor",
+    "RayExecutor",
+    "TrainManyError",
+    "make_executor",
+    "train_many",
+]
+
+
+class TrainManyError(RuntimeError):
+    """Some runs of :func:`train_many` failed; the others finished and are cached.
+
+    Attributes:
+        failures: run hash -> the exception raised while training that run.
+        runs: one entry per input config, in input order: the :class:`Run`, or None where it failed.
+    """
+
+    def __init__(self, failures: dict[str, BaseException], runs: list[Run | None]):
+        self.failures = failures
+        self.runs = runs
+        done = sum(r is not None for r in runs)
+        lines = [f"{len(failures)} of {len(runs)} runs failed ({done} finished and are cached):"]
+        for run_hash, exc in failures.items():
+            lines.append(f"  run {run_hash}: {type(exc).__name__}: {exc}")
+        if any(type(exc).__name__ == "BrokenProcessPool" for exc in failures.values()):
+            lines.append(
+                "  a worker process died: out of memory, killed, or a script that calls train_many "
+                "outside `if __name__ == \"__main__\":` (spawned workers import the main script)"
+            )
+        super().__init__("\n".join(lines))
+
+
+#: In a train_many worker: a queue that receives one item per logged episode (for the bar).
+_episode_queue: Any = None
+
+
+def _init_worker(episode_queue: Any = None) -> None:
+    """One torch thread per worker process: workers x threads must not oversubscribe the cores."""
+    import torch
+
+    global _episode_queue
+    _episode_queue = episode_queue
+    torch.set_num_threads(1)
+    with contextlib.suppress(RuntimeError):
+        torch.set_num_interop_threads(1)
+
+
+def _send_note(note: dict[str, Any]) -> None:
+    with contextlib.suppress(Exception):  # the bar is best effort: never fail a run for it
+        _episode_queue.put_nowait(note)
+
+
+def _train_in_worker(config_data: dict[str, Any], runs_dir: str, kwargs: dict[str, Any]) -> str:
+    on_episode = _send_note if _episode_queue is not None else None
+    run = train(RunConfig.from_dict(config_data), runs_dir, progress=False, on_episode=on_episode, **kwargs)
+    return str(run.path)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    # ProcessPoolExecutor has no public way to stop running tasks: end its processes (taken
+    # before shutdown, which forgets them).
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.join(timeout=10)
+
+
+def _drain(episode_queue: Any) -> list[dict[str, Any]]:
+    """The episode notes the workers have sent since the last call."""
+    import queue
+
+    notes = []
+    with contextlib.suppress(queue.Empty, OSError, EOFError):
+        while True:
+            notes.append(episode_queue.get_nowait())
+    return notes
+
+
+class Executor:
+    """Trains the pending runs of a plan: one interface, one backend a subclass.
+
+    :meth:`run` trains every config of ``pending`` (run hash -> :class:`RunConfig`) into
+    ``runs_dir/<hash>/`` with :func:`etnapatrol.training.train` and the keyword arguments
+    ``kwargs``; it reports each logged episode with ``bar.episode(note, running)`` and each ended
+    run with ``bar.run_done(hash, failed)``, and puts the exception of each failed run into
+    ``failures`` by hash (one failing run does not stop the others).
+    """
+
+    name = "executor"
+
+    def run(self, pending: Mapping[str, RunConfig], runs_dir: Path, kwargs: dict[str, Any],
+            failures: dict[str, BaseException], bar: PlanBar) -> None:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class LocalExecutor(Executor):
+    """Runs on this machine: in this process one after the other (``workers=1``, or a single run),
+    else in ``workers`` spawned processes with one torch thread each (safe in notebooks)."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 2):
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        self.workers = workers
+
+    def __repr__(self) -> str:
+        return f"LocalExecutor(workers={self.workers})"
+
+    def run(self, pending, runs_dir, kwargs, failures, bar) -> None:
+        if self.workers == 1 or len(pending) <= 1:
+            for h, c in pending.items():
+                try:
+                    train(c, runs_dir, progress=False, on_episode=bar.episode, **kwargs)
+                except Exception as exc:  # noqa: BLE001 - reported by train_many with its hash
+                    failures[h] = exc
+                bar.run_done(h, failed=h in failures)
+        else:
+            self._run_in_pool(pending, runs_dir, kwargs, failures, bar)
+
+    def _run_in_pool(self, pending, runs_dir, kwargs, failures, bar) -> None:
+        import multiprocessing
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        workers = self.workers
+        context = multiprocessing.get_context("spawn")
+        episode_queue = context.Queue()
+        try:
+            with ProcessPoolExecutor(
+                max_workers=min(workers, len(pending)),
+                mp_context=context,
+                initializer=_init_worker,
+                initargs=(episode_queue,),
+            ) as pool:
+                futures = {pool.submit(_train_in_worker, c.to_dict(), str(runs_dir), kwargs): h
+                           for h, c in pending.items()}
+                waiting = set(futures)
+                try:
+                    while waiting:
+                        done_now, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
+                        for note in _drain(episode_queue):
+                            bar.episode(note, running=min(workers, len(waiting) + len(done_now)))
+                        for future in done_now:
+                            try:
+                                future.result()
+                            except Exception as exc:  # noqa: BLE001 - reported with its hash
+                                failures[futures[future]] = exc
+                            bar.run_done(futures[future], failed=futures[future] in failures)
+                except BaseException:
+                    # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather
+                    # than wait for their runs; each resumes from its last checkpoint next time.
+                    _stop_workers(pool)
+                    raise
+        finally:
+            episode_queue.close()
+
+
+#: The files of a finished run that a Ray task sends back to the driver (not the checkpoint: a
+#: finished run never resumes), in the order they are written there (``done.json`` last).
+_RUN_FILES_BACK = ("config.json", "episodes.csv", "evaluations.csv", "agent.pt", "done.json")
+
+
+def _train_in_ray(config_data: dict[str, Any], runs_dir: str, kwargs: dict[str, Any],
+                  episode_queue: Any) -> dict[str, bytes]:
+    """One Ray task: train the run (resuming from its checkpoint if a first attempt died), then
+    return its finished files so that the driver has them even without a shared file system."""
+    _init_worker(episode_queue)
+    run = train(RunConfig.from_dict(config_data), runs_dir, progress=False,
+                on_episode=_send_note if episode_queue is not None else None, **kwargs)
+    return {name: (run.path / name).read_bytes() for name in _RUN_FILES_BACK if (run.path / name).is_file()}
+
+
+def _receive_run(run_dir: Path, files: Mapping[str, bytes]) -> None:
+    """Write a finished run sent back by a Ray task, unless this machine already sees it finished
+    (a shared file system, or the local Ray). Atomic per file, ``done.json`` last."""
+    from .runstore import DONE_FILE, atomic_path
+
+    if (run_dir / DONE_FILE).is_file():
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in _RUN_FILES_BACK:
+        if name in files:
+            with atomic_path(run_dir / name) as tmp:
+                tmp.write_bytes(files[name])
+
+
+class RayExecutor(Executor):
+    """One Ray task per run, one CPU each, on a cluster (``address``, e.g. ``"auto"`` on a node of
+    a cluster started with ``ray start``) or on a local Ray that it starts itself (``address=None``;
+    ``num_cpus`` CPUs, default all). Ray is imported only here: not on the env and agent import path.
+
+    A task whose worker dies (killed, out of memory, a lost node) is retried up to
+    ``max_retries`` times and resumes from the run's last checkpoint; an error raised by the run
+    itself (a bad config) is not retried. Run folders are written under ``runs_dir`` by the
+    workers (a path every node can reach: a shared file system, or the local machine) and the
+    finished files are also sent back to the driver, which writes them where it does not see them.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3):
+        if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1):
+            raise ValueError(f"num_cpus must be a positive integer or None, got {num_cpus!r}")
+        self.address = address
+        self.num_cpus = num_cpus
+        self.max_retries = int(max_retries)
+
+    def __repr__(self) -> str:
+        return f"RayExecutor(address={self.address!r}, num_cpus={self.num_cpus!r})"
+
+    def connect(self) -> Any:
+        """Import Ray and connect to (or start) it; returns the ``ray`` module."""
+        try:
+            import ray
+        except ImportError:
+            raise ImportError(
+                "the Ray backend needs ray: pip install 'ray==2.61.0' (pinned in environment.lock; "
+                "`make setup` installs it)") from None
+        if not ray.is_initialized():
+            if self.address is None:
+                ray.init(num_cpus=self.num_cpus, include_dashboard=False, log_to_driver=False,
+                         configure_logging=False)
+            else:
+                try:
+                    ray.init(address=self.address, log_to_driver=False, configure_logging=False)
+                except ConnectionError as exc:
+                    raise ConnectionError(
+                        f"no Ray cluster at address {self.address!r} ({exc}); start one with "
+                        "`ray start --head` (then the others with `ray start --address HEAD:6379`), "
+                        "or leave the address out to start a local Ray") from None
+        return ray
+
+    def run(self, pending, runs_dir, kwargs, failures, bar) -> None:
+        ray = self.connect()
+        from ray.util.queue import Queue
+
+        runs_dir = Path(runs_dir).resolve()
+        episode_queue = Queue() if bar.enabled else None
+        task = ray.remote(num_cpus=1, max_retries=self.max_retries, retry_exceptions=False)(_train_in_ray)
+        refs = {task.remote(c.to_dict(), str(runs_dir), kwargs, episode_queue): h for h, c in pending.items()}
+        waiting = list(refs)
+        capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        try:
+            while waiting:
+                done_now, waiting = ray.wait(waiting, num_returns=len(waiting), timeout=1.0)
+                if episode_queue is not None:
+                    for note in _drain_ray(episode_queue):
+                        bar.episode(note, running=min(capacity, len(waiting) + len(done_now)))
+                for ref in done_now:
+                    h = refs[ref]
+                    try:
+                        _receive_run(runs_dir / h, ray.get(ref))
+                    except Exception as exc:  # noqa: BLE001 - reported with its hash
+                        failures[h] = _ray_cause(exc)
+                    bar.run_done(h, failed=h in failures)
+        except BaseException:
+            # Interrupted: cancel the tasks (their runs resume from their checkpoints next time).
+            for ref in waiting:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+            raise
+        finally:
+            if episode_queue is not None:
+                with contextlib.suppress(Exception):
+                    episode_queue.shutdown()
+
+
+def _drain_ray(episode_queue: Any) -> list[dict[str, Any]]:
+    notes = []
+    with contextlib.suppress(Exception):
+        notes = episode_queue.get_nowait_batch(episode_queue.qsize())
+    return notes
+
+
+def _ray_cause(exc: BaseException) -> BaseException:
+    """The run's own exception out of Ray's wrapper (RayTaskError), so that messages stay ours."""
+    cause = getattr(exc, "cause", None)
+    return cause if isinstance(cause, BaseException) else exc
+
+
+#: The backends of :func:`make_executor`.
+BACKENDS = ("local", "ray")
+
+
+def make_executor(backend: str = "local", *, workers: int = 2, address: str | None = None) -> Executor:
+    """The executor of a backend: ``local`` (``workers`` processes) or ``ray`` (``address``: a
+    cluster, or None for a local Ray of ``workers`` CPUs)."""
+    if backend == "local":
+        if address is not None:
+            raise ValueError("an address is for the ray backend: use backend='ray' (--backend ray)")
+        return LocalExecutor(workers)
+    if backend == "ray":
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        return RayExecutor(address=address, num_cpus=None if address is not None else workers)
+    raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+
+
+def train_many(
+    run_configs: Iterable[RunConfig | Mapping[str, Any]],
+    runs_dir: str | os.PathLike = "runs",
+    *,
+    workers: int = 2,
+    backend: str = "local",
+    address: str | None = None,
+    executor: Executor | None = None,
+    progress: bool = True,
+    resume: bool = True,
+    checkpoint_every: int = 10,
+    device: str | None = None,
+    keep_checkpoint: bool = True,
+) -> list[Run]:
+    """Train independent runs; return their Runs in input order.
+
+    The runs train on ``executor``, else on :func:`make_executor` ``(backend, workers=workers,
+    address=address)``: ``backend="local"`` trains in ``workers`` spawned processes (one torch
+    thread each; ``workers=1``: here, one after the other), ``backend="ray"`` one Ray task per run
+    on the cluster at ``address`` or on a local Ray of ``workers`` CPUs. Every backend runs the same
+    :func:`~etnapatrol.training.train`: same hashes, same results.
+
+    Finished runs are cache hits and start nothing; the same config given twice trains once. One
+    bar stands for the whole plan: runs done, running and failed of runs planned (cached ones
+    count as done), the time left, and the current run's hash, episode, filtered reward, kappa and
+    steps/s. One failing run does not stop the others: when all are done, :class:`TrainManyError`
+    names each failed run's hash and carries the finished Runs. ``keep_checkpoint=False`` removes
+    each finished run's ``checkpoint.pt`` (see :func:`~etnapatrol.training.train`).
+
+    In a script, call it under ``if __name__ == "__main__":`` (spawned workers import the script).
+    """
+    configs = [apply_device(as_run_config(c), device) for c in run_configs]
+    if executor is None:
+        executor = make_executor(backend, workers=workers, address=address)
+    runs_dir = Path(runs_dir)
+    hashes = [c.run_hash() for c in configs]
+    pending: dict[str, RunConfig] = {}
+    for h, c in zip(hashes, configs):
+        if not Run(runs_dir / h, c).is_done:
+            pending.setdefault(h, c)
+    planned = len(set(hashes))
+    kwargs = {"resume": resume, "checkpoint_every": checkpoint_every, "keep_checkpoint": keep_checkpoint}
+    failures: dict[str, BaseException] = {}
+    bar = PlanBar(progress_enabled(progress) and bool(pending), planned, planned - len(pending))
+    try:
+        if pending:
+            executor.run(pending, runs_dir, kwargs, failures, bar)
+    finally:
+        bar.close()
+    runs: list[Run | None] = [
+        None if h in failures else Run(runs_dir / h, c) for h, c in zip(hashes, configs)
+    ]
+    if failures:
+        raise TrainManyError(failures, runs)
+    return [r for r in runs if r is not None]
