@@ -1,0 +1,303 @@
+"""The notebook context: :func:`setup` opens a notebook's :class:`StudyContext` (budget, seeds,
+folders, workers, device, a user's map), which trains the notebook's runs through the run cache,
+publishes its figures with their records and keeps the headline weights, which
+:func:`load_kept_policy` reads back."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .experiments import (BUDGET_RANK, EXPERIMENTS, MAP_PARAMETERS, NOTEBOOK_EXPERIMENTS, SWEEPS, Experiment,
+                          eval_episodes)
+from .figures import check_notebook, figure_spec
+from .records import Published, read_records, record_figure, shown_path
+
+__all__ = [
+    "KEPT_POLICY_FORMAT",
+    "StudyContext",
+    "load_kept_policy",
+    "setup",
+]
+
+
+def _set_torch_threads(n: int = 1) -> None:
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency
+        return
+    torch.set_num_threads(int(n))
+
+
+def _resolve_dir(path: str | os.PathLike, base: str | os.PathLike | None = None) -> Path:
+    p = Path(os.path.expanduser(str(path)))
+    if not p.is_absolute() and base is not None:
+        p = Path(base) / p
+    return p.resolve()
+
+
+@dataclass
+class StudyContext:
+    """What a notebook runs at: its name, budget, seeds, folders, workers and device.
+
+    Build it with :func:`setup` from the notebook's ``parameters`` cell.
+    """
+
+    notebook: str
+    """The notebook's name (one of :data:`NOTEBOOKS`); it may publish only its own figures."""
+    budget: str
+    """Training budget of every run (``smoke``, ``quick``, ``thesis``; SPEC §5)."""
+    seeds: tuple[int, ...]
+    """Training seeds; each experiment trains one run per seed."""
+    results_dir: Path
+    """Where ``figures/``, ``tables/``, ``records/`` and ``weights/`` go."""
+    runs_dir: Path
+    """The run cache shared by all notebooks (:mod:`etnapatrol.training`)."""
+    workers: int = 1
+    """Parallel training processes, one torch thread each."""
+    device: str = "cpu"
+    """Torch device of the agents (``cpu``, ``cuda``, ``auto``); not ``cpu`` changes the run hashes."""
+    progress: bool = False
+    """Show one progress bar per training cell (the notebooks' ``progress`` parameter: on in
+    JupyterLab; ``etnapatrol reproduce`` sets it off unless ``--progress``, since papermill keeps
+    every refresh of a bar in the executed notebook)."""
+    map: str | None = None
+    """A user's map (name or folder) in place of the thesis' map of :data:`MAP_PARAMETERS`, or
+    None. Its figures and kept weights go to ``<results_dir>/executed/map-<name>/``, never over
+    the study's own."""
+
+    @property
+    def map_name(self) -> str:
+        """The label of the notebook's own map: the user's map folder name, else the thesis' map."""
+        if self.map is None:
+            return MAP_PARAMETERS.get(self.notebook, "etna").capitalize()
+        return Path(str(self.map)).name
+
+    @property
+    def output_dir(self) -> Path:
+        """Where this context's figures, tables, records and weights go: ``results_dir``, or for a
+        user's map ``results_dir/executed/map-<name>`` (git-ignored)."""
+        if self.map is None:
+            return self.results_dir
+        return self.results_dir / "executed" / f"map-{self.map_name}"
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.results_dir / "figures"
+
+    @property
+    def tables_dir(self) -> Path:
+        return self.results_dir / "tables"
+
+    def eval_episodes(self, n_thesis: int = 20) -> int:
+        return eval_episodes(self.budget, n_thesis)
+
+    def run_configs(self, names: Iterable[str] | None = None, seeds: Sequence[int] | None = None) -> dict[str, list[Any]]:
+        names = NOTEBOOK_EXPERIMENTS[self.notebook] if names is None else tuple(names)
+        seeds = self.seeds if seeds is None else tuple(seeds)
+        unknown = [n for n in names if n not in EXPERIMENTS]
+        if unknown:
+            raise KeyError(f"unknown experiments {unknown}; see etnapatrol.study.EXPERIMENTS")
+        return {n: self._experiment(n).run_configs(self.budget, seeds) for n in names}
+
+    def _experiment(self, name: str) -> Experiment:
+        """The experiment, on the user's map where it trains on the map the ``map`` parameter replaces."""
+        experiment = EXPERIMENTS[name]
+        if self.map is not None and experiment.map == MAP_PARAMETERS.get(self.notebook):
+            return dataclasses.replace(experiment, map=str(self.map))
+        return experiment
+
+    def train(self, names: Iterable[str] | None = None, seeds: Sequence[int] | None = None) -> dict[str, list[Any]]:
+        """Train (or fetch from the run cache) the runs of ``names`` (default: the notebook's),
+        all in one :func:`~etnapatrol.training.train_many` call so that ``workers`` processes
+        share them; returns experiment name -> list of Runs (one per seed)."""
+        from ..training import train_many
+
+        configs = self.run_configs(names, seeds)
+        flat = [c for cs in configs.values() for c in cs]
+        # A finished run never resumes: its checkpoint (the largest file of the folder) goes.
+        runs = train_many(flat, self.runs_dir, workers=self.workers, progress=self.progress,
+                          device=None if self.device == "cpu" else self.device, keep_checkpoint=False)
+        out: dict[str, list[Any]] = {}
+        i = 0
+        for name, cs in configs.items():
+            out[name] = runs[i:i + len(cs)]
+            i += len(cs)
+        return out
+
+    def publish(self, fig_id: str, figure: Any = None, *, ours: Mapping[str, Any] | None = None,
+                note: str | None = None, table: Any = None, seeds: Sequence[int] | None = None) -> "Published":
+        """Save ``figure`` (a matplotlib Figure) or ``table`` (a :class:`~etnapatrol.plotting.Table`)
+        under the registry name of ``fig_id``, record it with ``ours`` beside the thesis' numbers,
+        and return an object that shows both in Jupyter."""
+        spec = figure_spec(fig_id)
+        if spec.notebook != self.notebook:
+            raise ValueError(f"figure {fig_id} belongs to notebook {spec.notebook}, not {self.notebook}")
+        from .. import plotting
+
+        if (table is None) if spec.is_table else (figure is None):
+            raise ValueError(f"{fig_id} is a {'table: pass table=plotting.Table(...)' if spec.is_table else 'figure: pass the matplotlib Figure'}")
+        note = _override_note(fig_id, self.budget, note)
+        root = self.output_dir
+        kept = read_records(root, spec.notebook).get(fig_id)
+        if kept is not None and BUDGET_RANK.get(kept.get("budget"), 1) > BUDGET_RANK.get(self.budget, 1):
+            # Never overwrite a result of a larger budget (a notebook run as it is in JupyterLab
+            # is at the smoke budget): this one goes to the git-ignored scratch folder.
+            note = (f"{note + ' ' if note else ''}Kept the {kept['budget']}-budget result in "
+                    f"{shown_path(root / spec.relpath(), self.results_dir)}; the {self.budget}-budget one "
+                    f"shown here went to the scratch file named above.")
+            root = root / "executed" / f"scratch-{self.budget}"
+        if spec.is_table:
+            plotting.write_table(table, root / "tables" / spec.file)
+            image = root / "tables" / f"{spec.file}.png"
+        else:
+            image = plotting.save_figure(figure, root / "figures" / spec.file)
+        entry = record_figure(fig_id, root, ours=ours, budget=self.budget,
+                              seeds=list(self.seeds if seeds is None else seeds), note=note)
+        return Published(spec, entry, image, table, self.results_dir)
+
+    def keep_weights(self, name: str, runs: Sequence[Any], which: str = "best") -> list[Path]:
+        """Save the greedy network of a headline setting's runs (the ``best``-reward weights, as
+        the thesis keeps) to ``results/weights/`` (a few MB, committed with the results) and list
+        them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back."""
+        import torch
+
+        root = self.output_dir
+        listing_path = root / "records" / f"{self.notebook}.weights.json"
+        listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
+        if any(w["experiment"] == name and BUDGET_RANK.get(w["budget"], 1) > BUDGET_RANK.get(self.budget, 1)
+               for w in listing.values()):  # keep the larger budget's weights (see publish)
+            root = root / "executed" / f"scratch-{self.budget}"
+            listing_path = root / "records" / f"{self.notebook}.weights.json"
+            listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
+        folder = root / "weights"
+        folder.mkdir(parents=True, exist_ok=True)
+        listing_path.parent.mkdir(parents=True, exist_ok=True)
+        out = []
+        for run in runs:
+            agent = run.load_agent(which)
+            target = folder / f"{name}-{self.budget}-seed{run.config.seed}-{which}.pt"
+            payload = {"format": KEPT_POLICY_FORMAT, "experiment": name, "run": run.hash, "weights": which,
+                       "run_config": run.config.to_dict(),
+                       "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
+            tmp = target.with_suffix(".pt.tmp")
+            torch.save(payload, tmp)
+            os.replace(tmp, target)
+            rel = str(target.relative_to(root))
+            listing[target.name] = {"experiment": name, "run": run.hash, "budget": self.budget,
+                                    "seed": run.config.seed, "weights": which, "file": rel,
+                                    "bytes": target.stat().st_size}
+            out.append(target)
+        listing_path.write_text(json.dumps(listing, indent=2) + "\n", encoding="utf-8")
+        return out
+
+    def show(self, fig_id: str) -> "Published | str":
+        """A figure another notebook made (e.g. the Alps maps of notebook 01 in notebook 05),
+        with its record; a note when it has not been made yet."""
+        spec = figure_spec(fig_id)
+        if self.map is not None and spec.notebook != self.notebook:
+            return (f"Fig. {fig_id} shows the thesis' map; run notebook {spec.notebook} with "
+                    f"map={str(self.map)!r} to draw {self.map_name} the same way.")
+        entry = read_records(self.results_dir, spec.notebook).get(fig_id)
+        image = (self.tables_dir / f"{spec.file}.png") if spec.is_table else self.figures_dir / spec.file
+        if entry is None or not image.exists():
+            return f"Fig. {fig_id} is made by notebook {spec.notebook}; run it first."
+        return Published(spec, entry, image, None, self.results_dir)
+
+
+#: Format tag of the files :meth:`StudyContext.keep_weights` writes.
+KEPT_POLICY_FORMAT = "etnapatrol-kept-policy-1"
+
+
+def load_kept_policy(path: str | os.PathLike) -> Any:
+    """The greedy policy saved by :meth:`StudyContext.keep_weights` (``results/weights/*.pt``),
+    with the env it was trained on: returns ``(policy, env)``."""
+    import torch
+
+    from ..agent import DQNAgent
+    from ..training import RunConfig
+
+    data = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if not isinstance(data, dict) or data.get("format") != KEPT_POLICY_FORMAT:
+        raise ValueError(f"{path} is not a kept policy of etnapatrol.study (format {KEPT_POLICY_FORMAT}); "
+                         f"load run folders' agent.pt with DQNAgent.load instead")
+    config = RunConfig.from_dict(data["run_config"])
+    env = config.make_env()
+    agent = DQNAgent(env, config.agent_config(), seed=config.seed)
+    agent.q_net.load_state_dict(data["state_dict"])
+    policy = agent.policy("last")
+    policy.name = data["experiment"]
+    return policy, env
+
+
+def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
+          results_dir: str | os.PathLike = "../results", runs_dir: str | os.PathLike | None = None,
+          workers: int = 1, device: str = "cpu", base_dir: str | os.PathLike | None = None,
+          progress: bool = False, map: str | os.PathLike | None = None) -> StudyContext:  # noqa: A002
+    """Open a notebook's :class:`StudyContext` from its parameters (checked here, once).
+
+    ``results_dir`` and ``runs_dir`` may be relative to ``base_dir`` (default: the working
+    directory, which is ``notebooks/`` under JupyterLab and papermill); ``runs_dir`` defaults to
+    ``<results_dir>/../runs``. Sets one torch thread per worker process. ``progress`` shows one
+    bar per training cell. ``map`` (notebooks of :data:`MAP_PARAMETERS` only) is a map name or
+    folder in place of the thesis' map; the thesis' own map gives None (the study as committed).
+    """
+    from ..training import get_budget
+
+    check_notebook(notebook)
+    budget_name = get_budget(budget).name if not isinstance(budget, str) else budget
+    get_budget(budget_name)  # a clear error for an unknown budget
+    if isinstance(seeds, (int, np.integer)):
+        seeds = (int(seeds),)
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds or any(s < 0 for s in seeds):
+        raise ValueError(f"seeds must be a non-empty list of integers >= 0, got {seeds!r}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    results = _resolve_dir(results_dir, base_dir)
+    runs = _resolve_dir(runs_dir, base_dir) if runs_dir else results.parent / "runs"
+    for d in (results / "figures", results / "tables", results / "records", runs):
+        d.mkdir(parents=True, exist_ok=True)
+    user_map = _user_map(notebook, map, base_dir)
+    _set_torch_threads(1)
+    return StudyContext(notebook, budget_name, seeds, results, runs, int(workers), str(device), bool(progress),
+                        user_map)
+
+
+def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:
+    """The ``map`` parameter checked: None for the thesis' map, else the map's name or its
+    folder made absolute (papermill runs the kernel in ``notebooks/``)."""
+    default = MAP_PARAMETERS.get(notebook)
+    if map_value is None or str(map_value) == default:
+        return None
+    if default is None:
+        raise ValueError(f"notebook {notebook} has no map parameter (its experiments need the thesis' maps); "
+                         f"the notebooks with one are {', '.join(MAP_PARAMETERS)}")
+    from ..maps import load_map
+
+    candidate = _resolve_dir(map_value, base_dir)
+    value = str(candidate) if candidate.is_dir() else str(map_value)
+    load_map(value)  # the map module's own one-line error for a missing or broken map
+    return value
+
+
+def _override_note(fig_id: str, budget: str, note: str | None) -> str | None:
+    """``note``, plus a sentence when the budget itself sets the parameter a sweep figure varies
+    (``smoke`` trains every run at batch 16: the batch-size curves are then one run)."""
+    from ..training import get_budget
+
+    overrides = dict(get_budget(budget).agent_overrides)
+    for sweep in SWEEPS.values():
+        if fig_id in (sweep.training_figure, sweep.merit_figure) and sweep.parameter in overrides:
+            extra = (f"At the {budget} budget every run trains at {sweep.parameter} = "
+                     f"{overrides[sweep.parameter]} (the budget's override), so every point of this "
+                     f"sweep is the same run.")
+            return f"{note} {extra}" if note else extra
+    return note
