@@ -307,3 +307,23 @@ def test_anchor_sentences_read_a_t_eff_won_by_not_covering_as_no_win():
     assert "weighted idleness 164.0 against 142.0 (tour): does not beat it" in text
     rows = dict(study.anchor_rows({"ours": ours}))
     assert rows["planner, etna"] == ["1.000", "34.0", "157.0"]
+
+
+def test_the_study_modules_share_only_public_names():
+    """One module per job (issue 11): a study module imports only the public names of another,
+    names all its own functions and classes in its __all__, and the package re-exports them."""
+    import ast
+    import importlib
+    from pathlib import Path
+
+    for path in sorted(Path(study.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                assert not [a.name for a in node.names if a.name.startswith("_")], (path.name, node.module)
+        if path.stem != "__init__":
+            module = importlib.import_module(f"etnapatrol.study.{path.stem}")
+            own = {name for name, value in vars(module).items()
+                   if not name.startswith("_") and getattr(value, "__module__", None) == module.__name__}
+            assert own <= set(module.__all__), (path.name, own - set(module.__all__))
+            assert set(module.__all__) <= set(study.__all__)
+    assert all(hasattr(study, name) for name in study.__all__)
