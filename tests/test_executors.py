@@ -111,7 +111,7 @@ def _lock_holder(lock: Path) -> int | None:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the worker through /proc")
 def test_a_killed_ray_worker_is_retried_and_resumes_to_the_uninterrupted_result(local_ray, tmp_path):
-    config, = _configs(episodes=60, seeds=(3,))
+    config, = _configs(episodes=16, seeds=(3,))
     run_dir = tmp_path / "ray" / config.run_hash()
     outcome: dict = {}
 
@@ -129,15 +129,16 @@ def test_a_killed_ray_worker_is_retried_and_resumes_to_the_uninterrupted_result(
     while killed is None and time.monotonic() < deadline and thread.is_alive():
         episodes = run_dir / EPISODES_FILE
         if (run_dir / CHECKPOINT_FILE).is_file() and episodes.is_file() and \
-                len(episodes.read_text().splitlines()) > 6:
+                len(episodes.read_text().splitlines()) > 4:
             pid = _lock_holder(run_dir / LOCK_FILE)
             if pid is not None:
                 os.kill(pid, signal.SIGKILL)
                 killed = (pid, len(episodes.read_text().splitlines()) - 1)
         time.sleep(0.05)
-    thread.join(timeout=300)
+    thread.join(timeout=600)
+    assert not thread.is_alive(), "the retried run did not finish in 10 minutes"
     assert killed is not None, "the run ended before its worker could be killed (make it longer)"
-    assert killed[1] < 60, "the worker was killed after its last episode"
+    assert killed[1] < 16, "the worker was killed after its last episode"
     if "error" in outcome:
         raise outcome["error"]
     resumed, = outcome["runs"]

@@ -20,7 +20,8 @@ import pytest
 from etnapatrol import reproduce, study
 
 NOTEBOOKS_DIR = reproduce.default_notebooks_dir()
-REQUIRED_PARAMETERS = {"budget", "seeds", "results_dir", "runs_dir", "device", "workers", "progress"}
+REQUIRED_PARAMETERS = {"budget", "seeds", "results_dir", "runs_dir", "device", "workers", "backend", "address",
+                       "progress"}
 #: What JupyterLab writes back on open (the project kernel of `make kernel`; see scripts/notebook_metadata.py).
 KERNELSPEC = {"display_name": "Python 3 (etnapatrol)", "language": "python", "name": "etnapatrol"}
 
@@ -180,3 +181,65 @@ def test_nbval_lax_over_smoke_copies(smoke_manifest, scratch):
                           cwd=copies, env=env, capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
     assert " passed" in proc.stdout and "failed" not in proc.stdout
+
+
+@pytest.mark.notebooks
+def test_every_figure_again_from_the_run_records_alone(smoke_manifest, scratch):
+    """A clone without runs/: `reproduce --from-records` trains nothing and makes every figure
+    from the run records the smoke reproduction wrote under results/records/runs/, with the same
+    numbers."""
+    results = scratch / "results"
+    records = sorted(p.name for p in (results / "records" / "runs").iterdir() if p.name != "sb3")
+    assert records and all((results / "records" / "runs" / h / "done.json").is_file() for h in records)
+    assert not any((results / "records" / "runs" / h / "agent.pt").exists() for h in records)
+    sb3 = list((results / "records" / "runs" / "sb3").iterdir())  # 06's PPO and A2C runs
+    assert sb3 and all((p / "done.json").is_file() and not (p / "model.zip").exists() for p in sb3)
+    size = sum(f.stat().st_size for f in (results / "records" / "runs").rglob("*") if f.is_file())
+    print(f"{len(records)} run records and {len(sb3)} SB3 records: {size / 1e6:.2f} MB")
+    before = {nb: study.read_records(results, nb) for nb in study.NOTEBOOKS}
+    empty_runs = scratch / "no-runs"
+    manifest = reproduce.reproduce("smoke", results_dir=results, runs_dir=empty_runs, workers=1,
+                                   from_records=True, log=None)
+    assert manifest["missing"] == [] and all(n["status"] == "ok" for n in manifest["notebooks"].values())
+    assert not any(p.is_dir() for p in empty_runs.iterdir())  # nothing trained
+    after = {nb: study.read_records(results, nb) for nb in study.NOTEBOOKS}
+    for nb in study.NOTEBOOKS:
+        for fig_id, entry in before[nb].items():
+            if fig_id.startswith("beyond.cost"):  # measures this machine's time
+                continue
+            assert after[nb][fig_id].get("ours") == entry.get("ours"), f"{nb} {fig_id}"
+
+
+@pytest.mark.notebooks
+def test_a_missing_record_is_an_error_that_names_the_runs(scratch, tmp_path):
+    with pytest.raises(RuntimeError, match="have no record under .*run without --from-records"):
+        reproduce.reproduce("smoke", only=["03"], results_dir=tmp_path / "results", runs_dir=tmp_path / "runs",
+                            workers=1, from_records=True, log=None)
+
+
+@pytest.mark.notebooks
+def test_reproduce_on_a_local_ray_trains_the_same_runs_to_the_same_results(smoke_manifest, scratch):
+    """`etnapatrol reproduce --budget smoke --backend ray` as a user types it: a local Ray of two
+    CPUs started by the command, every notebook's runs as Ray tasks; then the same run folders
+    (hashes) as the local smoke reproduction above, with the same learning in each."""
+    import numpy as np
+
+    from etnapatrol.training import TIMING_COLUMNS, read_episodes
+
+    out = scratch / "ray"
+    env = {**os.environ, "MPLBACKEND": "Agg", "ETNAPATROL_PROGRESS": "0"}
+    proc = subprocess.run([sys.executable, "-m", "etnapatrol", "reproduce", "--budget", "smoke", "--backend", "ray",
+                           "--workers", "2", "--results-dir", str(out / "results"), "--runs-dir", str(out / "runs")],
+                          env=env, capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    manifest = json.loads((out / "results" / "manifest.json").read_text())
+    assert manifest["missing"] == [] and set(manifest["figures"]) == set(smoke_manifest["figures"])
+    trained = {p.name for p in (out / "runs").iterdir() if (p / "done.json").is_file()}
+    local = {p.name for p in (scratch / "runs").iterdir() if (p / "done.json").is_file()}
+    assert trained and trained <= local  # the local one's cache also holds runs of the nbval copies
+    for run_hash in sorted(trained):
+        a = read_episodes(out / "runs" / run_hash / "episodes.csv")
+        b = read_episodes(scratch / "runs" / run_hash / "episodes.csv")
+        for column in a:
+            if column not in TIMING_COLUMNS:
+                np.testing.assert_array_equal(a[column], b[column], err_msg=f"{run_hash} {column}")

@@ -54,7 +54,7 @@ def test_interest_map_masks_the_outside(small_map):
 def test_learning_curves_draw_the_thesis_filter_and_a_band():
     seeds = [{"reward": np.array([0.0, 1.0, 1.0]), "kappa": np.array([0.1, 0.2, 0.3])},
              {"reward": np.array([2.0, 1.0, 1.0]), "kappa": np.array([0.3, 0.2, 0.1])}]
-    fig = plotting.learning_curves({"A": seeds}, metrics=("reward",))
+    fig = plotting.learning_curves({"A": seeds}, metrics=("reward",), band="minmax")
     ax = fig.axes[0]
     lines = [ln for ln in ax.get_lines() if ln.get_linewidth() > 1.5]
     # f1 = r1; f_t = 0.95 f_(t-1) + 0.05 r_t. Seed 1: 0, 0.05, 0.0975; seed 2: 2, 1.95, 1.9025.
@@ -63,6 +63,12 @@ def test_learning_curves_draw_the_thesis_filter_and_a_band():
     assert len(bands) == 1
     verts = bands[0].get_paths()[0].vertices
     assert np.isclose(verts[:, 1].min(), 0.0) and np.isclose(verts[:, 1].max(), 2.0)
+    # the default band: the 95% Student-t interval of the mean over the seeds, by hand at episode 1:
+    # filtered 0 and 2, mean 1, std 1.4142, t(0.975, 1) = 12.7062 -> 1 -/+ 12.7062 * 1.4142 / sqrt(2)
+    ax = plotting.learning_curves({"A": seeds}, metrics=("reward",)).axes[0]
+    verts = [c for c in ax.collections if isinstance(c, PolyCollection)][0].get_paths()[0].vertices
+    assert np.isclose(verts[:, 1].min(), 1 - 12.7062, atol=1e-3) and np.isclose(verts[:, 1].max(), 1 + 12.7062, atol=1e-3)
+    assert "2 seeds, 95% band" in ax.get_legend_handles_labels()[1][0]
 
 
 def test_learning_curves_one_seed_has_no_band():

@@ -147,10 +147,18 @@ def test_merit_numbers_by_hand():
     assert numbers["A: kappa (mean)"] == pytest.approx(0.6)
     assert numbers["A: kappa (max)"] == pytest.approx(0.7)
     assert numbers["A: T_eff (min)"] == pytest.approx(60)
-    low, high = numbers["A: kappa (95% CI)"]
-    assert 0.5 <= low <= 0.6 <= high <= 0.7
+    # two seeds with the same mean: the interval over seeds has no width, whatever the episodes do
+    assert numbers["A: kappa (95% CI over 2 seeds)"] == [pytest.approx(0.6), pytest.approx(0.6)]
+    assert numbers["A: kappa (seed means)"] == [0.6, 0.6] and "A: kappa (95% CI)" not in numbers
+    low, high = study.merit_numbers({"A": _result([0.5, 0.7], [80, 60])})["A: kappa (95% CI)"]
+    assert 0.5 <= low <= 0.6 <= high <= 0.7  # one seed: over its episodes
     s = study.pooled_summary([_result([0.5, 0.7], [1, 1]), _result([0.6, 0.6], [1, 1])], "kappa")
     assert s["n_seeds"] == 2 and s["seed_ci_low"] == pytest.approx(0.6) == s["seed_ci_high"]
+    assert (s["ci_low"], s["ci_high"]) == (s["seed_ci_low"], s["seed_ci_high"])
+    assert s["episode_ci_low"] < 0.6 < s["episode_ci_high"]
+    # seeds 0.5 and 0.7: t(0.975, 1) * std / sqrt(2) = 12.706 * 0.1414 / 1.414 = 1.2706
+    s = study.pooled_summary([_result([0.5], [1]), _result([0.7], [1])], "kappa")
+    assert s["ci_low"] == pytest.approx(0.6 - 1.2706, abs=1e-3) and s["ci_high"] == pytest.approx(0.6 + 1.2706, abs=1e-3)
     ratio = study.transfer_numbers([_result([0.8], [100])], [_result([0.8], [115])])["Alps / Etna T_eff"]
     assert ratio == pytest.approx(1.15)
 

@@ -102,14 +102,38 @@ class EvaluationResult:
                 "n_episodes": self.n_episodes, "summary": self.summary(),
                 "episodes": {k: v.tolist() for k, v in self.metrics.items()}, **self.extra}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the summary and per-episode metrics as JSON, and the maps as ``.npz`` beside it."""
+    def save(self, path: str | Path, atomic: bool = False) -> Path:
+        """Write the summary and per-episode metrics as JSON, and the maps as ``.npz`` beside it
+        (``atomic``: each through a temporary file renamed into place); :meth:`load` reads both."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2, default=float))
-        np.savez_compressed(path.with_suffix(".npz"), visit_counts=self.visit_counts,
-                            final_interest=self.final_interest, paths=self.paths)
+        text = json.dumps(self.to_dict(), indent=2, default=float)
+        maps = {"visit_counts": self.visit_counts, "final_interest": self.final_interest, "paths": self.paths}
+        npz = path.with_suffix(".npz")
+        if not atomic:
+            path.write_text(text)
+            np.savez_compressed(npz, **maps)
+            return path
+        from .runstore import atomic_path
+
+        with atomic_path(npz) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **maps)
+        with atomic_path(path) as tmp:  # the JSON last: its presence means the pair is whole
+            tmp.write_text(text)
         return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "EvaluationResult":
+        """The result :meth:`save` wrote (its JSON and the ``.npz`` beside it)."""
+        path = Path(path)
+        data = json.loads(path.read_text())
+        with np.load(path.with_suffix(".npz")) as maps:
+            visit_counts, final_interest, paths = maps["visit_counts"], maps["final_interest"], maps["paths"]
+        known = {"policy", "seed", "masked", "map", "n_episodes", "summary", "episodes"}
+        return cls(policy=data["policy"], seed=int(data["seed"]), masked=bool(data["masked"]),
+                   metrics={k: np.asarray(v, dtype=float) for k, v in data["episodes"].items()},
+                   visit_counts=visit_counts, final_interest=final_interest, paths=paths,
+                   map_name=data.get("map", ""), extra={k: v for k, v in data.items() if k not in known})
 
 
 def _policy_name(policy) -> str:

@@ -355,11 +355,12 @@ METRIC_LABELS = {"reward": "reward per episode", "kappa": "kappa (training episo
 
 
 def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence[str] = ("reward", "kappa"), *,
-                    band: str = "minmax", filter_factor: float = 0.95, raw: bool | None = None,
+                    band: str = "ci", filter_factor: float = 0.95, raw: bool | None = None,
                     title: str | None = None, thesis: Mapping[str, float] | None = None) -> Figure:
     """Training curves (Figs. 5.3, 5.8, 5.10, 5.14, 5.15, 5.19 ...): per label, the episode values
     (thin), the thesis' filtered value ``f = 0.95 f + 0.05 x`` (thick, mean over seeds) and a band
-    over seeds of the filtered value (``band="minmax"`` or ``"std"``; none with one seed).
+    over seeds of the filtered value: ``band="ci"`` the 95% Student-t interval of the mean over
+    seeds (default), ``"minmax"`` or ``"std"``; none with one seed.
 
     ``curves``: label -> a Run, an episodes dict, or a list of them (one per seed).
     ``thesis``: metric -> a value the thesis reports, drawn as a dotted line. ``raw``: draw the
@@ -367,8 +368,8 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
     """
     from .training import filter_rewards
 
-    if band not in ("minmax", "std"):
-        raise ValueError(f"band must be 'minmax' or 'std', got {band!r}")
+    if band not in ("ci", "minmax", "std"):
+        raise ValueError(f"band must be 'ci', 'minmax' or 'std', got {band!r}")
     if raw is None:
         raw = len(curves) <= 3
     fig, axes = new_figure(1, len(metrics), figsize=(5.2 * len(metrics), 3.8), squeeze=False)
@@ -383,9 +384,15 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
             if raw:
                 ax.plot(x, values.mean(0), color=colour, lw=0.6, alpha=0.35)
             ax.plot(x, filtered.mean(0), color=colour, lw=1.8,
-                    label=f"{label}" + (f" ({len(items)} seeds)" if len(items) > 1 else ""))
+                    label=f"{label}" + (f" ({len(items)} seeds, 95% band)" if len(items) > 1 and band == "ci"
+                                        else f" ({len(items)} seeds)" if len(items) > 1 else ""))
             if len(items) > 1:
-                if band == "minmax":
+                if band == "ci":
+                    from scipy import stats
+
+                    half = stats.t.ppf(0.975, len(items) - 1) * filtered.std(0, ddof=1) / np.sqrt(len(items))
+                    lo, hi = filtered.mean(0) - half, filtered.mean(0) + half
+                elif band == "minmax":
                     lo, hi = filtered.min(0), filtered.max(0)
                 else:
                     lo, hi = filtered.mean(0) - filtered.std(0), filtered.mean(0) + filtered.std(0)
@@ -407,13 +414,21 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
 
 
 def _summary(item: Any, metric: str) -> Mapping[str, float]:
-    """mean / ci_low / ci_high of ``metric`` from a summary dict, an EvaluationResult or a list."""
+    """mean / ci_low / ci_high of ``metric`` from a summary dict, an EvaluationResult or a list.
+
+    A list of several results (seeds of one setting) gives the mean of the seed means and the 95%
+    Student-t interval over them (the spread between seeds, not between the episodes of one), with
+    the seed means under ``"seed_means"``; one result, the bootstrap interval over its episodes."""
     if isinstance(item, Mapping):
         return item[metric]
-    from .evaluation import summarize
+    from .evaluation import seed_interval, summarize
 
     items = list(item) if isinstance(item, (list, tuple)) else [item]
-    return summarize(np.concatenate([np.asarray(r.metrics[metric], dtype=float) for r in items]))
+    if len(items) > 1:
+        seed_means = np.array([np.nanmean(np.asarray(r.metrics[metric], dtype=float)) for r in items])
+        low, high = seed_interval(seed_means)
+        return {"mean": float(seed_means.mean()), "ci_low": low, "ci_high": high, "seed_means": seed_means}
+    return summarize(np.asarray(items[0].metrics[metric], dtype=float))
 
 
 MERIT_LABELS = {"kappa": "kappa (eq. 4.5)", "t_eff": "T_eff (moves, eq. 4.7)", "t_mean": "T_mean (moves)",
@@ -425,9 +440,10 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
                title: str | None = None, thesis: Mapping[str, Mapping[str, float]] | None = None,
                xlabel: str | None = None) -> Figure:
     """Figures of merit (5.12, 5.18, 5.20, 5.33 ...): one panel per metric, a bar per label at the
-    mean with its 95% bootstrap interval.
+    mean with its 95% interval: over the seeds where a label has several (Student-t over the seed
+    means, each seed's mean a dot), else the bootstrap interval over its episodes.
 
-    ``results``: label -> an EvaluationResult, a list of them (pooled: several seeds) or a
+    ``results``: label -> an EvaluationResult, a list of them (one per seed) or a
     summary dict ``{metric: {"mean", "ci_low", "ci_high"}}``. ``thesis``: label -> {metric:
     value} drawn as black diamonds.
     """
@@ -446,6 +462,10 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
             err = np.array([[max(mean - s["ci_low"], 0.0)], [max(s["ci_high"] - mean, 0.0)]])
             ax.bar(i, mean, color=_colour(i), alpha=0.85, width=0.7)
             ax.errorbar(i, mean, yerr=err, color="black", capsize=4, lw=1.2)
+            if "seed_means" in s:
+                dots = np.asarray(s["seed_means"])
+                ax.plot(np.full(dots.shape, i) + np.linspace(-0.18, 0.18, dots.size), dots, "o", ms=3,
+                        color="black", alpha=0.6, label="seed means" if i == 0 else None)
             ax.annotate(f"{mean:.2f}" if metric in ("kappa", "coverage") else f"{mean:.1f}", (i, mean),
                         ha="left", va="bottom", fontsize=7, xytext=(4, 2), textcoords="offset points")
             if thesis and label in thesis and metric in thesis[label]:
@@ -462,7 +482,9 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
         ax.grid(axis="y", alpha=0.3)
         if ax.get_legend_handles_labels()[1]:
             ax.legend(fontsize=7)
-    fig.suptitle(title or "mean with its 95% bootstrap interval", fontsize=9)
+    several = any(isinstance(r, (list, tuple)) and len(r) > 1 for r in results.values())
+    fig.suptitle(title or ("mean with its 95% interval over seeds (dots: the seed means)" if several
+                           else "mean with its 95% bootstrap interval over episodes"), fontsize=9)
     return fig
 
 

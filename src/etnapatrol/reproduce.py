@@ -23,7 +23,7 @@ import platform
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -129,6 +129,23 @@ def check_parameters(notebook_path: str | os.PathLike, parameters: Mapping[str, 
 
 
 @contextmanager
+def _ray_for_notebooks(backend: str, address: str | None, workers: int) -> Iterator[str | None]:
+    """The Ray address the notebooks' kernels connect to: ``address`` as given, or a local Ray of
+    ``workers`` CPUs started here for the whole command (one start, not one per notebook) and
+    shut down when it ends. Nothing for the local backend."""
+    if backend != "ray" or address is not None:
+        yield address
+        return
+    from .executors import RayExecutor
+
+    ray = RayExecutor(num_cpus=workers).connect()
+    try:
+        yield ray.get_runtime_context().gcs_address
+    finally:
+        ray.shutdown()
+
+
+@contextmanager
 def _scratch_environment(threads: int = 1):
     """Kernel environment: scratch IPYTHONDIR and MPLCONFIGDIR (no user profile leaks into the
     results, no write outside the results), the Agg backend, and one BLAS/OpenMP thread per process."""
@@ -154,13 +171,20 @@ def _scratch_environment(threads: int = 1):
 
 def notebook_parameters(notebook: str, *, budget: str, results_dir: Path, runs_dir: Path, workers: int,
                         device: str, seeds: Sequence[int] | None = None,
-                        extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                        extra: Mapping[str, Any] | None = None, backend: str = "local",
+                        address: str | None = None, from_records: bool = False) -> dict[str, Any]:
     """The parameters reproduce injects into a notebook (``seeds`` only when given: each notebook
     has its own default, notebook 06 several). ``progress`` is always False: papermill would
     keep every refresh of the kernel's bars in the executed notebook; reproduce draws its own
-    bar in the terminal instead (:class:`_PlanBar`)."""
+    bar in the terminal instead (:class:`_PlanBar`). ``backend`` and ``address`` only when the runs
+    train on Ray (the notebooks' defaults are the local processes)."""
     params: dict[str, Any] = {"budget": budget, "results_dir": str(results_dir), "runs_dir": str(runs_dir),
                               "workers": int(workers), "device": device, "progress": False}
+    if backend != "local":
+        params["backend"] = backend
+        params["address"] = address
+    if from_records:
+        params["from_records"] = True
     if seeds is not None:
         params["seeds"] = [int(s) for s in seeds]
     params.update(dict(extra or {}))
@@ -173,6 +197,7 @@ def default_runs_dir(results_dir: str | os.PathLike) -> Path:
 
 
 def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, workers: int = 1,
+              backend: str = "local", address: str | None = None, from_records: bool = False,
               results_dir: str | os.PathLike = "results", runs_dir: str | os.PathLike | None = None,
               notebooks_dir: str | os.PathLike | None = None, seeds: Sequence[int] | None = None,
               device: str = "cpu", cell_timeout: int | None | str = "budget",
@@ -183,6 +208,18 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     ``progress`` (default: when stderr is a terminal, or ``ETNAPATROL_PROGRESS=1``) draws one bar
     in the terminal for the whole plan: runs done of runs planned, with the training run's
     episode, filtered reward, kappa and steps/s, read from the run folders while papermill runs.
+
+    ``backend="ray"`` trains every run as a Ray task (:class:`etnapatrol.executors.RayExecutor`):
+    on the cluster at ``address`` (``"auto"``: the one this machine is a node of), or, with no
+    address, on a local Ray of ``workers`` CPUs that this call starts once and shuts down at the
+    end (the notebooks' kernels connect to it).
+
+    ``seeds`` default to :data:`etnapatrol.study.STUDY_SEEDS` of the budget (five at ``quick``
+    and ``thesis``; at ``smoke`` each notebook's own).
+
+    Runs come from their records (``results/records/runs/``) where they have one: only the runs
+    without a record train. ``from_records=True`` trains nothing (a missing record fails its
+    notebook with the hashes to train).
 
     Returns the manifest dict. A failing notebook stops the run (``stop_on_error``) after the
     manifest is written with what completed; :class:`ReproduceError` for requests that cannot
@@ -200,10 +237,16 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
         raise ReproduceError(f"--budget must be one of {', '.join(study.BUDGET_NAMES)}, got {budget!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ReproduceError(f"--workers must be a positive integer, got {workers!r}")
+    if backend not in ("local", "ray"):
+        raise ReproduceError(f"--backend must be local or ray, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ReproduceError("--address names a Ray cluster: use it with --backend ray")
     results = Path(results_dir).resolve()
     runs = Path(runs_dir).resolve() if runs_dir else default_runs_dir(results)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
     names = select_notebooks(only)
+    if seeds is None:
+        seeds = study.STUDY_SEEDS.get(budget)
     timeout = CELL_TIMEOUTS.get(budget) if cell_timeout == "budget" else cell_timeout
     say = log or (lambda _msg: None)
 
@@ -211,7 +254,8 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     for name in names:  # check every notebook before running any
         path = nb_dir / f"{name}.ipynb"
         params = notebook_parameters(name, budget=budget, results_dir=results, runs_dir=runs, workers=workers,
-                                     device=device, seeds=seeds, extra=extra_parameters)
+                                     device=device, seeds=seeds, extra=extra_parameters, backend=backend,
+                                     address=address, from_records=from_records)
         check_parameters(path, params)
         plan.append((name, path, params))
 
@@ -223,13 +267,16 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     from .training import progress_enabled
 
     show = progress_enabled(True if progress is None else progress)
-    bar = _PlanBar(_plan_runs(budget, names, seeds, runs, nb_dir), runs) if show else None
+    bar = _PlanBar(_plan_runs(budget, names, seeds, runs, nb_dir, results), runs) if show else None
     if bar is not None and log is not None:
         def say(msg: str) -> None:  # the log lines above the bar, not through it
             with bar.bar.external_write_mode():
                 log(msg)
-    with _scratch_environment(threads=1), (bar if bar is not None else _nothing()):
+    with _scratch_environment(threads=1), (bar if bar is not None else _nothing()), \
+            _ray_for_notebooks(backend, address, workers) as ray_address:
         for name, path, params in plan:
+            if backend == "ray":
+                params = {**params, "address": ray_address}
             out = executed_dir / f"{name}.ipynb"
             if bar is not None:
                 bar.notebook = name
@@ -263,13 +310,15 @@ def _nothing():
 
 
 def _plan_runs(budget: str, names: Sequence[str], seeds: Sequence[int] | None, runs_dir: Path,
-               notebooks_dir: Path) -> dict[str, int]:
-    """run hash -> episodes, of every run the notebooks will train (:func:`plan`)."""
+               notebooks_dir: Path, results_dir: Path | None = None) -> dict[str, int]:
+    """run hash -> episodes, of every run the notebooks will use from ``runs_dir`` or train
+    (:func:`plan`; runs taken from their records are not in it)."""
     from .training import get_budget
 
     episodes = get_budget(budget).episodes
     return {r["hash"]: episodes for r in plan(budget, only=names, seeds=seeds, runs_dir=runs_dir,
-                                              notebooks_dir=notebooks_dir)}
+                                              notebooks_dir=notebooks_dir, results_dir=results_dir)
+            if not r["recorded"]}
 
 
 class _PlanBar:
@@ -332,16 +381,21 @@ class _PlanBar:
 
 
 def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Sequence[int] | None = None,
-         runs_dir: str | os.PathLike = "runs", notebooks_dir: str | os.PathLike | None = None) -> list[dict[str, Any]]:
+         runs_dir: str | os.PathLike = "runs", notebooks_dir: str | os.PathLike | None = None,
+         results_dir: str | os.PathLike | None = None) -> list[dict[str, Any]]:
     """What a reproduce would train, without running anything: per notebook, each experiment's
-    runs (hash, seed, cached or not) and the environment steps still to train. A notebook's own
-    default seeds are read from its ``parameters`` cell unless ``seeds`` is given."""
+    runs (hash, seed, cached or not: finished in ``runs_dir`` or recorded under ``results_dir``)
+    and the environment steps still to train. The seeds are :data:`etnapatrol.study.STUDY_SEEDS`
+    of the budget, else a notebook's own default from its ``parameters`` cell, unless ``seeds``
+    is given."""
     import papermill
 
     from .training import Run, get_budget
 
     b = get_budget(budget)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
+    if seeds is None:
+        seeds = study.STUDY_SEEDS.get(budget)
     rows = []
     for name in select_notebooks(only):
         declared = papermill.inspect_notebook(str(nb_dir / f"{name}.ipynb"))
@@ -349,9 +403,11 @@ def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Seq
         for experiment, configs in study.notebook_run_configs(name, b, nb_seeds).items():
             for config in configs:
                 h = config.run_hash()
-                done = Run(Path(runs_dir) / h, config).is_done
+                recorded = results_dir is not None and study.open_record(results_dir, config) is not None
+                done = recorded or Run(Path(runs_dir) / h, config).is_done
                 rows.append({"notebook": name, "experiment": experiment, "seed": config.seed, "hash": h,
-                             "cached": done, "env_steps": 0 if done else b.episodes * b.max_steps})
+                             "cached": done, "recorded": recorded,
+                             "env_steps": 0 if done else b.episodes * b.max_steps})
     return rows
 
 
@@ -362,7 +418,7 @@ def format_plan(rows: Sequence[Mapping[str, Any]]) -> str:
     for r in rows:
         shared = r["hash"] in seen
         seen.add(r["hash"])
-        state = "shared" if shared else ("cached" if r["cached"] else "train")
+        state = "shared" if shared else ("recorded" if r.get("recorded") else "cached" if r["cached"] else "train")
         lines.append(f"{r['notebook']:<26} {r['experiment']:<28} seed {r['seed']:<3} {r['hash']}  {state}")
     to_train = {r["hash"]: r for r in rows if not r["cached"]}
     steps = sum(r["env_steps"] for r in to_train.values())
@@ -417,7 +473,7 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
         files = [str(p.relative_to(results)) for p in spec.paths(results)]
         entry = {"id": fig_id, "file": spec.relpath(), "files": files, "notebook": spec.notebook,
                  "caption": spec.caption, "thesis_value": spec.thesis_value,
-                 "thesis": study._jsonable(dict(spec.thesis_numbers)),
+                 "thesis": study.jsonable(dict(spec.thesis_numbers)),
                  "exists": all((results / f).exists() for f in files)}
         if rec is not None:
             entry.update({k: rec.get(k) for k in ("budget", "seeds", "ours", "note", "created")})
@@ -452,6 +508,28 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
     return manifest
 
 
+def _records_section(results: Path) -> list[str]:
+    """The run records committed under ``records/runs/``: how many per budget, and the table of
+    the thesis-budget ones (which ``reproduce --budget thesis`` does not train again)."""
+    rows = study.list_records(results)
+    if not rows:
+        return []
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["budget"]] = counts.get(r["budget"], 0) + 1
+    lines = ["## Run records", "",
+             "Each run the figures use has a record under [records/runs/](records/runs/) (config, CSVs and "
+             "what the figures need of its weights): " + ", ".join(f"{n} at `{b}`" for b, n in sorted(counts.items()))
+             + ". `etnapatrol reproduce --from-records` redraws every figure from them without training; "
+               "`etnapatrol reproduce` trains only the runs without one.", ""]
+    thesis = [r for r in rows if r["budget"] == "thesis"]
+    lines += ["Thesis-budget runs recorded (1500 episodes x 300 moves):", "",
+              "| experiment | map | preset | obs | seed | episodes | run |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['experiment'] or '(not a study experiment)'} | {r['map']} | {r['preset']} | {r['obs']} | "
+              f"{r['seed']} | {r['episodes']} | `{r['hash']}` |" for r in thesis] or ["| none yet | | | | | | |"]
+    return lines + [""]
+
+
 def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) -> Path:
     """``results/README.md``: every figure linked, at its budget, with the thesis-vs-ours numbers."""
     results = Path(results_dir)
@@ -481,6 +559,7 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
                   for w in manifest["weights"].values()]
     versions = manifest.get("versions") or {}
     lines += ["", "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v), ""]
+    lines += _records_section(results)
     headline = [(e, q, t, o) for e in manifest["figures"].values() if e.get("thesis") and e.get("budget")
                 for q, t, o in study.comparison_rows(e) if t]
     if headline:

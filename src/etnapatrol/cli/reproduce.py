@@ -1,6 +1,6 @@
 """``etnapatrol reproduce``: regenerate every figure of the study from the notebooks.
 
-    etnapatrol reproduce --budget smoke|quick|thesis [--only NAME ...] [--workers N]
+    etnapatrol reproduce --budget smoke|quick|thesis [--only NAME ...] [--workers N] [--backend local|ray [--address A]]
                          [--results-dir DIR] [--runs-dir DIR] [--seeds 0,1] [--device cpu]
 
 Runs ``notebooks/01_gridmap`` to ``06_beyond`` in order with papermill (kernel ``python3``),
@@ -40,7 +40,16 @@ def register(subparsers) -> None:
                    help="training budget of every run (default: quick)")
     p.add_argument("--only", action="append", metavar="NAME",
                    help="run only this notebook (name, number or title part; repeat or comma-separate)")
-    p.add_argument("--workers", type=_positive, default=1, help="parallel training processes (default 1)")
+    p.add_argument("--workers", type=_positive, default=1,
+                   help="parallel training processes, or CPUs of the local Ray (default 1)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="where runs train: local processes, or one Ray task per run (default: local)")
+    p.add_argument("--address", default=None,
+                   help="with --backend ray: the Ray cluster to use ('auto' on a node of a cluster, or "
+                        "HOST:PORT); default: a local Ray of --workers CPUs started for this command")
+    p.add_argument("--from-records", action="store_true",
+                   help="train nothing: every figure from the run records committed under "
+                        "<results-dir>/records/runs/ (a missing record is an error)")
     p.add_argument("--results-dir", default="results", help="where figures, tables and the manifest go")
     p.add_argument("--runs-dir", default=None, help="the run cache (default: <results-dir>/../runs)")
     p.add_argument("--notebooks-dir", default=None,
@@ -64,9 +73,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.dry_run:
         runs_dir = args.runs_dir or default_runs_dir(args.results_dir)
         print(format_plan(plan(args.budget, only=args.only, seeds=args.seeds, runs_dir=runs_dir,
-                               notebooks_dir=args.notebooks_dir)))
+                               notebooks_dir=args.notebooks_dir, results_dir=args.results_dir)))
         return 0
-    manifest = reproduce(args.budget, only=args.only, workers=args.workers, results_dir=args.results_dir,
+    manifest = reproduce(args.budget, only=args.only, workers=args.workers, backend=args.backend,
+                         address=args.address, from_records=args.from_records, results_dir=args.results_dir,
                          runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
                          device=args.device,
                          cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,

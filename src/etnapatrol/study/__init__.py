@@ -13,6 +13,9 @@ module has one job:
 - :mod:`~etnapatrol.study.records`: what each notebook made, in
   ``results/records/<notebook>.json`` (which :mod:`etnapatrol.reproduce` merges into
   ``results/manifest.json``), and the thesis-vs-ours comparison of each record.
+- :mod:`~etnapatrol.study.run_records`: the compact record of each finished run under
+  ``results/records/runs/<hash>/`` (its config, CSVs and the results of its weights the figures
+  need), from which the figures render without ``runs/`` and which ``reproduce`` does not train again.
 - :mod:`~etnapatrol.study.experiments`: :data:`EXPERIMENTS` names every training run of the
   study (:class:`Experiment`, one :class:`~etnapatrol.training.RunConfig` per seed);
   :data:`NOTEBOOK_EXPERIMENTS` lists those each notebook needs, and :data:`SWEEPS` the
@@ -34,7 +37,7 @@ DDQN on Etna of 04 is the Etna side of 05 and seed 0 of 06.
 
 from __future__ import annotations
 
-from . import analysis, beyond, context, experiments, figures, map_views, records, sb3
+from . import analysis, beyond, context, experiments, figures, map_views, records, run_records, sb3
 from .analysis import *  # noqa: F403
 from .beyond import *  # noqa: F403
 from .context import *  # noqa: F403
@@ -42,8 +45,8 @@ from .experiments import *  # noqa: F403
 from .figures import *  # noqa: F403
 from .map_views import *  # noqa: F403
 from .records import *  # noqa: F403
-from .records import jsonable as _jsonable  # noqa: F401  (the name etnapatrol.reproduce still uses)
+from .run_records import *  # noqa: F403
 from .sb3 import *  # noqa: F403
 
-__all__ = [*figures.__all__, *records.__all__, *experiments.__all__, *context.__all__, *map_views.__all__,
+__all__ = [*figures.__all__, *records.__all__, *run_records.__all__, *experiments.__all__, *context.__all__, *map_views.__all__,
            *analysis.__all__, *beyond.__all__, *sb3.__all__]

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..metrics import LOWER_IS_BETTER
 from .experiments import REWARD_SWEEPS, SWEEPS, Sweep
+from .run_records import derived_arrays, derived_evaluation, derived_json
 
 __all__ = [
     "EpisodeReplay",
@@ -35,6 +36,7 @@ __all__ = [
     "reward_sweep_results",
     "reward_sweep_runs",
     "run_network_layers",
+    "run_preferred_directions",
     "sweep_results",
     "sweep_runs",
     "table_column",
@@ -54,36 +56,55 @@ def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, w
                   masked: bool = False, label: str | None = None,
                   env_overrides: Mapping[str, Any] | None = None) -> list[Any]:
     """Evaluate each run's kept weights (``best``: the thesis' best-reward episode) over
-    ``n_episodes`` seeded episodes (SPEC §3); one EvaluationResult per run, named ``label``."""
+    ``n_episodes`` seeded episodes (SPEC §3); one EvaluationResult per run, named ``label``.
+
+    A run with a record (the study's runs) answers from it when it holds this evaluation, and
+    records it otherwise (:func:`~etnapatrol.study.run_records.derived`)."""
     from ..evaluation import evaluate_policy
 
+    overrides = dict(env_overrides or {})
+    parameters = {"n_episodes": int(n_episodes), "seed": int(seed), "which": which, "masked": bool(masked),
+                  "env_overrides": overrides}
     results = []
     for run in runs:
-        env = run.make_env(**dict(env_overrides or {}))
-        policy = run.load_agent(which, env=env).policy(which)
+        def compute(run):
+            env = run.make_env(**overrides)
+            policy = run.load_agent(which, env=env).policy(which)
+            return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked)
+
+        result = derived_evaluation(run, parameters, compute)
         if label is not None:
-            policy.name = label
-        results.append(evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked))
+            result.policy = label
+        results.append(result)
     return results
 
 
 def pooled_summary(results: Sequence[Any], metric: str) -> dict[str, float]:
-    """mean, std and 95% bootstrap interval of ``metric`` over all episodes of several results
-    (several seeds of one setting), with ``seed_means`` and the interval over seed means."""
-    from ..evaluation import confidence_interval, summarize
+    """mean, std and 95% interval of ``metric`` over several results (the seeds of one setting).
+
+    With several seeds the interval (``ci_low``, ``ci_high``) is over the seeds: the Student-t
+    interval of the mean of the seed means (``seed_means``), the spread that a new training run
+    would show; the bootstrap interval over all their episodes is kept as ``episode_ci_low`` /
+    ``episode_ci_high``. With one seed it is the bootstrap interval over its episodes."""
+    from ..evaluation import seed_interval, summarize
 
     values = np.concatenate([np.asarray(r.metrics[metric], dtype=float) for r in results])
     out = dict(summarize(values))
     seed_means = np.array([np.nanmean(r.metrics[metric]) for r in results])
     out["n_seeds"] = len(results)
-    out["seed_ci_low"], out["seed_ci_high"] = confidence_interval(seed_means)
+    out["seed_means"] = [round(float(m), 4) for m in seed_means]
+    out["episode_ci_low"], out["episode_ci_high"] = out["ci_low"], out["ci_high"]
+    out["seed_ci_low"], out["seed_ci_high"] = seed_interval(seed_means)
+    if len(results) > 1:
+        out["mean"] = float(np.nanmean(seed_means))
+        out["ci_low"], out["ci_high"] = out["seed_ci_low"], out["seed_ci_high"]
     return out
 
 
 def merit_numbers(results: Mapping[str, Sequence[Any] | Any], metrics: Sequence[str] = ("kappa", "t_eff")
                   ) -> dict[str, Any]:
     """Our numbers for a figures-of-merit figure: for each label and metric, the mean with its
-    95% interval, and the best episode (max kappa, min T_eff), keyed like the registry's
+    95% interval (over the seeds where there are several, with the seed means), and the best episode (max kappa, min T_eff), keyed like the registry's
     ``thesis_numbers`` (``"DDQN: kappa (max)"``)."""
     out: dict[str, Any] = {}
     for label, res in results.items():
@@ -93,10 +114,12 @@ def merit_numbers(results: Mapping[str, Sequence[Any] | Any], metrics: Sequence[
             values = np.concatenate([r.metrics[m] for r in res])
             name = "T_eff" if m == "t_eff" else m
             out[f"{label}: {name} (mean)"] = round(s["mean"], 4)
-            out[f"{label}: {name} (95% CI)"] = [round(s["ci_low"], 4), round(s["ci_high"], 4)]
             if len(res) > 1:
-                out[f"{label}: {name} (95% CI over {len(res)} seeds)"] = [round(s["seed_ci_low"], 4),
-                                                                         round(s["seed_ci_high"], 4)]
+                out[f"{label}: {name} (95% CI over {len(res)} seeds)"] = [round(s["ci_low"], 4),
+                                                                         round(s["ci_high"], 4)]
+                out[f"{label}: {name} (seed means)"] = s["seed_means"]
+            else:
+                out[f"{label}: {name} (95% CI)"] = [round(s["ci_low"], 4), round(s["ci_high"], 4)]
             lower = m in LOWER_IS_BETTER
             best = np.nanmin(values) if lower else np.nanmax(values)
             out[f"{label}: {name} ({'min' if lower else 'max'})"] = round(float(best), 4)
@@ -156,11 +179,27 @@ def replay_episode(policy: Any, env: Any, seed: int, masked: bool = False) -> Ep
 
 
 def best_test(run: Any, result: Any, metric: str = "kappa", which: str = "best") -> EpisodeReplay:
-    """The best test episode of an evaluation (thesis: "best found test"), flown again."""
+    """The best test episode of an evaluation (thesis: "best found test"), flown again (or read
+    from the run's record)."""
     i = result.best_episode(metric)
-    env = run.make_env()
-    policy = run.load_agent(which, env=env).policy(which)
-    return replay_episode(policy, env, seed=result.seed + i, masked=result.masked)
+    seed = int(result.seed + i)
+
+    def compute(run) -> dict[str, np.ndarray]:
+        env = run.make_env()
+        policy = run.load_agent(which, env=env).policy(which)
+        replay = replay_episode(policy, env, seed=seed, masked=result.masked)
+        names = sorted(replay.metrics)
+        return {"final_obs": replay.final_obs, "visit_counts": replay.visit_counts,
+                "relative_interest": replay.relative_interest, "rgb": replay.rgb,
+                "agent_cell": np.asarray(replay.agent_cell), "metric_names": np.asarray(names),
+                "metric_values": np.asarray([replay.metrics[k] for k in names], dtype=np.float64)}
+
+    data = derived_arrays(run, "best_test", {"seed": seed, "which": which, "masked": bool(result.masked)}, compute)
+    metrics = {str(k): float(v) for k, v in zip(data["metric_names"], data["metric_values"])}
+    return EpisodeReplay(seed=seed, final_obs=data["final_obs"], visit_counts=data["visit_counts"],
+                         relative_interest=data["relative_interest"],
+                         agent_cell=(int(data["agent_cell"][0]), int(data["agent_cell"][1])), metrics=metrics,
+                         rgb=data["rgb"])
 
 
 def preferred_directions(policy: Any, patrol_map: Any) -> np.ndarray:
@@ -201,10 +240,24 @@ def network_layers(obs: str = "rgb", size: float = 1.0, map: str = "etna") -> li
 
 
 def run_network_layers(run: Any) -> list[Any]:
-    """The layers of a trained run's Q-network."""
-    from ..networks import describe_network
+    """The layers of a trained run's Q-network (read from its record when it holds them)."""
+    import dataclasses
 
-    return describe_network(run.load_agent("best").q_net)
+    from ..networks import LayerInfo, describe_network
+
+    def compute(run) -> list[dict[str, Any]]:
+        return [dataclasses.asdict(layer) for layer in describe_network(run.load_agent("best").q_net)]
+
+    rows = derived_json(run, "network_layers", {}, compute)
+    return [LayerInfo(**{k: tuple(v) if isinstance(v, list) else v for k, v in row.items()}) for row in rows]
+
+
+def run_preferred_directions(run: Any, patrol_map: Any, which: str = "best") -> np.ndarray:
+    """:func:`preferred_directions` of a run's kept weights (read from its record when there)."""
+    def compute(run) -> dict[str, np.ndarray]:
+        return {"directions": preferred_directions(run.load_agent(which).policy(which), patrol_map)}
+
+    return derived_arrays(run, "preferred_directions", {"which": which}, compute)["directions"]
 
 
 def network_numbers(label: str, layers: Sequence[Any]) -> dict[str, Any]:

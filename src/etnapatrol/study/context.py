@@ -6,6 +6,7 @@ publishes its figures with their records and keeps the headline weights, which
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 from collections.abc import Iterable, Mapping, Sequence
@@ -19,6 +20,7 @@ from .experiments import (BUDGET_RANK, EXPERIMENTS, MAP_PARAMETERS, NOTEBOOK_EXP
                           eval_episodes)
 from .figures import check_notebook, figure_spec
 from .records import Published, read_records, record_figure, shown_path
+from .run_records import RecordMissingError, open_record, record_path, write_record
 
 __all__ = [
     "KEPT_POLICY_FORMAT",
@@ -72,6 +74,15 @@ class StudyContext:
     """A user's map (name or folder) in place of the thesis' map of :data:`MAP_PARAMETERS`, or
     None. Its figures and kept weights go to ``<results_dir>/executed/map-<name>/``, never over
     the study's own."""
+    backend: str = "local"
+    """Where the runs train (:func:`etnapatrol.executors.make_executor`): ``local`` processes or
+    ``ray`` (one Ray task per run)."""
+    address: str | None = None
+    """With ``backend="ray"``: the cluster's address (``"auto"``, ``HOST:PORT``), or None for a
+    local Ray of ``workers`` CPUs."""
+    from_records: bool = False
+    """Train nothing: every run comes from its record under ``records/runs/`` (a missing record,
+    or a result the records lack, is an error); ``etnapatrol reproduce --from-records``."""
 
     @property
     def map_name(self) -> str:
@@ -115,22 +126,63 @@ class StudyContext:
         return experiment
 
     def train(self, names: Iterable[str] | None = None, seeds: Sequence[int] | None = None) -> dict[str, list[Any]]:
-        """Train (or fetch from the run cache) the runs of ``names`` (default: the notebook's),
-        all in one :func:`~etnapatrol.training.train_many` call so that ``workers`` processes
-        share them; returns experiment name -> list of Runs (one per seed)."""
-        from ..training import train_many
+        """The runs of ``names`` (default: the notebook's); returns experiment name -> list of
+        Runs (one per seed).
+
+        A run finished in ``runs/`` is used as it is; else its record (``records/runs/<hash>``,
+        :mod:`~etnapatrol.study.run_records`) stands for it; only the runs with neither are
+        trained, all in one :func:`~etnapatrol.executors.train_many` call so that ``workers``
+        processes (or Ray) share them, and each gets its record. With ``from_records`` nothing
+        trains: a run without a record is a :class:`RecordMissingError`.
+        """
+        from ..runstore import Run
+        from ..training import apply_device, train_many
 
         configs = self.run_configs(names, seeds)
-        flat = [c for cs in configs.values() for c in cs]
+        device = None if self.device == "cpu" else self.device
+        records_root = self.output_dir
+        chosen: dict[str, Any] = {}
+        to_train: list[Any] = []
+        for c in (c for cs in configs.values() for c in cs):
+            c = apply_device(c, device)
+            h = c.run_hash()
+            if h in chosen:
+                continue
+            local = Run(self.runs_dir / h, c)
+            record = None if local.is_done else open_record(records_root, c)
+            if local.is_done or record is not None:
+                chosen[h] = local if local.is_done else record
+            elif self.from_records:
+                chosen[h] = None
+            else:
+                to_train.append(c)
+        missing = [h for h, r in chosen.items() if r is None]
+        if missing:
+            raise RecordMissingError(
+                f"{len(missing)} run(s) of {self.notebook} at budget {self.budget} have no record under "
+                f"{records_root / 'records' / 'runs'}: {', '.join(missing)}; run without --from-records to "
+                f"train them")
         # A finished run never resumes: its checkpoint (the largest file of the folder) goes.
-        runs = train_many(flat, self.runs_dir, workers=self.workers, progress=self.progress,
-                          device=None if self.device == "cpu" else self.device, keep_checkpoint=False)
+        for run in train_many(to_train, self.runs_dir, workers=self.workers, backend=self.backend,
+                              address=self.address, progress=self.progress, keep_checkpoint=False):
+            chosen[run.hash] = run
+        for run in chosen.values():
+            if run.path.parent != (records_root / "records" / "runs"):
+                write_record(run, records_root)
+            elif not self.from_records:  # known by its record only: its weights, when needed, by training
+                run.weights_source = functools.partial(self._train_again, run.config)
+            run.record = record_path(records_root, run.hash)
         out: dict[str, list[Any]] = {}
-        i = 0
         for name, cs in configs.items():
-            out[name] = runs[i:i + len(cs)]
-            i += len(cs)
+            out[name] = [chosen[apply_device(c, device).run_hash()] for c in cs]
         return out
+
+    def _train_again(self, config: Any) -> Any:
+        """Train a run known only by its record (for a result of its weights that the record lacks)."""
+        from ..training import train_many
+
+        run, = train_many([config], self.runs_dir, workers=1, progress=self.progress, keep_checkpoint=False)
+        return run
 
     def publish(self, fig_id: str, figure: Any = None, *, ours: Mapping[str, Any] | None = None,
                 note: str | None = None, table: Any = None, seeds: Sequence[int] | None = None) -> "Published":
@@ -182,8 +234,18 @@ class StudyContext:
         listing_path.parent.mkdir(parents=True, exist_ok=True)
         out = []
         for run in runs:
-            agent = run.load_agent(which)
             target = folder / f"{name}-{self.budget}-seed{run.config.seed}-{which}.pt"
+            if not (run.path / "agent.pt").is_file():  # a run from its record: no weights to keep
+                kept = listing.get(target.name, {})
+                if target.is_file() and kept.get("run") == run.hash and kept.get("weights") == which:
+                    out.append(target)  # kept already, from these weights
+                    continue
+                if getattr(run, "weights_source", None) is None:
+                    raise RecordMissingError(
+                        f"run {run.hash} ({name}, seed {run.config.seed}) comes from its record, which holds "
+                        f"no weights, and {target} is not its kept policy; run without --from-records")
+                run = run.weights_source()
+            agent = run.load_agent(which)
             payload = {"format": KEPT_POLICY_FORMAT, "experiment": name, "run": run.hash, "weights": which,
                        "run_config": run.config.to_dict(),
                        "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
@@ -240,7 +302,8 @@ def load_kept_policy(path: str | os.PathLike) -> Any:
 def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
           results_dir: str | os.PathLike = "../results", runs_dir: str | os.PathLike | None = None,
           workers: int = 1, device: str = "cpu", base_dir: str | os.PathLike | None = None,
-          progress: bool = False, map: str | os.PathLike | None = None) -> StudyContext:  # noqa: A002
+          progress: bool = False, map: str | os.PathLike | None = None,  # noqa: A002
+          backend: str = "local", address: str | None = None, from_records: bool = False) -> StudyContext:
     """Open a notebook's :class:`StudyContext` from its parameters (checked here, once).
 
     ``results_dir`` and ``runs_dir`` may be relative to ``base_dir`` (default: the working
@@ -248,6 +311,8 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
     ``<results_dir>/../runs``. Sets one torch thread per worker process. ``progress`` shows one
     bar per training cell. ``map`` (notebooks of :data:`MAP_PARAMETERS` only) is a map name or
     folder in place of the thesis' map; the thesis' own map gives None (the study as committed).
+    ``backend`` and ``address`` choose where the runs train (:func:`etnapatrol.executors.train_many`);
+    ``from_records`` trains nothing and takes every run from its record (:meth:`StudyContext.train`).
     """
     from ..training import get_budget
 
@@ -261,6 +326,9 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
         raise ValueError(f"seeds must be a non-empty list of integers >= 0, got {seeds!r}")
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    from ..executors import make_executor
+
+    make_executor(backend, workers=int(workers), address=address)  # a clear error for a bad choice
     results = _resolve_dir(results_dir, base_dir)
     runs = _resolve_dir(runs_dir, base_dir) if runs_dir else results.parent / "runs"
     for d in (results / "figures", results / "tables", results / "records", runs):
@@ -268,7 +336,7 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
     user_map = _user_map(notebook, map, base_dir)
     _set_torch_threads(1)
     return StudyContext(notebook, budget_name, seeds, results, runs, int(workers), str(device), bool(progress),
-                        user_map)
+                        user_map, backend, address, bool(from_records))
 
 
 def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:

@@ -20,6 +20,7 @@ __all__ = [
     "MAP_PARAMETERS",
     "NOTEBOOK_EXPERIMENTS",
     "NOTEBOOK_FIRST_SEED_EXPERIMENTS",
+    "STUDY_SEEDS",
     "REWARD_LAWS",
     "REWARD_SWEEPS",
     "SWEEPS",
@@ -118,11 +119,12 @@ _EXPERIMENT_LIST: list[Experiment] = [
     _exp("patrol_alps", "patrol DDQN, Alps", preset="patrol", obs="ego", map="alps"),
 ]
 #: Beyond the thesis: the patrol agent trained under each reward law (notebook 06, first seed).
+#: Each law is the patrol preset's environment with these parameters changed; {} is its own law.
 REWARD_LAWS: dict[str, dict[str, Any]] = {
-    "thesis (gradient)": {"reward": "gradient", "r_min": -0.5},
-    "first visit = r_max": {"reward": "gradient", "r_min": -0.5, "first_visit_reward": "max"},
-    "ancestor scale": {"preset": "ancestor", "reward": "gradient", "r_min": -6.0},
-    "relevance R(p') (patrol)": {},
+    "thesis (gradient)": {"reward": "gradient", "r_min": -0.5, "first_visit_reward": "gradient"},
+    "relevance R(p')": {"first_visit_reward": "gradient"},
+    "ancestor scale": {"preset": "ancestor", "reward": "gradient", "r_min": -6.0, "first_visit_reward": "gradient"},
+    "first visit = r_max (patrol)": {},
 }
 for _i, (_law, _env) in enumerate(REWARD_LAWS.items()):
     if _env:
@@ -211,8 +213,17 @@ def reward_law_experiments() -> dict[str, str]:
 #: notebook -> the experiments it trains at its first seed only (06: the patrol agent under each
 #: reward law; its own law is the patrol_etna of NOTEBOOK_EXPERIMENTS).
 NOTEBOOK_FIRST_SEED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
+    # 04: the one-at-a-time sweeps (18 runs) at the first seed; the tuned DDQN (Figs. 5.29, 5.33)
+    # at every seed. Five seeds of every sweep point would take about 75 more minutes at quick.
+    _NB4: tuple(name for name in NOTEBOOK_EXPERIMENTS[_NB4] if name != "tuned_etna"),
     _NB6: tuple(name for name in reward_law_experiments().values() if name not in NOTEBOOK_EXPERIMENTS[_NB6]),
 }
+
+#: The training seeds ``etnapatrol reproduce`` gives every notebook at a budget (``--seeds``
+#: overrides): five at ``quick`` and ``thesis``, so that each headline figure carries a mean and
+#: a 95% interval over seeds (the experiments of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` train
+#: the first only); none at ``smoke`` (each notebook's own default, one seed: a pipeline test).
+STUDY_SEEDS: dict[str, tuple[int, ...]] = {"quick": (0, 1, 2, 3, 4), "thesis": (0, 1, 2, 3, 4)}
 
 
 def notebook_run_configs(notebook: str, budget: Any, seeds: Sequence[int]) -> dict[str, list[Any]]:

@@ -63,6 +63,16 @@ class SB3Run:
     path: Path
     algorithm: str
     env_kwargs: dict[str, Any]
+    record: Path | None = None
+    """Its record folder (``records/runs/sb3/<name>``), where the study keeps what it needs."""
+
+    @property
+    def hash(self) -> str:
+        return self.path.name
+
+    @property
+    def weights_path(self) -> Path:
+        return self.path / "model.zip"
 
     @property
     def episodes(self) -> dict[str, np.ndarray]:
@@ -120,12 +130,19 @@ class SB3Policy:
 
 
 def train_sb3(algorithm: str, env_kwargs: Mapping[str, Any], budget: Any, seed: int,
-              runs_dir: str | os.PathLike) -> SB3Run:
+              runs_dir: str | os.PathLike, results_dir: str | os.PathLike | None = None,
+              from_records: bool = False) -> SB3Run:
     """Train SB3's PPO or A2C (default hyperparameters, the small CNN above) on the patrol env,
-    unchanged, for the budget's episodes x moves; cached by a hash of the settings."""
+    unchanged, for the budget's episodes x moves; cached by a hash of the settings.
+
+    With ``results_dir`` the run also has a record (``records/runs/sb3/<name>``: config, the
+    monitor CSV, done.json; :mod:`~etnapatrol.study.run_records`), which stands for the run where
+    ``runs_dir`` lacks it; ``from_records``: never train (a missing record is an error)."""
     import hashlib
+    import shutil
 
     from ..training import get_budget
+    from .run_records import RUN_RECORDS_DIR, RecordMissingError
 
     if algorithm not in SB3_ALGORITHMS:
         raise ValueError(f"unknown SB3 algorithm {algorithm!r}; use one of {SB3_ALGORITHMS}")
@@ -135,10 +152,30 @@ def train_sb3(algorithm: str, env_kwargs: Mapping[str, Any], budget: Any, seed: 
 
     key = json.dumps({"algorithm": algorithm, "env": jsonable(env_kwargs), "budget": dataclasses.asdict(b),
                       "seed": int(seed), "sb3": sb3.__version__, "v": 1}, sort_keys=True, default=str)
-    folder = Path(runs_dir) / "sb3" / f"{algorithm}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
-    run = SB3Run(folder, algorithm, env_kwargs)
-    if (folder / "done.json").exists():
-        return run
+    name = f"{algorithm}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
+    folder = Path(runs_dir) / "sb3" / name
+    record = None if results_dir is None else Path(results_dir) / RUN_RECORDS_DIR / "sb3" / name
+    run = SB3Run(folder, algorithm, env_kwargs, record)
+    if not (folder / "done.json").exists():
+        if record is not None and (record / "done.json").exists():
+            recorded = SB3Run(record, algorithm, env_kwargs, record)
+            if not from_records:  # its model, when a result needs it, by training
+                recorded.weights_source = lambda: train_sb3(algorithm, env_kwargs, budget, seed, runs_dir)
+            return recorded
+        if from_records:
+            raise RecordMissingError(f"the {algorithm.upper()} run {name} (seed {seed}) has no record under "
+                                     f"{record.parent if record is not None else 'records/runs/sb3'}; run without "
+                                     f"--from-records to train it")
+        _train_sb3(sb3, algorithm, env_kwargs, b, seed, folder, key)
+    if record is not None and not (record / "done.json").exists():
+        record.mkdir(parents=True, exist_ok=True)
+        for file in ("config.json", MONITOR_FILE, "done.json"):  # done.json last
+            shutil.copyfile(folder / file, record / file)
+    return run
+
+
+def _train_sb3(sb3: Any, algorithm: str, env_kwargs: Mapping[str, Any], b: Any, seed: int, folder: Path,
+               key: str) -> None:
     from stable_baselines3.common.monitor import Monitor
 
     from ..env import PatrolEnv
@@ -164,7 +201,7 @@ def train_sb3(algorithm: str, env_kwargs: Mapping[str, Any], budget: Any, seed: 
     (folder / "config.json").write_text(key + "\n", encoding="utf-8")
     (folder / "done.json").write_text(json.dumps({"wall_time_s": time.perf_counter() - start}) + "\n",
                                       encoding="utf-8")
-    return run
+
 
 
 def sb3_training_cost(run: SB3Run) -> dict[str, float]:
@@ -174,15 +211,21 @@ def sb3_training_cost(run: SB3Run) -> dict[str, float]:
 
 
 def train_sb3_all(env_kwargs: Mapping[str, Any], budget: Any, seeds: Sequence[int],
-                  runs_dir: str | os.PathLike) -> dict[str, list[SB3Run]]:
+                  runs_dir: str | os.PathLike, results_dir: str | os.PathLike | None = None,
+                  from_records: bool = False) -> dict[str, list[SB3Run]]:
     """``"PPO"``, ``"A2C"`` -> their runs, one per seed (:func:`train_sb3`)."""
-    return {algo.upper(): [train_sb3(algo, env_kwargs, budget, s, runs_dir) for s in seeds]
+    return {algo.upper(): [train_sb3(algo, env_kwargs, budget, s, runs_dir, results_dir, from_records)
+                           for s in seeds]
             for algo in SB3_ALGORITHMS}
 
 
 def evaluate_sb3(runs: Mapping[str, Sequence[SB3Run]], n_episodes: int, seed: int = 0) -> dict[str, list[Any]]:
     """Each SB3 run's deterministic policy over ``n_episodes`` seeded episodes (SPEC §3)."""
     from ..evaluation import evaluate_policy
+    from .run_records import derived_evaluation
 
-    return {label: [evaluate_policy(r.policy(), r.make_env(), n_episodes=n_episodes, seed=seed) for r in rs]
-            for label, rs in runs.items()}
+    def one(r: SB3Run) -> Any:
+        return derived_evaluation(r, {"n_episodes": int(n_episodes), "seed": int(seed)},
+                                  lambda r: evaluate_policy(r.policy(), r.make_env(), n_episodes=n_episodes, seed=seed))
+
+    return {label: [one(r) for r in rs] for label, rs in runs.items()}
