@@ -245,11 +245,14 @@ class RunConfig:
 #: reported rewards (Fig. 5.15: about 700) need; the patrol agent reads the drone-centred view,
 #: learns from the relevance each move collects (an empty cell costs r_min = -0.5, so that a loop
 #: over just-visited cells is paid for: with r_min = 0 the greedy policy looped on 40% of its
-#: moves), and collects with 8 envs.
+#: moves) with r_max for every first visit (Table 4.1 read literally: under eq. 4.4 a first visit
+#: to a cell of interest 64 earns -0.124, and the agent left the low-interest rim unvisited), and
+#: collects with 8 envs.
 PRESET_RUN: dict[str, dict[str, Any]] = {
     "appendix": {"env": {"preset": "ancestor"}},
     "appendix-tuned": {"env": {"preset": "ancestor"}},
-    "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5}, "num_envs": 8},
+    "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5, "first_visit_reward": "max"},
+               "num_envs": 8},
 }
 
 
