@@ -3,8 +3,10 @@
 
     python scripts/patrol_table.py [--dir results/patrol] [--seeds 0,1,2,3,4] [--variant firstmax]
 
-``--variant V`` reads ``<map>_V_seed<S>.json`` and ``baselines_<map>_V.json`` instead (a patrol
-agent trained under another reward law, beside the classical policies on that law).
+``--variant V`` reads ``<map>_V_seed<S>.json`` and ``baselines_<map>_V.json`` instead: the
+earlier patrol agents, beside the classical policies on their own law (``thesislaw``: the
+thesis' law and a discount of 0.95; ``firstmax``: first visit = r_max, discount 0.95, Etna only).
+The default files are the patrol preset as it is (first visit = r_max, discount 0.98).
 
 Agent rows: mean over the training seeds with a 95% Student-t interval over the seed means, and
 the per-seed means; classical rows: mean with the 95% bootstrap interval over their 20 episodes.

@@ -335,3 +335,17 @@ def test_the_study_modules_share_only_public_names():
             assert own <= set(module.__all__), (path.name, own - set(module.__all__))
             assert set(module.__all__) <= set(study.__all__)
     assert all(hasattr(study, name) for name in study.__all__)
+
+
+def test_the_context_trains_the_plan_reproduce_lists(tmp_path):
+    """ctx.train() (no arguments) trains exactly the runs of reproduce's plan: the sweep points of
+    04 at the first seed, its tuned DDQN at every seed."""
+    from etnapatrol import reproduce
+
+    seeds = [0, 1, 2, 3, 4]
+    ctx = study.setup("04_hyperparameters", budget="quick", seeds=seeds, results_dir=tmp_path / "r")
+    configs = ctx.run_configs()
+    assert len(configs["tuned_etna"]) == 5 and len(configs["ddqn_batch_size_32"]) == 1
+    planned = {r["hash"] for r in reproduce.plan("quick", only=["04"], seeds=seeds, runs_dir=tmp_path / "runs")}
+    assert {c.run_hash() for cs in configs.values() for c in cs} == planned
+    assert len(ctx.run_configs(names=["ddqn_batch_size_32"])["ddqn_batch_size_32"]) == 5  # asked for by name
