@@ -120,9 +120,10 @@ _EXPERIMENT_LIST: list[Experiment] = [
 ]
 #: Beyond the thesis: the patrol agent trained under each reward law (notebook 06, first seed).
 #: Each law is the patrol preset's environment with these parameters changed; {} is its own law.
+#: (The relevance law R(p') with first visits by eq. 4.4 is the thesis' law here: s_reset = 0,
+#: tested in tests/test_dynamics.py, so it is not trained twice.)
 REWARD_LAWS: dict[str, dict[str, Any]] = {
     "thesis (gradient)": {"reward": "gradient", "r_min": -0.5, "first_visit_reward": "gradient"},
-    "relevance R(p')": {"first_visit_reward": "gradient"},
     "ancestor scale": {"preset": "ancestor", "reward": "gradient", "r_min": -6.0, "first_visit_reward": "gradient"},
     "first visit = r_max (patrol)": {},
 }

@@ -200,8 +200,8 @@ _FIGURE_LIST: list[FigureSpec] = [
          "network (5x5, stride 2, no padding) and of the same network padded by 2.",
          "not reported: its network never sees row 15"),
     _fig("beyond.rewards", "table_beyond_reward_laws", _NB6,
-         "Beyond the thesis: the reward laws side by side (thesis gradient, first visit = r_max, the "
-         "ancestor's scale, the relevance collected), with the classical policies (greedy is greedy "
+         "Beyond the thesis: the reward laws side by side (thesis gradient, the ancestor's scale, "
+         "first visit = r_max: the patrol preset's), with the classical policies (greedy is greedy "
          "on each law) and the patrol agent trained under each."),
     _fig("beyond.cost", "table_beyond_training_cost", _NB6,
          "Beyond the thesis: what each policy costs to obtain and what it achieves."),
