@@ -245,10 +245,11 @@ class StudyContext:
                 if target.is_file() and kept.get("run") == run.hash and kept.get("weights") == which:
                     out.append(target)  # kept already, from these weights
                     continue
-                if getattr(run, "weights_source", None) is None:
-                    raise RecordMissingError(
-                        f"run {run.hash} ({name}, seed {run.config.seed}) comes from its record, which holds "
-                        f"no weights, and {target} is not its kept policy; run without --from-records")
+                if root != self.output_dir or getattr(run, "weights_source", None) is None:
+                    # A record holds no weights: nothing to keep from it. Where the committed weights
+                    # are a larger budget's (root is the scratch folder), none are needed either;
+                    # from the records alone, the committed kept policies are the ones there are.
+                    continue
                 run = run.weights_source()
             agent = run.load_agent(which)
             payload = {"format": KEPT_POLICY_FORMAT, "experiment": name, "run": run.hash, "weights": which,
