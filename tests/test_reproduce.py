@@ -90,9 +90,9 @@ def test_dry_run_plan(tmp_path, capsys):
         ("tuned_alps", 0), ("tuned_alps", 1), ("tuned_alps", 2),
         ("patrol_etna", 0), ("patrol_etna", 1), ("patrol_etna", 2),
         ("patrol_alps", 0), ("patrol_alps", 1), ("patrol_alps", 2),
-        ("patrol_etna_reward_0", 0), ("patrol_etna_reward_1", 0), ("patrol_etna_reward_2", 0)]  # first seed only
+        ("patrol_etna_reward_0", 0), ("patrol_etna_reward_1", 0)]  # first seed only
     assert not any(r["cached"] for r in rows) and rows[0]["env_steps"] == 4 * 30
-    assert reproduce.format_plan(rows).endswith("17 runs, 17 to train (2,040 environment steps; plus the SB3 runs of 06_beyond)")
+    assert reproduce.format_plan(rows).endswith("16 runs, 16 to train (1,920 environment steps; plus the SB3 runs of 06_beyond)")
     assert main(["reproduce", "--budget", "smoke", "--only", "05", "--dry-run", "--runs-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "tuned_alps" in out and "2 runs, 2 to train" in out
