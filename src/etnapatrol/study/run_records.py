@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..runstore import AGENT_FILE, CONFIG_FILE, DONE_FILE, EPISODES_FILE, EVALUATIONS_FILE, Run, atomic_path
+from .records import jsonable
 
 __all__ = [
     "RECORD_FILES",
@@ -155,7 +156,7 @@ def derived_json(run: Any, name: str, parameters: Mapping[str, Any], compute: Ca
     """:func:`derived` for a JSON value (lists, dicts, numbers, strings)."""
     def save(value: Any, path: Path) -> None:
         with atomic_path(path) as tmp:
-            tmp.write_text(json.dumps(value, indent=1, default=_plain) + "\n")
+            tmp.write_text(json.dumps(jsonable(value), indent=1) + "\n")
 
     return derived(run, name, parameters, compute, save, lambda p: json.loads(p.read_text()), ".json")
 
@@ -183,11 +184,3 @@ def derived_evaluation(run: Any, parameters: Mapping[str, Any], compute: Callabl
         result.save(path, atomic=True)
 
     return derived(run, "evaluation", parameters, compute, save, EvaluationResult.load, ".json")
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON-serializable")

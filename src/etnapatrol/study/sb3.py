@@ -142,6 +142,7 @@ def train_sb3(algorithm: str, env_kwargs: Mapping[str, Any], budget: Any, seed: 
     import shutil
 
     from ..training import get_budget
+    from ..runstore import atomic_path
     from .run_records import RUN_RECORDS_DIR, RecordMissingError
 
     if algorithm not in SB3_ALGORITHMS:
@@ -170,7 +171,8 @@ def train_sb3(algorithm: str, env_kwargs: Mapping[str, Any], budget: Any, seed: 
     if record is not None and not (record / "done.json").exists():
         record.mkdir(parents=True, exist_ok=True)
         for file in ("config.json", MONITOR_FILE, "done.json"):  # done.json last
-            shutil.copyfile(folder / file, record / file)
+            with atomic_path(record / file) as tmp:
+                shutil.copyfile(folder / file, tmp)
     return run
 
 
