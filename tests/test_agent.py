@@ -341,6 +341,45 @@ def test_mirrors_store_each_transition_with_its_mirror_images():
         DQNAgent(CounterEnv(), small(augment="mirrors"))
 
 
+@pytest.mark.parametrize("vector", [False, True])
+def test_mask_illegal_picks_only_legal_greedy_moves_in_training_and_evaluation(vector):
+    """mask_illegal: the greedy choice is the best legal move, in training (epsilon 0 here) and
+    in every evaluation; the same untrained network without it asks for illegal moves."""
+    from etnapatrol import PatrolEnv, PatrolMap, PatrolVectorEnv
+    from etnapatrol.evaluation import evaluate_policy
+
+    grid = np.ones((4, 5), bool)
+    grid[1, 1:4] = False  # a wall in the middle: many moves off the area
+    patrol_map = PatrolMap.from_arrays(grid, np.where(grid, 200.0, 0.0))
+
+    def make():
+        kwargs = dict(map=patrol_map, obs="ego", max_steps=12)
+        return PatrolVectorEnv(2, **kwargs) if vector else PatrolEnv(**kwargs)
+
+    def illegal_in_training(mask):
+        cfg = small(network="conv", mask_illegal=mask, epsilon_start=0.0, epsilon_floor=0.0,
+                    learning_starts=200)  # no gradient step: the untrained network throughout
+        agent = DQNAgent(make(), cfg, seed=3)
+        records = []
+        agent.learn(6, callback=lambda a, record: records.append(record))
+        return agent, sum(r["illegal_moves"] for r in records)
+
+    masked_agent, masked_illegal = illegal_in_training(True)
+    _, plain_illegal = illegal_in_training(False)
+    assert masked_illegal == 0 and plain_illegal > 0
+    env = PatrolEnv(map=patrol_map, obs="ego", max_steps=12)
+    for policy in (masked_agent, masked_agent.policy("last")):
+        assert policy.masks_illegal
+        result = evaluate_policy(policy, env, n_episodes=4, seed=0)
+        assert result.masked and result.metrics["illegal_moves"].sum() == 0
+        obs, _ = env.reset(seed=1)
+        for _ in range(12):  # act() reads the env's mask when none is given
+            assert env.action_masks()[policy.act(obs, env)]
+            obs, *_ = env.step(policy.act(obs, env))
+    with pytest.raises(ValueError, match="action_masks"):
+        DQNAgent(CounterEnv(), small(mask_illegal=True))
+
+
 def test_evaluation_selected_weights_are_the_best_evaluation(tmp_path):
     """keep_best="evaluation": the kept weights are those of the best periodic greedy evaluation
     on held-out starts (evaluations.csv), not those of the best training episode."""

@@ -97,6 +97,26 @@ def test_agent_config_is_scaled_to_the_budget():
     assert thesis.agent_config() == thesis.agent
 
 
+def test_a_preset_may_train_its_own_episodes_at_a_named_budget(monkeypatch):
+    from etnapatrol import runconfig
+
+    monkeypatch.setitem(runconfig.PRESET_RUN, "patrol", {**runconfig.PRESET_RUN["patrol"], "episodes": {"quick": 7}})
+    patrol = RunConfig.create(map=tiny_map(), preset="patrol", budget="quick")
+    assert (patrol.budget.name, patrol.budget.episodes) == ("quick", 7)
+    assert patrol.budget.max_steps == BUDGETS["quick"].max_steps
+    assert patrol.budget.agent_overrides == BUDGETS["quick"].agent_overrides
+    # epsilon reaches its floor at the same fraction of the preset's own episodes
+    assert patrol.agent_config().epsilon_decay == pytest.approx(patrol.agent.epsilon_decay * 1500 / 7)
+    # other budgets, custom budgets and other presets are as given
+    assert RunConfig.create(map=tiny_map(), preset="patrol", budget="smoke").budget is BUDGETS["smoke"]
+    custom = Budget("quick", episodes=3, max_steps=300)
+    assert RunConfig.create(map=tiny_map(), preset="patrol", budget=custom).budget == custom
+    assert RunConfig.create(map=tiny_map(), preset="tuned", budget="quick").budget is BUDGETS["quick"]
+    # the episodes are in the config and so in its hash, and survive the round trip
+    assert RunConfig.from_dict(patrol.to_dict()).budget == patrol.budget
+    assert patrol.run_hash() != patrol.replace(budget="quick").run_hash()
+
+
 def test_unknown_budget_lists_the_known_ones():
     with pytest.raises(ValueError, match="unknown budget 'fast'.*thesis.*quick.*smoke"):
         get_budget("fast")

@@ -160,6 +160,13 @@ class DQNConfig:
     both (images, with the moves mirrored: :data:`etnapatrol.dynamics.MIRRORS`), so that what is
     learnt at one place and heading serves the mirrored ones (the drone-centred view makes them
     look alike). For image observations of the 8-move patrol env. Beyond the thesis."""
+    mask_illegal: bool = False
+    """The greedy policy picks the best *legal* move (the env's ``action_masks()``, the
+    convention of SB3-contrib's MaskablePPO), in training and in every evaluation, so that it
+    never asks for a move off the area (an illegal move leaves the view nearly unchanged, and
+    a greedy policy that picks one picks it again). Exploration still tries all moves, so every
+    move's value is learnt and the target's maximum over all moves stays grounded. Needs an env
+    with ``action_masks()`` (every etnapatrol env). Beyond the thesis."""
     budget_overrides: bool = True
     """Let a budget's ``agent_overrides`` apply (the quick budget's bf16 and one gradient step
     every 5 moves, which make the thesis' 1.35 M-parameter network affordable on a CPU). The
@@ -262,7 +269,7 @@ class DQNConfig:
         need(self.per_eps > 0, "per_eps", "use a small positive number")
         need(_is_int(self.conv_padding) and self.conv_padding >= 0, "conv_padding",
              "use a non-negative integer")
-        for flag in ("bf16", "fused_update", "target_cache", "dueling", "prioritized"):
+        for flag in ("bf16", "fused_update", "target_cache", "dueling", "prioritized", "mask_illegal"):
             need(isinstance(getattr(self, flag), (bool, np.bool_)), flag, "use True or False")
         need(self.torch_threads is None or (_is_int(self.torch_threads) and self.torch_threads >= 1),
              "torch_threads", "use None or a positive integer")
@@ -360,6 +367,20 @@ class _SingleEnvCollector:
     def rng_generators(self) -> list[np.random.Generator]:
         return [self.env.unwrapped.np_random]
 
+    def action_masks(self) -> np.ndarray:
+        """Legal moves (1, n_actions) in the current observation's state."""
+        return np.asarray(_action_masks_of(self.env)(), dtype=bool).reshape(1, -1)
+
+
+def _action_masks_of(env: Any) -> Callable[[], np.ndarray]:
+    """``env.action_masks`` (or the unwrapped env's), with the fix when it has none."""
+    for candidate in (env, getattr(env, "unwrapped", None)):
+        method = getattr(candidate, "action_masks", None)
+        if callable(method):
+            return method
+    raise ValueError(f"mask_illegal=True needs an env with action_masks() (every etnapatrol env has it); "
+                     f"{type(env).__name__} has none: set mask_illegal=False or add the method")
+
 
 class _VectorEnvCollector:
     """Steps a ``gymnasium.vector.VectorEnv`` with next-step or same-step autoreset."""
@@ -423,6 +444,10 @@ class _VectorEnvCollector:
         if isinstance(own, np.random.Generator):  # (SyncVectorEnv's is the tuple of its envs')
             generators.append(own)
         return generators
+
+    def action_masks(self) -> np.ndarray:
+        """Legal moves (n_envs, n_actions); rows that autoreset at this step are ignored."""
+        return np.asarray(_action_masks_of(self.env)(), dtype=bool).reshape(self.n_envs, -1)
 
 
 def _row_info(infos: Mapping[str, Any], row: int) -> dict[str, Any]:
@@ -549,12 +574,15 @@ class QPolicy:
     (``name``, ``reset(env)``, ``act(obs, env, action_mask=None)``), e.g. the best weights."""
 
     def __init__(self, network: QNetwork, name: str, device: torch.device, bf16: bool = False,
-                 action_start: int = 0) -> None:
+                 action_start: int = 0, masks_illegal: bool = False) -> None:
         self.network = network.eval()
         self.name = name
         self.device = device
         self.bf16 = bf16
         self.action_start = action_start
+        #: picks the best legal move by itself (``DQNConfig.mask_illegal``): ``act`` reads the
+        #: env's mask when none is passed, and ``evaluate_policy`` always passes one
+        self.masks_illegal = bool(masks_illegal)
 
     def reset(self, env: Any = None) -> None:
         """Nothing to reset: the greedy policy is memoryless."""
@@ -572,7 +600,10 @@ class QPolicy:
         return (actions[0] if single else actions), None
 
     def act(self, obs: Any, env: Any = None, action_mask: Any = None) -> int:
-        """Greedy action for one observation; with a mask, the best legal move."""
+        """Greedy action for one observation; with a mask (or ``masks_illegal`` and an env),
+        the best legal move."""
+        if action_mask is None and self.masks_illegal and env is not None:
+            action_mask = _action_masks_of(env)()
         return int(self.predict(obs, True, action_mask)[0])
 
 
@@ -727,6 +758,8 @@ class DQNAgent:
                              f"the one the agent was built for")
         collector = (_VectorEnvCollector(env, self.obs_shape) if is_vector
                      else _SingleEnvCollector(env, self.obs_shape))
+        if self.config.mask_illegal:
+            _action_masks_of(env)  # fail now, with the fix, not at the first step
         if self.memory is None or collector.n_envs != self.n_envs:
             self.n_envs = collector.n_envs
             self._make_memory(self.n_envs)
@@ -751,12 +784,12 @@ class DQNAgent:
             q = self.q_net(obs) if self._fused is None else self._fused.q_values(obs)
         return q.cpu().numpy()
 
-    def _explore_actions(self, obs: np.ndarray, epsilon: float) -> np.ndarray:
+    def _explore_actions(self, obs: np.ndarray, epsilon: float, masks: np.ndarray | None = None) -> np.ndarray:
         # Two draws per env and step, always: the RNG stream does not depend on the Q-values.
         explore = self.rng.random(len(obs)) < epsilon
         actions = self.rng.integers(0, self.n_actions, size=len(obs))
         if not explore.all():
-            greedy = self.q_values(obs).argmax(axis=1)
+            greedy = _masked_argmax(self.q_values(obs), masks)
             actions = np.where(explore, actions, greedy)
         return actions
 
@@ -779,8 +812,16 @@ class DQNAgent:
         return (actions[0] if single else actions), None
 
     def act(self, obs: Any, env: Any = None, action_mask: Any = None) -> int:
-        """Greedy action of the online network (the shared ``PatrolPolicy`` interface)."""
+        """Greedy action of the online network (the shared ``PatrolPolicy`` interface); the best
+        legal one with a mask, or with ``mask_illegal`` and an env."""
+        if action_mask is None and self.masks_illegal and env is not None:
+            action_mask = _action_masks_of(env)()
         return int(self.predict(obs, True, action_mask)[0])
+
+    @property
+    def masks_illegal(self) -> bool:
+        """Whether the greedy policy picks among legal moves by itself (``mask_illegal``)."""
+        return bool(self.config.mask_illegal)
 
     def reset(self, env: Any = None) -> None:
         """``PatrolPolicy`` interface: nothing to reset."""
@@ -793,7 +834,7 @@ class DQNAgent:
         if weights == "best" and self._best_state is not None:
             network.load_state_dict(self._best_state)
         return QPolicy(network, f"{self.name}[{weights}]", self.device, self.config.bf16,
-                       self.action_start)
+                       self.action_start, masks_illegal=self.config.mask_illegal)
 
     # -------------------------------------------------------------- learning
     def learn(self, total_episodes: int, callback: Callable[["DQNAgent", dict], bool | None] | None = None
@@ -827,7 +868,8 @@ class DQNAgent:
                 # draw nothing, so that a run resumed with a fresh reset replays the same stream
                 actions = np.zeros(collector.n_envs, dtype=np.int64)
             else:
-                actions = self._explore_actions(obs, epsilon)
+                masks = collector.action_masks() if cfg.mask_illegal else None
+                actions = self._explore_actions(obs, epsilon, masks)
             next_obs, rewards, terminated, truncated, valid, final_infos = collector.step(
                 actions + self.action_start)
             n_valid = int(valid.sum())

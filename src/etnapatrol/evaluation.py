@@ -148,7 +148,9 @@ def evaluate_policy(policy, env: PatrolEnv, n_episodes: int = 20, seed: int = 0,
         policy: anything with ``reset(env)`` and ``act(obs, env, action_mask=None)`` (baselines),
             or with an SB3-style batched ``predict(obs, deterministic=True, action_mask=None)``.
         env: the :class:`PatrolEnv` to evaluate on (its parameters, map and observation).
-        masked: offer the policy the legal-move mask (agents then never move illegally).
+        masked: offer the policy the legal-move mask (agents then never move illegally); always
+            on for a policy that masks by itself (``policy.masks_illegal``, an agent trained
+            with ``mask_illegal=True``), and the result says so.
         batched: evaluate all episodes at once in a vector env; default: when the policy has
             ``predict``.
     """
@@ -158,6 +160,7 @@ def evaluate_policy(policy, env: PatrolEnv, n_episodes: int = 20, seed: int = 0,
         env = getattr(env, "unwrapped", env)
         if not isinstance(env, PatrolEnv):
             raise TypeError("evaluate_policy needs an etnapatrol PatrolEnv (or a wrapper of one)")
+    masked = bool(masked) or bool(getattr(policy, "masks_illegal", False))
     if batched is None:
         batched = hasattr(policy, "predict")
     run = _evaluate_batched if batched else _evaluate_sequential

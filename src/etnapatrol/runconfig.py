@@ -26,6 +26,7 @@ __all__ = [
     "agent_module",
     "infer_preset",
     "map_label",
+    "preset_budget",
     "preset_env",
     "PRESET_RUN",
     "RunConfig",
@@ -42,7 +43,7 @@ _HASH_LENGTH = 12
 _HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True, "keep_best": "reward",
                           "eval_every": 10, "eval_episodes": 8, "eval_metric": "weighted_idleness",
                           "budget_overrides": True, "augment": "none",
-                          "bootstrap_truncation": True}
+                          "bootstrap_truncation": True, "mask_illegal": False}
 
 
 def agent_module():
@@ -146,6 +147,7 @@ class RunConfig:
         Example: ``RunConfig.create(map="etna", preset="tuned", budget="thesis", recovery_rate=0.1)``.
         """
         agent_config = _agent_config_class().preset(preset, **dict(agent or {}))
+        budget = preset_budget(preset, budget)
         env = {"map": map, "relevance": relevance, "obs": "rgb", **preset_env(preset), **env_params}
         if env_preset is not None:
             env["preset"] = env_preset
@@ -254,6 +256,20 @@ PRESET_RUN: dict[str, dict[str, Any]] = {
     "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5, "first_visit_reward": "max"},
                "num_envs": 8},
 }
+
+
+def preset_budget(preset: str, budget: str | Budget) -> Budget:
+    """The budget a preset trains at: a named budget with the preset's own number of episodes
+    where :data:`PRESET_RUN` gives one (``"episodes": {budget name: episodes}``), else ``budget``.
+
+    The moves per episode and the budget's overrides stay; a custom budget (``--episodes``) is
+    taken as given.
+    """
+    resolved = get_budget(budget)
+    episodes = PRESET_RUN.get(preset, {}).get("episodes", {}).get(resolved.name)
+    if episodes is None or resolved != BUDGETS.get(resolved.name):
+        return resolved
+    return dataclasses.replace(resolved, episodes=int(episodes))
 
 
 def preset_env(preset: str) -> dict[str, Any]:

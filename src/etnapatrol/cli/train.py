@@ -362,7 +362,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return _error("evaluate", exc)
     result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked)
     summary = result.summary()
-    mask = "on (legal moves only)" if args.masked else "off (illegal moves possible)"
+    if getattr(policy, "masks_illegal", False):
+        mask = "on (legal moves only: the agent's own, mask_illegal)"
+    else:
+        mask = "on (legal moves only)" if args.masked else "off (illegal moves possible)"
     from etnapatrol.dynamics import PatrolParams
 
     moves, thesis_moves = env.params.max_steps, PatrolParams().max_steps
@@ -379,7 +382,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  {label:<14}{s['mean']:>10.3f}{s['std']:>10.3f}{ci:>22}")
     if args.json:
         data = result.to_dict() if hasattr(result, "to_dict") else {"summary": summary}
-        data = {"run": run.hash, "which": args.which, "masked": args.masked, "seed": args.seed, **data}
+        data = {"run": run.hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
         print(f"  written to {args.json}")
