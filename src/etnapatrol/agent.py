@@ -321,13 +321,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # returns and a discount of 0.98 (about 50 moves ahead: far enough to cross the Alps'
     # connectors, which 0.95 was not), a memory of 100,000 filled four times a move by the mirror
     # images, target copies every 1,000 env steps, epsilon at its floor after 40% of the episodes,
-    # and the weights of the best periodic greedy evaluation.
+    # a greedy choice among legal moves only (exploration still tries all), and the weights of
+    # the best periodic greedy evaluation. At quick it trains 160 episodes (PRESET_RUN).
     "patrol": dict(target="double", target_update="hard", target_update_per="step",
                    target_update_every=1000, network="conv", network_size=0.5, batch_size=64,
                    learning_rate=5e-4, memory_size=100_000, gamma=0.98, n_step=3,
                    epsilon_decay=0.95 / 600, epsilon_floor=0.05, learning_starts=1000,
                    replay_ratio=1.0, augment="mirrors", bootstrap_truncation=False,
-                   keep_best="evaluation", budget_overrides=False),
+                   mask_illegal=True, keep_best="evaluation", budget_overrides=False),
 }
 
 

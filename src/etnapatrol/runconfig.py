@@ -249,12 +249,15 @@ class RunConfig:
 #: over just-visited cells is paid for: with r_min = 0 the greedy policy looped on 40% of its
 #: moves) with r_max for every first visit (Table 4.1 read literally: under eq. 4.4 a first visit
 #: to a cell of interest 64 earns -0.124, and the agent left the low-interest rim unvisited), and
-#: collects with 8 envs.
+#: collects with 8 envs. At ``quick`` it trains 160 episodes, not 80 (48,000 moves and gradient
+#: steps, about 7 minutes alone on 2 cores, within the 15 minutes its issue allows): its held-out
+#: evaluations still improved at episode 80, and twice the data at half the gradient steps per
+#: move (the same cost) was worse than twice both (Alps seed 3: kappa 0.912 against 0.936).
 PRESET_RUN: dict[str, dict[str, Any]] = {
     "appendix": {"env": {"preset": "ancestor"}},
     "appendix-tuned": {"env": {"preset": "ancestor"}},
     "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5, "first_visit_reward": "max"},
-               "num_envs": 8},
+               "num_envs": 8, "episodes": {"quick": 160}},
 }
 
 
