@@ -93,6 +93,9 @@ def test_dry_run_plan(tmp_path, capsys):
         ("patrol_etna_reward_0", 0), ("patrol_etna_reward_1", 0)]  # first seed only
     assert not any(r["cached"] for r in rows) and rows[0]["env_steps"] == 4 * 30
     assert reproduce.format_plan(rows).endswith("16 runs, 16 to train (1,920 environment steps; plus the SB3 runs of 06_beyond)")
+    # at quick the patrol preset trains its own episodes, and the plan counts them
+    quick = {r["experiment"]: r["env_steps"] for r in reproduce.plan("quick", only=["06"], runs_dir=tmp_path)}
+    assert quick["patrol_alps"] == 160 * 300 and quick["tuned_alps"] in (0, 80 * 300)
     assert main(["reproduce", "--budget", "smoke", "--only", "05", "--dry-run", "--runs-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "tuned_alps" in out and "2 runs, 2 to train" in out

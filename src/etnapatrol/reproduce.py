@@ -407,7 +407,7 @@ def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Seq
                 done = recorded or Run(Path(runs_dir) / h, config).is_done
                 rows.append({"notebook": name, "experiment": experiment, "seed": config.seed, "hash": h,
                              "cached": done, "recorded": recorded,
-                             "env_steps": 0 if done else b.episodes * b.max_steps})
+                             "env_steps": 0 if done else config.budget.episodes * config.budget.max_steps})
     return rows
 
 
