@@ -5,8 +5,10 @@
 
 ``--variant V`` reads ``<map>_V_seed<S>.json`` and ``baselines_<map>_V.json`` instead: the
 earlier patrol agents, beside the classical policies on their own law (``thesislaw``: the
-thesis' law and a discount of 0.95; ``firstmax``: first visit = r_max, discount 0.95, Etna only).
-The default files are the patrol preset as it is (first visit = r_max, discount 0.98).
+thesis' law and a discount of 0.95; ``firstmax``: first visit = r_max, discount 0.95, Etna only;
+``80ep``: first visit = r_max, discount 0.98, 80 episodes at quick, no action mask). The default
+files are the patrol preset as it is (the same with 160 episodes and a greedy choice among legal
+moves, ``mask_illegal``).
 
 Agent rows: mean over the training seeds with a 95% Student-t interval over the seed means, and
 the per-seed means; classical rows: mean with the 95% bootstrap interval over their 20 episodes.

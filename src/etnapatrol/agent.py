@@ -370,7 +370,13 @@ class _SingleEnvCollector:
 
     def action_masks(self) -> np.ndarray:
         """Legal moves (1, n_actions) in the current observation's state."""
-        return np.asarray(_action_masks_of(self.env)(), dtype=bool).reshape(1, -1)
+        return _some_move(np.array(_action_masks_of(self.env)(), dtype=bool).reshape(1, -1))
+
+
+def _some_move(masks: np.ndarray) -> np.ndarray:
+    """Masks with every move allowed where none is legal (a cell with no flyable neighbour)."""
+    masks[~masks.any(axis=1)] = True
+    return masks
 
 
 def _action_masks_of(env: Any) -> Callable[[], np.ndarray]:
@@ -448,7 +454,7 @@ class _VectorEnvCollector:
 
     def action_masks(self) -> np.ndarray:
         """Legal moves (n_envs, n_actions); rows that autoreset at this step are ignored."""
-        return np.asarray(_action_masks_of(self.env)(), dtype=bool).reshape(self.n_envs, -1)
+        return _some_move(np.array(_action_masks_of(self.env)(), dtype=bool).reshape(self.n_envs, -1))
 
 
 def _row_info(infos: Mapping[str, Any], row: int) -> dict[str, Any]:
