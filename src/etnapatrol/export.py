@@ -231,8 +231,9 @@ def write_png(path: PatrolPath, file: str | os.PathLike, *, label_every: int | N
     from . import plotting
 
     m = path.patrol_map
-    fig = plotting.interest_map(m, title=f"{m.name}: {path.policy}, {path.moves} moves from {path.start} "
+    fig = plotting.interest_map(m, title=f"{m.name}: {path.policy}\n{path.moves} moves from {path.start} "
                                           f"(seed {path.seed})")
+    fig.set_size_inches(6.6, 4.8)  # room for the second colour bar, so the title is not clipped
     ax = fig.axes[0]
     steps, cells = path.waypoints()
     xy = cells[:, ::-1].astype(np.float64)       # (col, row) = (x, y) on the picture
