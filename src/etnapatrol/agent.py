@@ -368,15 +368,25 @@ class _SingleEnvCollector:
     def rng_generators(self) -> list[np.random.Generator]:
         return [self.env.unwrapped.np_random]
 
-    def action_masks(self) -> np.ndarray:
-        """Legal moves (1, n_actions) in the current observation's state."""
-        return _some_move(np.array(_action_masks_of(self.env)(), dtype=bool).reshape(1, -1))
 
+def _training_masks(env: Any, n_envs: int) -> Callable[[], np.ndarray]:
+    """The legal moves (n_envs, n_actions) of a training env's current states, every move allowed
+    where none is legal (a cell with no flyable neighbour); rows that autoreset are ignored."""
+    action_masks = _action_masks_of(env)
 
-def _some_move(masks: np.ndarray) -> np.ndarray:
-    """Masks with every move allowed where none is legal (a cell with no flyable neighbour)."""
-    masks[~masks.any(axis=1)] = True
+    def masks() -> np.ndarray:
+        out = np.array(action_masks(), dtype=bool).reshape(n_envs, -1)
+        out[~out.any(axis=1)] = True
+        return out
+
     return masks
+
+
+def _own_mask(policy: Any, env: Any, action_mask: Any) -> Any:
+    """The mask a greedy ``act`` uses: the one given, else the env's for a self-masking policy."""
+    if action_mask is None and policy.masks_illegal and env is not None:
+        return _action_masks_of(env)()
+    return action_mask
 
 
 def _action_masks_of(env: Any) -> Callable[[], np.ndarray]:
@@ -451,10 +461,6 @@ class _VectorEnvCollector:
         if isinstance(own, np.random.Generator):  # (SyncVectorEnv's is the tuple of its envs')
             generators.append(own)
         return generators
-
-    def action_masks(self) -> np.ndarray:
-        """Legal moves (n_envs, n_actions); rows that autoreset at this step are ignored."""
-        return _some_move(np.array(_action_masks_of(self.env)(), dtype=bool).reshape(self.n_envs, -1))
 
 
 def _row_info(infos: Mapping[str, Any], row: int) -> dict[str, Any]:
@@ -609,9 +615,7 @@ class QPolicy:
     def act(self, obs: Any, env: Any = None, action_mask: Any = None) -> int:
         """Greedy action for one observation; with a mask (or ``masks_illegal`` and an env),
         the best legal move."""
-        if action_mask is None and self.masks_illegal and env is not None:
-            action_mask = _action_masks_of(env)()
-        return int(self.predict(obs, True, action_mask)[0])
+        return int(self.predict(obs, True, _own_mask(self, env, action_mask))[0])
 
 
 
@@ -712,6 +716,7 @@ class DQNAgent:
         self.n_envs = 1
         self.env = None
         self._collector = None
+        self._legal_masks: Callable[[], np.ndarray] | None = None  # mask_illegal: set_env sets it
         self._env_seeded = False
         self.memory: ReplayMemory | None = None
         if env is not None:
@@ -765,8 +770,8 @@ class DQNAgent:
                              f"the one the agent was built for")
         collector = (_VectorEnvCollector(env, self.obs_shape) if is_vector
                      else _SingleEnvCollector(env, self.obs_shape))
-        if self.config.mask_illegal:
-            _action_masks_of(env)  # fail now, with the fix, not at the first step
+        # looked up once (failing now, with the fix, for an env without masks), not every step
+        self._legal_masks = _training_masks(env, collector.n_envs) if self.config.mask_illegal else None
         if self.memory is None or collector.n_envs != self.n_envs:
             self.n_envs = collector.n_envs
             self._make_memory(self.n_envs)
@@ -821,9 +826,7 @@ class DQNAgent:
     def act(self, obs: Any, env: Any = None, action_mask: Any = None) -> int:
         """Greedy action of the online network (the shared ``PatrolPolicy`` interface); the best
         legal one with a mask, or with ``mask_illegal`` and an env."""
-        if action_mask is None and self.masks_illegal and env is not None:
-            action_mask = _action_masks_of(env)()
-        return int(self.predict(obs, True, action_mask)[0])
+        return int(self.predict(obs, True, _own_mask(self, env, action_mask))[0])
 
     @property
     def masks_illegal(self) -> bool:
@@ -875,7 +878,7 @@ class DQNAgent:
                 # draw nothing, so that a run resumed with a fresh reset replays the same stream
                 actions = np.zeros(collector.n_envs, dtype=np.int64)
             else:
-                masks = collector.action_masks() if cfg.mask_illegal else None
+                masks = None if self._legal_masks is None else self._legal_masks()
                 actions = self._explore_actions(obs, epsilon, masks)
             next_obs, rewards, terminated, truncated, valid, final_infos = collector.step(
                 actions + self.action_start)

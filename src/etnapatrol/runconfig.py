@@ -250,7 +250,8 @@ class RunConfig:
 #: moves) with r_max for every first visit (Table 4.1 read literally: under eq. 4.4 a first visit
 #: to a cell of interest 64 earns -0.124, and the agent left the low-interest rim unvisited), and
 #: collects with 8 envs. At ``quick`` it trains 160 episodes, not 80 (48,000 moves and gradient
-#: steps, about 7 minutes alone on 2 cores, within the 15 minutes its issue allows): its held-out
+#: steps: 13.5 to 15 minutes a run measured with two runs sharing the 2 cores, within the 15
+#: minutes its issue allows): its held-out
 #: evaluations still improved at episode 80, and twice the data at half the gradient steps per
 #: move (the same cost) was worse than twice both (Alps seed 3: kappa 0.912 against 0.936).
 PRESET_RUN: dict[str, dict[str, Any]] = {
