@@ -6,19 +6,108 @@ Episode ``i`` starts from ``env.reset(seed=seed + i)``, so two policies evaluate
 seed fly from the same start cells. A policy with an SB3-style batched ``predict`` (the DQN
 agents) is evaluated on all episodes at once in a :class:`PatrolVectorEnv`; the result is the same
 as one episode after the other, only faster.
+
+A :class:`TestProtocol` names how a trained policy is tested (:data:`PROTOCOLS`): ``greedy``,
+the strict test (every move the policy's own), and ``thesis``, the thesis' own test: its code acts
+only through an epsilon-greedy ``take_action`` at the agent's current epsilon and never resets it
+after training, so its 20 tests ran epsilon-greedy at the end of training's epsilon. Each protocol
+takes the start reading (the env's random start cells, or the map's take-off cell) as an option.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy import stats
 
 from .env import PatrolEnv, PatrolVectorEnv
 from .metrics import LOWER_IS_BETTER, METRIC_NAMES, metrics_from_log, path_metrics
+
+
+__all__ = [
+    "EvaluationResult",
+    "PROTOCOLS",
+    "START_READINGS",
+    "TestProtocol",
+    "VERDICTS",
+    "confidence_interval",
+    "difference_interval",
+    "evaluate_policy",
+    "get_protocol",
+    "seed_interval",
+    "summarize",
+    "trend_verdict",
+]
+
+
+#: The start readings of a test: the env's own rule (``None``), random flyable cells, the take-off cell.
+START_READINGS = ("random", "takeoff")
+
+
+@dataclass(frozen=True)
+class TestProtocol:
+    """How a trained policy is tested.
+
+    Attributes:
+        name: the protocol's name, recorded with every result (``greedy``, ``thesis``, or custom).
+        epsilon: the probability of a uniformly random move (any of the 8, legal or not, as the
+            thesis' ``take_action``) at each step; ``None``: the policy's own epsilon at the end
+            of its training (``policy.training_epsilon``), which the thesis' tests ran at.
+        start: ``"random"`` (seeded random flyable cells), ``"takeoff"`` (the map's take-off
+            cell), or ``None``: the env's own start rule (``PatrolParams.start``).
+    """
+
+    __test__ = False  # not a pytest class
+
+    name: str
+    epsilon: float | None = 0.0
+    start: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.epsilon is not None and not 0.0 <= float(self.epsilon) <= 1.0:
+            raise ValueError(f"protocol {self.name!r}: epsilon={self.epsilon!r}: use a probability in [0, 1] "
+                             "(or None for the policy's final training epsilon)")
+        if self.start is not None and self.start not in START_READINGS:
+            raise ValueError(f"protocol {self.name!r}: start={self.start!r}: use one of "
+                             f"{', '.join(START_READINGS)} (or None for the env's own start rule)")
+
+    def resolve_epsilon(self, policy: Any) -> float:
+        """The epsilon this protocol tests ``policy`` at."""
+        if self.epsilon is not None:
+            return float(self.epsilon)
+        eps = getattr(policy, "training_epsilon", None)
+        if eps is None:
+            raise ValueError(
+                f"protocol {self.name!r} tests at the policy's final training epsilon, and "
+                f"{_policy_name(policy)!r} has none (not a trained agent's policy): pass epsilon=E "
+                "(etnapatrol evaluate --epsilon E)")
+        return float(eps)
+
+
+#: The named test protocols: ``greedy`` (ours: the strict test) and ``thesis`` (its code's).
+PROTOCOLS: dict[str, TestProtocol] = {
+    "greedy": TestProtocol("greedy", epsilon=0.0),
+    "thesis": TestProtocol("thesis", epsilon=None),
+}
+
+
+def get_protocol(protocol: str | TestProtocol = "greedy", *, epsilon: float | None = None,
+                 start: str | None = None) -> TestProtocol:
+    """The protocol named ``protocol`` (or ``protocol`` itself), with ``epsilon`` / ``start`` set
+    where given (a protocol whose epsilon is changed is named ``<name>@eps<E>``)."""
+    if not isinstance(protocol, TestProtocol):
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"unknown test protocol {protocol!r}; use one of {', '.join(PROTOCOLS)}")
+        protocol = PROTOCOLS[protocol]
+    if epsilon is not None and epsilon != protocol.epsilon:
+        protocol = replace(protocol, name=f"{protocol.name}@eps{float(epsilon):g}", epsilon=float(epsilon))
+    if start is not None:
+        protocol = replace(protocol, start=start)
+    return protocol
 
 
 def confidence_interval(values: np.ndarray, confidence: float = 0.95, n_resamples: int = 2000,
@@ -35,16 +124,55 @@ def confidence_interval(values: np.ndarray, confidence: float = 0.95, n_resample
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def seed_interval(seed_means: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
-    """Student-t interval of the mean over training seeds (one value per seed): with five seeds a
-    bootstrap of five numbers is too coarse; the t interval is the usual choice (Henderson et al.
-    2018, "Deep RL that matters")."""
-    values = np.asarray(seed_means, dtype=np.float64)
-    values = values[np.isfinite(values)]
-    if values.size < 2:
-        return (float(values[0]), float(values[0])) if values.size else (float("nan"), float("nan"))
-    half = stats.t.ppf(0.5 + confidence / 2, values.size - 1) * values.std(ddof=1) / np.sqrt(values.size)
-    return float(values.mean() - half), float(values.mean() + half)
+def seed_interval(seed_means: np.ndarray, confidence: float = 0.95, n_resamples: int = 10_000,
+                  seed: int = 0) -> tuple[float, float]:
+    """95% interval of the mean over training seeds (one value per seed): the percentile
+    bootstrap over the seed means (scipy.stats.bootstrap), so it stays within the values' range
+    (a kappa interval never leaves [0, 1]; a Student-t interval over five seeds can: [-0.014,
+    0.167] was drawn for a kappa before). With few seeds it is narrower than a t interval, so
+    read it with the seed means beside it (every table and figure gives them)."""
+    return confidence_interval(seed_means, confidence, n_resamples=n_resamples, seed=seed)
+
+
+def difference_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95, n_resamples: int = 10_000,
+                        seed: int = 0) -> tuple[float, float, float]:
+    """(mean(a) - mean(b), low, high): the difference of two arms' seed means with its
+    percentile-bootstrap interval, each arm's seeds resampled on their own (two independent
+    samples, scipy.stats.bootstrap)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size == 0 or b.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    diff = float(a.mean() - b.mean())
+    if a.size < 2 or b.size < 2 or (np.all(a == a[0]) and np.all(b == b[0])):
+        return diff, diff, diff
+    res = stats.bootstrap((a, b), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
+                          confidence_level=confidence, n_resamples=n_resamples, method="percentile",
+                          vectorized=True, paired=False, rng=np.random.default_rng(seed))
+    return diff, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+#: The three verdicts of a trend test.
+VERDICTS = ("reproduced", "contradicted", "not distinguishable")
+
+
+def trend_verdict(low: float, high: float, expected_sign: int) -> str:
+    """The verdict on a claimed trend from the interval of the difference (first arm minus
+    second): ``reproduced`` when the whole interval lies on the claimed side of 0
+    (``expected_sign`` +1: the first arm is higher), ``contradicted`` when it lies wholly on the
+    other side, else ``not distinguishable``."""
+    if expected_sign not in (1, -1):
+        raise ValueError(f"expected_sign={expected_sign!r}: use +1 (first arm higher) or -1 (lower)")
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "not distinguishable"
+    lo, hi = expected_sign * low, expected_sign * high
+    lo, hi = min(lo, hi), max(lo, hi)
+    if lo > 0:
+        return "reproduced"
+    if hi < 0:
+        return "contradicted"
+    return "not distinguishable"
 
 
 def summarize(values: np.ndarray) -> dict[str, float]:
@@ -141,8 +269,9 @@ def _policy_name(policy) -> str:
 
 
 def evaluate_policy(policy, env: PatrolEnv, n_episodes: int = 20, seed: int = 0, masked: bool = False,
-                    batched: bool | None = None) -> EvaluationResult:
-    """Fly ``n_episodes`` episodes with ``policy`` (greedy for agents) and measure them (SPEC §3).
+                    batched: bool | None = None, protocol: str | TestProtocol = "greedy",
+                    epsilon: float | None = None, start: str | None = None) -> EvaluationResult:
+    """Fly ``n_episodes`` episodes with ``policy`` under a test ``protocol`` and measure them (SPEC §3).
 
     Args:
         policy: anything with ``reset(env)`` and ``act(obs, env, action_mask=None)`` (baselines),
@@ -150,9 +279,16 @@ def evaluate_policy(policy, env: PatrolEnv, n_episodes: int = 20, seed: int = 0,
         env: the :class:`PatrolEnv` to evaluate on (its parameters, map and observation).
         masked: offer the policy the legal-move mask (agents then never move illegally); always
             on for a policy that masks by itself (``policy.masks_illegal``, an agent trained
-            with ``mask_illegal=True``), and the result says so.
+            with ``mask_illegal=True``), and the result says so. A protocol's random moves are
+            drawn from all 8 moves, masked or not (the thesis' ``take_action``).
         batched: evaluate all episodes at once in a vector env; default: when the policy has
-            ``predict``.
+            ``predict``. Both give the same result.
+        protocol: ``"greedy"`` (the strict test), ``"thesis"`` (epsilon-greedy at the policy's
+            final training epsilon), or a :class:`TestProtocol`; ``epsilon`` and ``start``
+            override its epsilon and start reading (see :func:`get_protocol`).
+
+    Episode ``i``'s random moves come from its own generator (``seed``, ``i``), so a result does
+    not depend on ``batched``, and two policies tested with the same seed draw the same coins.
     """
     if n_episodes < 1:
         raise ValueError(f"n_episodes={n_episodes}: evaluate at least one episode")
@@ -160,14 +296,38 @@ def evaluate_policy(policy, env: PatrolEnv, n_episodes: int = 20, seed: int = 0,
         env = getattr(env, "unwrapped", env)
         if not isinstance(env, PatrolEnv):
             raise TypeError("evaluate_policy needs an etnapatrol PatrolEnv (or a wrapper of one)")
+    protocol = get_protocol(protocol, epsilon=epsilon, start=start)
+    eps = protocol.resolve_epsilon(policy)
+    if protocol.start is not None and protocol.start != env.params.start:
+        env = PatrolEnv(**{**env.init_kwargs, "start": protocol.start})
     masked = bool(masked) or bool(getattr(policy, "masks_illegal", False))
     if batched is None:
         batched = hasattr(policy, "predict")
+    coins = _Coins(n_episodes, seed, eps, env.action_space.n) if eps > 0 else None
     run = _evaluate_batched if batched else _evaluate_sequential
-    return run(policy, env, n_episodes, seed, masked)
+    result = run(policy, env, n_episodes, seed, masked, coins)
+    result.extra.update(protocol=protocol.name, epsilon=eps, start=env.params.start)
+    return result
 
 
-def _evaluate_sequential(policy, env: PatrolEnv, n_episodes, seed, masked) -> EvaluationResult:
+class _Coins:
+    """The protocol's random moves: episode ``i`` draws (explore?, move) from its own generator
+    at every step, whether it explores or not, so batched and sequential tests draw alike."""
+
+    def __init__(self, n_episodes: int, seed: int, epsilon: float, n_actions: int) -> None:
+        self.epsilon, self.n_actions = float(epsilon), int(n_actions)
+        self.rngs = [np.random.default_rng([int(seed), i, 0x7E57]) for i in range(n_episodes)]
+
+    def apply(self, actions: np.ndarray, episodes: range | list[int]) -> np.ndarray:
+        out = np.asarray(actions, dtype=np.int64).copy()
+        for k, i in enumerate(episodes):
+            explore, move = self.rngs[i].random() < self.epsilon, self.rngs[i].integers(self.n_actions)
+            if explore:
+                out[k] = move
+        return out
+
+
+def _evaluate_sequential(policy, env: PatrolEnv, n_episodes, seed, masked, coins) -> EvaluationResult:
     steps = env.params.max_steps
     logs, returns, visits, interest = [], np.zeros(n_episodes), [], []
     paths = np.zeros((n_episodes, steps + 1, 2), dtype=np.int16)
@@ -177,7 +337,10 @@ def _evaluate_sequential(policy, env: PatrolEnv, n_episodes, seed, masked) -> Ev
         paths[i, 0] = env.agent_cell
         for t in range(1, steps + 1):
             mask = env.action_masks() if masked else None
-            obs, reward, terminated, truncated, _ = env.step(policy.act(obs, env, action_mask=mask))
+            action = policy.act(obs, env, action_mask=mask)
+            if coins is not None:
+                action = int(coins.apply(np.array([action]), [i])[0])
+            obs, reward, terminated, truncated, _ = env.step(action)
             returns[i] += reward
             paths[i, t] = env.agent_cell
             if terminated or truncated:
@@ -190,7 +353,7 @@ def _evaluate_sequential(policy, env: PatrolEnv, n_episodes, seed, masked) -> Ev
     return _result(policy, env, seed, masked, log, returns, np.stack(visits), np.stack(interest), paths)
 
 
-def _evaluate_batched(policy, env: PatrolEnv, n_episodes, seed, masked) -> EvaluationResult:
+def _evaluate_batched(policy, env: PatrolEnv, n_episodes, seed, masked, coins) -> EvaluationResult:
     venv = PatrolVectorEnv(n_episodes, **env.init_kwargs)
     d = venv.dynamics
     steps = env.params.max_steps
@@ -202,8 +365,12 @@ def _evaluate_batched(policy, env: PatrolEnv, n_episodes, seed, masked) -> Evalu
     for t in range(1, steps + 1):
         mask = venv.action_masks() if masked else None
         actions, _ = policy.predict(obs, deterministic=True, action_mask=mask)
+        actions = np.asarray(actions, dtype=np.int64).reshape(n_episodes)
+        if coins is not None:  # the running episodes draw, as they would one after the other
+            live = np.flatnonzero(running)
+            actions[live] = coins.apply(actions[live], live.tolist())
         # Finished episodes are frozen: step only the running ones (no autoreset here).
-        rewards, illegal = d.step(np.asarray(actions, dtype=np.int64).reshape(n_episodes), running)
+        rewards, illegal = d.step(actions, running)
         returns += np.where(running, rewards, 0.0)
         paths[:, t] = np.stack(np.divmod(d.positions, d.width), axis=1)
         if env.params.terminate_on_illegal:

@@ -1,0 +1,160 @@
+"""Test protocols (issue 18): the strict greedy test and the thesis' epsilon-greedy one."""
+
+import numpy as np
+import pytest
+
+from etnapatrol import PatrolEnv
+from etnapatrol.dynamics import ACTION_DELTAS
+from etnapatrol.evaluation import PROTOCOLS, TestProtocol, evaluate_policy, get_protocol
+
+
+class _FirstLegal:
+    """A deterministic policy with both interfaces (``act`` and a batched ``predict``): the
+    first legal move in the action order, so its greedy flight is known and loops."""
+
+    name = "first-legal"
+
+    def __init__(self, training_epsilon=None):
+        if training_epsilon is not None:
+            self.training_epsilon = training_epsilon
+
+    def reset(self, env=None):
+        pass
+
+    def act(self, obs, env, action_mask=None):
+        return int(np.argmax(env.action_masks()))
+
+    def predict(self, obs, deterministic=True, action_mask=None):
+        # obs is the position observation (row, col); legal = the next cell is flyable
+        obs = np.atleast_2d(np.asarray(obs))
+        grid = self.grid
+        rows, cols = np.rint(obs[:, 0] * (grid.shape[0] - 1)).astype(int), np.rint(obs[:, 1] * (grid.shape[1] - 1)).astype(int)
+        out = np.zeros(len(obs), dtype=np.int64)
+        for k, (r, c) in enumerate(zip(rows, cols)):
+            for a, (dr, dc) in enumerate(ACTION_DELTAS):
+                rr, cc = r + dr, c + dc
+                if 0 <= rr < grid.shape[0] and 0 <= cc < grid.shape[1] and grid[rr, cc]:
+                    out[k] = a
+                    break
+        return out, None
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PatrolEnv(map="etna", obs="position", max_steps=40)
+
+
+def _sequential_only(policy):
+    class Seq:
+        name = policy.name
+        reset = policy.reset
+        act = policy.act
+    seq = Seq()
+    if hasattr(policy, "training_epsilon"):
+        seq.training_epsilon = policy.training_epsilon
+    return seq
+
+
+def test_the_named_protocols():
+    assert PROTOCOLS["greedy"].epsilon == 0.0
+    assert PROTOCOLS["thesis"].epsilon is None  # the policy's own final training epsilon
+    assert get_protocol("thesis", epsilon=0.1).epsilon == 0.1
+    assert get_protocol("thesis", epsilon=0.1).name == "thesis@eps0.1"
+    assert get_protocol("greedy", start="takeoff").start == "takeoff"
+    with pytest.raises(ValueError, match="unknown test protocol 'strict'"):
+        get_protocol("strict")
+    with pytest.raises(ValueError, match=r"epsilon=1.5: use a probability"):
+        TestProtocol("x", epsilon=1.5)
+    with pytest.raises(ValueError, match="start='home'"):
+        get_protocol("greedy", start="home")
+
+
+def test_greedy_protocol_is_the_plain_evaluation(env):
+    from etnapatrol.baselines import make_baseline
+
+    plain = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=4)
+    named = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=4, protocol="greedy")
+    zero = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=4, epsilon=0.0)
+    for k in plain.metrics:
+        np.testing.assert_array_equal(plain.metrics[k], named.metrics[k])
+        np.testing.assert_array_equal(plain.metrics[k], zero.metrics[k])
+    assert named.extra == {"protocol": "greedy", "epsilon": 0.0, "start": "random"}
+
+
+def test_epsilon_moves_are_the_same_batched_and_one_by_one(env):
+    policy = _FirstLegal()
+    policy.grid = env.patrol_map.grid
+    batched = evaluate_policy(policy, env, n_episodes=4, seed=2, epsilon=0.3, batched=True)
+    sequential = evaluate_policy(_sequential_only(policy), env, n_episodes=4, seed=2, epsilon=0.3, batched=False)
+    np.testing.assert_array_equal(batched.paths, sequential.paths)
+    for k in batched.metrics:
+        np.testing.assert_array_equal(batched.metrics[k], sequential.metrics[k])
+    greedy = evaluate_policy(policy, env, n_episodes=4, seed=2)
+    assert not np.array_equal(batched.paths, greedy.paths)  # the coins changed the flight
+
+
+def test_epsilon_one_is_the_same_random_walk_for_any_policy(env):
+    from etnapatrol.baselines import make_baseline
+
+    a = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=1, epsilon=1.0)
+    b = evaluate_policy(make_baseline("lawnmower"), env, n_episodes=3, seed=1, epsilon=1.0)
+    np.testing.assert_array_equal(a.paths, b.paths)
+    # every move uniform over the 8, legal or not (the thesis' take_action): some are illegal
+    assert a.metrics["illegal_moves"].sum() > 0
+    rate = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=1, epsilon=0.25)
+    assert 0 < rate.metrics["illegal_moves"].sum() < a.metrics["illegal_moves"].sum()
+
+
+def test_thesis_protocol_tests_at_the_policys_training_epsilon(env):
+    trained = _FirstLegal(training_epsilon=0.2)
+    trained.grid = env.patrol_map.grid
+    thesis = evaluate_policy(trained, env, n_episodes=3, seed=0, protocol="thesis")
+    explicit = evaluate_policy(trained, env, n_episodes=3, seed=0, epsilon=0.2)
+    np.testing.assert_array_equal(thesis.paths, explicit.paths)
+    assert thesis.extra["protocol"] == "thesis" and thesis.extra["epsilon"] == 0.2
+    untrained = _FirstLegal()
+    with pytest.raises(ValueError, match=r"final training epsilon.*--epsilon E"):
+        evaluate_policy(untrained, env, n_episodes=1, protocol="thesis")
+
+
+def test_takeoff_start_reading(env):
+    from etnapatrol.baselines import make_baseline
+
+    res = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=0, start="takeoff")
+    takeoff = tuple(env.patrol_map.takeoff)
+    assert all(tuple(p) == takeoff for p in res.paths[:, 0])
+    assert res.extra["start"] == "takeoff"
+    random = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=0)
+    assert len({tuple(p) for p in random.paths[:, 0]}) > 1
+
+
+# ------------------------------------------------------------------ intervals over seeds, trends
+
+
+def test_seed_interval_stays_within_the_metrics_range():
+    from etnapatrol.evaluation import seed_interval
+
+    kappas = np.array([0.0, 0.01, 0.02, 0.15, 0.2])  # a t interval of these goes below 0
+    low, high = seed_interval(kappas)
+    assert kappas.min() <= low < kappas.mean() < high <= kappas.max()
+    assert seed_interval([0.3]) == (0.3, 0.3)
+    assert seed_interval([0.4, 0.4, 0.4]) == (0.4, 0.4)
+
+
+def test_difference_interval_and_verdicts():
+    from etnapatrol.evaluation import difference_interval, trend_verdict
+
+    ddqn, dqn = [0.60, 0.65, 0.62, 0.70, 0.66], [0.40, 0.42, 0.45, 0.38, 0.41]
+    diff, low, high = difference_interval(ddqn, dqn)
+    assert diff == pytest.approx(np.mean(ddqn) - np.mean(dqn))
+    assert 0 < low < diff < high
+    assert trend_verdict(low, high, +1) == "reproduced"
+    assert trend_verdict(low, high, -1) == "contradicted"
+    diff, low, high = difference_interval([0.5, 0.6, 0.4], [0.45, 0.55, 0.5])
+    assert low < 0 < high
+    assert trend_verdict(low, high, +1) == "not distinguishable"
+    # the interval is over the arms' seeds resampled independently: unequal seed counts work
+    diff, low, high = difference_interval([1.0, 2.0, 3.0], [0.0, 0.0, 1.0, 1.0, 0.5])
+    assert low <= diff <= high
+    with pytest.raises(ValueError, match="expected_sign"):
+        trend_verdict(0.1, 0.2, 0)
