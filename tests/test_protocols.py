@@ -156,5 +156,47 @@ def test_difference_interval_and_verdicts():
     # the interval is over the arms' seeds resampled independently: unequal seed counts work
     diff, low, high = difference_interval([1.0, 2.0, 3.0], [0.0, 0.0, 1.0, 1.0, 0.5])
     assert low <= diff <= high
+    assert trend_verdict(-0.1, 0.2, 0) == "reproduced"  # a claim of no difference
+    assert trend_verdict(0.1, 0.2, 0) == "contradicted"
     with pytest.raises(ValueError, match="expected_sign"):
-        trend_verdict(0.1, 0.2, 0)
+        trend_verdict(0.1, 0.2, 2)
+
+
+def _result(kappas, t_effs):
+    from etnapatrol.evaluation import EvaluationResult
+
+    n = len(kappas)
+    return EvaluationResult(policy="x", seed=0, masked=False,
+                            metrics={"kappa": np.asarray(kappas, float), "t_eff": np.asarray(t_effs, float)},
+                            visit_counts=np.zeros((n, 1, 1)), final_interest=np.zeros((n, 1, 1)),
+                            paths=np.zeros((n, 2, 2)))
+
+
+def test_claim_rows_read_the_seeds_as_the_thesis_read_its_tests():
+    from etnapatrol.study.experiments import EXPERIMENTS
+    from etnapatrol.study.trends import THESIS_CLAIMS, TRENDS, claim_rows, trend_rows
+
+    for c in THESIS_CLAIMS:
+        assert c.experiment in EXPERIMENTS and (c.ratio_to is None or c.ratio_to in EXPERIMENTS)
+    for t in TRENDS:
+        assert t.first in EXPERIMENTS and t.second in EXPERIMENTS, t
+    # three seeds of the tuned arm: the best test (max kappa) and its T_eff, per seed
+    tuned = [_result([0.5, 0.9, 0.7], [60, 80, 70]), _result([0.85, 0.6], [90, 50]), _result([0.95, 0.2], [85, 10])]
+    rows = {r["quantity"]: r for r in claim_rows({"tuned_etna": tuned})}
+    best = rows["tuned DDQN: best test kappa"]
+    assert best["seed_values"] == [0.9, 0.85, 0.95] and best["n_seeds"] == 3
+    assert best["mean"] == pytest.approx(0.9) and best["verdict"] == "reproduced"  # thesis 0.90 inside
+    assert rows["tuned DDQN: best test T_eff"]["seed_values"] == [80, 90, 85]
+    mean = rows["tuned DDQN, Etna: kappa (mean)"]
+    assert mean["seed_values"] == [pytest.approx(0.7), pytest.approx(0.725), pytest.approx(0.575)]
+    assert mean["verdict"] == "ours lower"  # 0.82 above the interval
+    assert rows["tuned DDQN, Alps: kappa (mean)"]["verdict"] == "not measured"
+    assert rows["tuned DDQN: Alps / Etna T_eff (mean)"]["verdict"] == "not measured"
+    # an upper bound: position below 40%
+    position = [_result([0.1, 0.2], [100, 100]), _result([0.15, 0.1], [100, 100])]
+    rows = {r["quantity"]: r for r in claim_rows({"dqn_position": position})}
+    assert rows["position: kappa (mean)"]["verdict"] == "reproduced"
+    trends = {r["trend"]: r for r in trend_rows({"dqn_rgb": tuned, "dqn_position": position})}
+    rgb = trends["RGB covers more than position"]
+    assert rgb["difference"] > 0 and rgb["verdict"] == "reproduced"
+    assert trends["DDQN covers more than DQN"]["verdict"] == "not measured"

@@ -160,14 +160,16 @@ VERDICTS = ("reproduced", "contradicted", "not distinguishable")
 def trend_verdict(low: float, high: float, expected_sign: int) -> str:
     """The verdict on a claimed trend from the interval of the difference (first arm minus
     second): ``reproduced`` when the whole interval lies on the claimed side of 0
-    (``expected_sign`` +1: the first arm is higher), ``contradicted`` when it lies wholly on the
-    other side, else ``not distinguishable``."""
-    if expected_sign not in (1, -1):
-        raise ValueError(f"expected_sign={expected_sign!r}: use +1 (first arm higher) or -1 (lower)")
+    (``expected_sign`` +1: the first arm is higher, -1: lower), ``contradicted`` when it lies
+    wholly on the other side, else ``not distinguishable``. ``expected_sign`` 0 is a claim of no
+    difference: ``reproduced`` when the interval holds 0, else ``contradicted``."""
+    if expected_sign not in (1, 0, -1):
+        raise ValueError(f"expected_sign={expected_sign!r}: use +1 (first arm higher), -1 (lower) or 0 (no difference)")
     if not (np.isfinite(low) and np.isfinite(high)):
         return "not distinguishable"
-    lo, hi = expected_sign * low, expected_sign * high
-    lo, hi = min(lo, hi), max(lo, hi)
+    if expected_sign == 0:
+        return "reproduced" if low <= 0 <= high else "contradicted"
+    lo, hi = sorted((expected_sign * low, expected_sign * high))
     if lo > 0:
         return "reproduced"
     if hi < 0:
