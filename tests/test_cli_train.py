@@ -96,6 +96,26 @@ def test_train_then_list_then_evaluate(capsys, tmp_path):
     assert len(data["episodes"]["kappa"]) == 3
     assert max(data["episodes"]["illegal_moves"]) == 0  # the mask allows legal moves only
 
+    # the thesis' own test: epsilon-greedy at the run's final training epsilon, from the take-off cell
+    from etnapatrol.runstore import Run
+
+    final = Run(run_dir).config.final_epsilon()
+    report = tmp_path / "thesis.json"
+    code, out, err = run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--episodes", "3",
+                             "--protocol", "thesis", "--start", "takeoff", "--json", str(report))
+    assert code == 0, err
+    assert f"protocol thesis: epsilon-greedy at epsilon {final:g} (the run's final training epsilon" in out
+    assert "starts: the map's take-off cell" in out
+    data = json.loads(report.read_text())
+    assert data["protocol"] == "thesis" and data["epsilon"] == final and data["start"] == "takeoff"
+    code, out, err = run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--episodes", "2",
+                             "--epsilon", "0.5")
+    assert code == 0 and "protocol greedy@eps0.5: epsilon-greedy at epsilon 0.5" in out
+    with pytest.raises(SystemExit) as exit_:
+        run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--epsilon", "2")
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "'2' is not a probability" in err and "Traceback" not in err
+
     picture = tmp_path / "curves.png"
     code, out, err = run_cli(capsys, "runs", "plot", run_dir.name[:6], "--dir", str(out_dir), "-o", str(picture),
                              "--metrics", "reward", "illegal_moves")

@@ -171,6 +171,12 @@ class RunConfig:
         """The DQNConfig scaled to the budget (:func:`scale_agent_config`)."""
         return scale_agent_config(self.agent, self.budget)
 
+    def final_epsilon(self) -> float:
+        """Epsilon at the end of training: ``max(floor, start - decay * episodes)`` of the scaled
+        schedule, the exploration rate the thesis' own tests ran at (the ``thesis`` protocol)."""
+        cfg = self.agent_config()
+        return float(max(cfg.epsilon_floor, cfg.epsilon_start - cfg.epsilon_decay * self.budget.episodes))
+
     def make_env(self, **overrides: Any) -> Any:
         """One ``PatrolEnv`` with this run's parameters (``overrides`` change some)."""
         from etnapatrol.env import PatrolEnv

@@ -354,13 +354,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     user_errors = _user_errors()
     try:
-        run = open_run(args.run, args.dir)
-        env = run.make_env()
-        agent = load_run_agent(run, args.which, env)
-        policy = _as_policy(agent)
+        if Path(args.run).suffix == ".pt" and Path(args.run).is_file():  # a kept policy (results/weights)
+            from etnapatrol.study import load_kept_policy
+
+            policy, env = load_kept_policy(args.run)
+            config, run_hash, which = policy.run_config, policy.run_hash, f"kept ({Path(args.run).name})"
+        else:
+            run = open_run(args.run, args.dir)
+            env = run.make_env()
+            policy = _as_policy(load_run_agent(run, args.which, env))
+            config, run_hash, which = run.config, run.hash, f"{args.which} weights"
+            policy.training_epsilon = config.final_epsilon()
     except user_errors as exc:
         return _error("evaluate", exc)
-    result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked)
+    result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked,
+                             protocol=args.protocol, epsilon=args.epsilon, start=args.start)
     summary = result.summary()
     if getattr(policy, "masks_illegal", False):
         mask = "on (legal moves only: the agent's own, mask_illegal)"
@@ -369,10 +377,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etnapatrol.dynamics import PatrolParams
 
     moves, thesis_moves = env.params.max_steps, PatrolParams().max_steps
-    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights")
+    print(f"run {run_hash} ({config.describe()}), {which}")
     print(f"  {args.episodes} episodes x {moves} moves, action mask {mask}"
           + ("" if moves == thesis_moves else
              f"; not comparable with {thesis_moves}-move episodes (the thesis', `etnapatrol baselines`')"))
+    print(f"  {_protocol_line(result.extra, config.final_epsilon())}")
     print(f"  {'metric':<14}{'mean':>10}{'std':>10}{'95% CI':>22}")
     for key, label in _METRICS:
         if key not in summary:
@@ -382,12 +391,34 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  {label:<14}{s['mean']:>10.3f}{s['std']:>10.3f}{ci:>22}")
     if args.json:
         data = result.to_dict() if hasattr(result, "to_dict") else {"summary": summary}
-        data = {"run": run.hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
+        data = {"run": run_hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
         print(f"  written to {args.json}")
     env.close()
     return 0
+
+
+def _protocol_line(extra: dict, final_epsilon: float) -> str:
+    """What the test was: its protocol, its epsilon and where its episodes started."""
+    eps, protocol = float(extra["epsilon"]), str(extra["protocol"])
+    if eps == 0:
+        how = "greedy (every move the agent's own)"
+    else:
+        own = " (the run's final training epsilon, as the thesis' tests)" if eps == final_epsilon else ""
+        how = f"epsilon-greedy at epsilon {eps:g}{own}: a uniformly random move of the 8 with that probability"
+    starts = "the map's take-off cell" if extra["start"] == "takeoff" else "seeded random cells"
+    return f"protocol {protocol}: {how}; starts: {starts}"
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number: give a probability such as 0.1") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability: give a value from 0 to 1")
+    return value
 
 
 def _json_default(obj: Any) -> Any:
@@ -491,12 +522,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "evaluate",
         help="evaluate a trained run over N seeded episodes (kappa, T_mean, T_eff, illegal moves)",
     )
-    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, or latest")
+    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, latest, or a kept "
+                                             "policy file (results/weights/*.pt)")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--episodes", type=_positive_int, default=20, help="evaluation episodes (default: 20)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes' starts (default: 0)")
     p.add_argument("--masked", action="store_true", help="choose among legal moves only (action mask)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="weights to evaluate (default: best)")
+    p.add_argument("--protocol", choices=("greedy", "thesis"), default="greedy",
+                   help="test protocol: greedy (every move the agent's own; default) or thesis (epsilon-greedy "
+                        "at the run's final training epsilon, as the thesis' own tests)")
+    p.add_argument("--epsilon", type=_probability, default=None, metavar="E",
+                   help="test epsilon-greedy at E instead (a random move of the 8 with probability E)")
+    p.add_argument("--start", choices=("random", "takeoff"), default=None,
+                   help="where episodes start: seeded random cells or the map's take-off cell "
+                        "(default: the run's own start rule)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
     _set_handler(p, _cmd_evaluate)
 

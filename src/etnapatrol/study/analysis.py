@@ -20,6 +20,7 @@ __all__ = [
     "best_test_numbers",
     "direction_numbers",
     "evaluate_runs",
+    "evaluation_parameters",
     "kappa_subtitles",
     "map_numbers",
     "mean_field",
@@ -52,25 +53,45 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 
 
+def evaluation_parameters(n_episodes: int = 20, *, seed: int = 0, which: str = "best", masked: bool = False,
+                          env_overrides: Mapping[str, Any] | None = None, protocol: str = "greedy",
+                          epsilon: float | None = None, start: str | None = None) -> dict[str, Any]:
+    """The key of a recorded evaluation (:func:`evaluate_runs`): the greedy protocol from the
+    env's own starts keeps the key it had before protocols existed, so its records still answer."""
+    parameters = {"n_episodes": int(n_episodes), "seed": int(seed), "which": which, "masked": bool(masked),
+                  "env_overrides": dict(env_overrides or {})}
+    if protocol != "greedy" or epsilon is not None:
+        parameters["protocol"] = protocol
+        parameters["epsilon"] = epsilon
+    if start is not None:
+        parameters["start"] = start
+    return parameters
+
+
 def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, which: str = "best",
                   masked: bool = False, label: str | None = None,
-                  env_overrides: Mapping[str, Any] | None = None) -> list[Any]:
+                  env_overrides: Mapping[str, Any] | None = None, protocol: str = "greedy",
+                  epsilon: float | None = None, start: str | None = None) -> list[Any]:
     """Evaluate each run's kept weights (``best``: the thesis' best-reward episode) over
-    ``n_episodes`` seeded episodes (SPEC §3); one EvaluationResult per run, named ``label``.
+    ``n_episodes`` seeded episodes (SPEC §3) under a test ``protocol`` (``greedy``; ``thesis``:
+    epsilon-greedy at the run's final training epsilon) from the ``start`` reading; one
+    EvaluationResult per run, named ``label``.
 
     A run with a record (the study's runs) answers from it when it holds this evaluation, and
     records it otherwise (:func:`~etnapatrol.study.run_records.derived`)."""
     from ..evaluation import evaluate_policy
 
     overrides = dict(env_overrides or {})
-    parameters = {"n_episodes": int(n_episodes), "seed": int(seed), "which": which, "masked": bool(masked),
-                  "env_overrides": overrides}
+    parameters = evaluation_parameters(n_episodes, seed=seed, which=which, masked=masked, env_overrides=overrides,
+                                       protocol=protocol, epsilon=epsilon, start=start)
     results = []
     for run in runs:
         def compute(run):
             env = run.make_env(**overrides)
-            policy = run.load_agent(which, env=env).policy(which)
-            return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked)
+            policy = getattr(run, "kept_policy", None) or run.load_agent(which, env=env).policy(which)
+            policy.training_epsilon = run.config.final_epsilon()
+            return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked,
+                                   protocol=protocol, epsilon=epsilon, start=start)
 
         result = derived_evaluation(run, parameters, compute)
         if label is not None:

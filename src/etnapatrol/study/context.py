@@ -286,7 +286,8 @@ KEPT_POLICY_FORMAT = "etnapatrol-kept-policy-1"
 
 def load_kept_policy(path: str | os.PathLike) -> Any:
     """The greedy policy saved by :meth:`StudyContext.keep_weights` (``results/weights/*.pt``),
-    with the env it was trained on: returns ``(policy, env)``."""
+    with the env it was trained on: returns ``(policy, env)``; ``policy.run_config``,
+    ``policy.run_hash`` and ``policy.training_epsilon`` tell its run."""
     import torch
 
     from ..agent import DQNAgent
@@ -302,6 +303,10 @@ def load_kept_policy(path: str | os.PathLike) -> Any:
     agent.q_net.load_state_dict(data["state_dict"])
     policy = agent.policy("last")
     policy.name = data["experiment"]
+    # what the kept file says of its run: its config, hash and final training epsilon (the
+    # ``thesis`` test protocol's epsilon; the fresh agent above has trained no episode)
+    policy.run_config, policy.run_hash = config, data["run"]
+    policy.training_epsilon = config.final_epsilon()
     return policy, env
 
 
