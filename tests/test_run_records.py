@@ -29,7 +29,8 @@ def test_an_evaluation_reads_back_equal(tmp_path):
     result.extra["note"] = "kept"
     back = EvaluationResult.load(result.save(tmp_path / "e.json", atomic=True))
     assert (back.policy, back.seed, back.masked, back.map_name, back.extra) == \
-        (result.policy, 5, False, result.map_name, {"note": "kept"})
+        (result.policy, 5, False, result.map_name,
+         {"note": "kept", "protocol": "greedy", "epsilon": 0.0, "start": "random"})
     for name, values in result.metrics.items():
         np.testing.assert_array_equal(back.metrics[name], values, err_msg=name)
     for field in ("visit_counts", "final_interest", "paths"):
