@@ -24,6 +24,7 @@ __all__ = [
     "REFERENCE_EPISODES",
     "REWARD_FILTER_FACTOR",
     "SMOKE_BATCH_SIZE",
+    "STUDY_CANDIDATES",
 ]
 
 
@@ -153,4 +154,18 @@ BUDGETS: dict[str, Budget] = {
     "thesis": Budget("thesis", episodes=1500, max_steps=300),
     "quick": Budget("quick", episodes=80, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.2}),
     "smoke": Budget("smoke", episodes=4, max_steps=30, agent_overrides={"batch_size": SMOKE_BATCH_SIZE}),
+}
+
+
+#: The schedules tried for the ``study`` budget (issue 18): the cheapest whose tuned-arm outcome
+#: (five seeds, under the chosen test protocol) falls inside the thesis-budget runs' 95% interval
+#: becomes ``BUDGETS["study"]``. Each is named ``study``, so the chosen one's runs are the study's
+#: own (same hash). ``scripts/study_budget.py`` trains and compares them; its table is
+#: ``results/study_budget/README.md``. S1: 600 episodes (epsilon at its floor after the same
+#: third of training as Table 5.2's 2e-3 over 1500), one gradient step every second move (90,000
+#: steps, a fifth of the thesis'), bf16 products (1.6x at the nominal batch of 256, no measured
+#: effect on learning; benchmarks/bench_train.py --learning).
+STUDY_CANDIDATES: dict[str, Budget] = {
+    "S1": Budget("study", episodes=600, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.5}),
+    "S2": Budget("study", episodes=900, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.5}),
 }
