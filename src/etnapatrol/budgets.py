@@ -25,6 +25,7 @@ __all__ = [
     "REWARD_FILTER_FACTOR",
     "SMOKE_BATCH_SIZE",
     "STUDY_CANDIDATES",
+    "STUDY_CHOICE",
 ]
 
 
@@ -169,3 +170,8 @@ STUDY_CANDIDATES: dict[str, Budget] = {
     "S1": Budget("study", episodes=600, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.5}),
     "S2": Budget("study", episodes=900, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.5}),
 }
+#: The candidate the study trains at (``BUDGETS["study"]``). Provisional until the table of
+#: ``results/study_budget/README.md`` holds its five seeds beside the thesis-budget runs': it is
+#: the first candidate tried, and the table says whether it matches.
+STUDY_CHOICE = "S1"
+BUDGETS["study"] = STUDY_CANDIDATES[STUDY_CHOICE]

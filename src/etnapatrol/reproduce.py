@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 #: Seconds one cell may run, per budget (a training cell of notebook 04 is the longest).
-CELL_TIMEOUTS: dict[str, int | None] = {"smoke": 900, "quick": 4 * 3600, "thesis": None}
+CELL_TIMEOUTS: dict[str, int | None] = {"smoke": 900, "quick": 4 * 3600, "study": None, "thesis": None}
 KERNEL_NAME = "python3"
 MANIFEST_FILE = "manifest.json"
 README_FILE = "README.md"

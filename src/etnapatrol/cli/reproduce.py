@@ -1,6 +1,6 @@
 """``etnapatrol reproduce``: regenerate every figure of the study from the notebooks.
 
-    etnapatrol reproduce --budget smoke|quick|thesis [--only NAME ...] [--workers N] [--backend local|ray [--address A]]
+    etnapatrol reproduce --budget smoke|quick|study|thesis [--only NAME ...] [--workers N] [--backend local|ray [--address A]]
                          [--results-dir DIR] [--runs-dir DIR] [--seeds 0,1] [--device cpu]
 
 Runs ``notebooks/01_gridmap`` to ``06_beyond`` in order with papermill (kernel ``python3``),
@@ -36,7 +36,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "reproduce", help="run the study notebooks and regenerate every figure into results/",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--budget", default="quick", choices=("smoke", "quick", "thesis"),
+    p.add_argument("--budget", default="quick", choices=("smoke", "quick", "study", "thesis"),
                    help="training budget of every run (default: quick)")
     p.add_argument("--only", action="append", metavar="NAME",
                    help="run only this notebook (name, number or title part; repeat or comma-separate)")

@@ -29,7 +29,7 @@ from . import int_at_least, one_line
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
-_BUDGET_NAMES = ("thesis", "quick", "smoke")
+_BUDGET_NAMES = ("thesis", "study", "quick", "smoke")
 
 
 class UsageError(ValueError):

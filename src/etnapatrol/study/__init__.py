@@ -29,6 +29,9 @@ module has one job:
 - :mod:`~etnapatrol.study.beyond`: notebook 06's analyses beyond the thesis (classical
   baselines, the stuck drone, the blind row, the reward laws, the training cost).
 - :mod:`~etnapatrol.study.sb3`: the Stable-Baselines3 comparison of notebook 06.
+- :mod:`~etnapatrol.study.trends`: the thesis' chapter-5 numbers and trends as tests over seeds.
+- :mod:`~etnapatrol.study.readings`: which reading of the thesis (text or appendix settings, test
+  protocol, start cell) comes closest to its numbers.
 
 Runs are shared between notebooks through the run cache (:func:`etnapatrol.training.train_many`):
 the nominal DDQN of notebook 03 is the nominal point of every sweep of notebook 04, the tuned
@@ -37,7 +40,7 @@ DDQN on Etna of 04 is the Etna side of 05 and seed 0 of 06.
 
 from __future__ import annotations
 
-from . import analysis, beyond, context, experiments, figures, map_views, records, run_records, sb3
+from . import analysis, beyond, context, experiments, figures, map_views, readings, records, run_records, sb3, trends
 from .analysis import *  # noqa: F403
 from .beyond import *  # noqa: F403
 from .context import *  # noqa: F403
@@ -46,7 +49,9 @@ from .figures import *  # noqa: F403
 from .map_views import *  # noqa: F403
 from .records import *  # noqa: F403
 from .run_records import *  # noqa: F403
+from .readings import *  # noqa: F403
 from .sb3 import *  # noqa: F403
+from .trends import *  # noqa: F403
 
 __all__ = [*figures.__all__, *records.__all__, *run_records.__all__, *experiments.__all__, *context.__all__, *map_views.__all__,
-           *analysis.__all__, *beyond.__all__, *sb3.__all__]
+           *analysis.__all__, *beyond.__all__, *sb3.__all__, *trends.__all__, *readings.__all__]

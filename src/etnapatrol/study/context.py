@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from .experiments import (BUDGET_RANK, EXPERIMENTS, MAP_PARAMETERS, NOTEBOOK_EXPERIMENTS,
-                          NOTEBOOK_FIRST_SEED_EXPERIMENTS, SWEEPS, Experiment, eval_episodes)
+                          NOTEBOOK_FIRST_SEED_EXPERIMENTS, SWEEPS, Experiment, eval_episodes, few_seeds)
 from .figures import check_notebook, figure_spec
 from .records import Published, read_records, record_figure, shown_path
 from .run_records import RecordMissingError, open_record, record_path, write_record
@@ -112,7 +112,7 @@ class StudyContext:
 
     def run_configs(self, names: Iterable[str] | None = None, seeds: Sequence[int] | None = None) -> dict[str, list[Any]]:
         """experiment name -> its RunConfigs, one per seed; by default the notebook's experiments
-        at its seeds, those of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` at the first seed only (the
+        at its seeds, those of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` at the first :data:`FEW_SEEDS` (the
         plan that :func:`etnapatrol.reproduce.plan` lists)."""
         first_only = NOTEBOOK_FIRST_SEED_EXPERIMENTS.get(self.notebook, ()) if names is None and seeds is None else ()
         names = NOTEBOOK_EXPERIMENTS[self.notebook] if names is None else tuple(names)
@@ -120,7 +120,8 @@ class StudyContext:
         unknown = [n for n in names if n not in EXPERIMENTS]
         if unknown:
             raise KeyError(f"unknown experiments {unknown}; see etnapatrol.study.EXPERIMENTS")
-        return {n: self._experiment(n).run_configs(self.budget, seeds[:1] if n in first_only else seeds)
+        return {n: self._experiment(n).run_configs(self.budget, few_seeds(self.budget, seeds) if n in first_only
+                                                   else seeds)
                 for n in names}
 
     def _experiment(self, name: str) -> Experiment:

@@ -17,6 +17,7 @@ __all__ = [
     "BUDGET_RANK",
     "EXPERIMENTS",
     "Experiment",
+    "FEW_SEEDS",
     "MAP_PARAMETERS",
     "NOTEBOOK_EXPERIMENTS",
     "NOTEBOOK_FIRST_SEED_EXPERIMENTS",
@@ -26,6 +27,7 @@ __all__ = [
     "SWEEPS",
     "Sweep",
     "eval_episodes",
+    "few_seeds",
     "notebook_run_configs",
     "reward_law_experiments",
 ]
@@ -33,9 +35,9 @@ __all__ = [
 _NB1, _NB2, _NB3, _NB4, _NB5, _NB6 = NOTEBOOKS
 
 
-BUDGET_NAMES = ("smoke", "quick", "thesis")
+BUDGET_NAMES = ("smoke", "quick", "study", "thesis")
 #: Larger budgets rank higher: a figure made at a smaller budget never replaces one of a larger.
-BUDGET_RANK = {"smoke": 0, "quick": 1, "thesis": 2}
+BUDGET_RANK = {"smoke": 0, "quick": 1, "study": 2, "thesis": 3}
 
 
 @dataclass(frozen=True)
@@ -221,10 +223,22 @@ NOTEBOOK_FIRST_SEED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
 }
 
 #: The training seeds ``etnapatrol reproduce`` gives every notebook at a budget (``--seeds``
-#: overrides): five at ``quick`` and ``thesis``, so that each headline figure carries a mean and
-#: a 95% interval over seeds (the experiments of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` train
-#: the first only); none at ``smoke`` (each notebook's own default, one seed: a pipeline test).
-STUDY_SEEDS: dict[str, tuple[int, ...]] = {"quick": (0, 1, 2, 3, 4), "thesis": (0, 1, 2, 3, 4)}
+#: overrides): five at ``quick``, ``study`` and ``thesis``, so that each headline figure carries
+#: a mean and a 95% interval over seeds (the experiments of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS`
+#: train the first :data:`FEW_SEEDS` of them); none at ``smoke`` (each notebook's own default,
+#: one seed: a pipeline test).
+STUDY_SEEDS: dict[str, tuple[int, ...]] = {"quick": (0, 1, 2, 3, 4), "study": (0, 1, 2, 3, 4),
+                                           "thesis": (0, 1, 2, 3, 4)}
+#: How many of the seeds the experiments of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` (04's sweep
+#: points, 06's reward laws) train at a budget: three at ``study``, so that every sweep's trend
+#: is a test over seeds (issue 18); one elsewhere.
+FEW_SEEDS: dict[str, int] = {"study": 3}
+
+
+def few_seeds(budget: Any, seeds: Sequence[int]) -> list[int]:
+    """The seeds a :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` experiment trains at ``budget``."""
+    name = budget if isinstance(budget, str) else getattr(budget, "name", str(budget))
+    return list(seeds)[:FEW_SEEDS.get(name, 1)]
 
 
 def notebook_run_configs(notebook: str, budget: Any, seeds: Sequence[int]) -> dict[str, list[Any]]:
@@ -232,7 +246,7 @@ def notebook_run_configs(notebook: str, budget: Any, seeds: Sequence[int]) -> di
     check_notebook(notebook)
     out = {name: EXPERIMENTS[name].run_configs(budget, seeds) for name in NOTEBOOK_EXPERIMENTS[notebook]}
     for name in NOTEBOOK_FIRST_SEED_EXPERIMENTS.get(notebook, ()):
-        out[name] = EXPERIMENTS[name].run_configs(budget, list(seeds)[:1])
+        out[name] = EXPERIMENTS[name].run_configs(budget, few_seeds(budget, seeds))
     return out
 
 
