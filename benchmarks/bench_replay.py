@@ -1,4 +1,4 @@
-"""Replay sampling throughput: etnapatrol.replay.ReplayMemory beside a Python-list memory.
+"""Replay sampling throughput: etnapatrol.learning.replay.ReplayMemory beside a Python-list memory.
 
     python benchmarks/bench_replay.py [--seconds 1.0] [--capacity 1000]
 
@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from etnapatrol.replay import ReplayMemory
+from etnapatrol.learning.replay import ReplayMemory
 
 OBS_SHAPE = (3, 16, 15)
 

@@ -10,7 +10,7 @@ installed), Table 5.2 hyperparameters (memory 1000, lr 1e-4, gamma 0.99), batch 
 
 - ours: ``DQNAgent`` with the ``tuned`` preset (Double DQN, soft update once per episode),
   fp32 and bf16, as it trains by default: the gradient step written out layer by layer
-  (``etnapatrol.fused.FusedQUpdate``) and the target values cached per replay slot between target
+  (``etnapatrol.learning.fused.FusedQUpdate``) and the target values cached per replay slot between target
   updates (``TargetQCache``);
 - ours, autograd: the same agent with ``fused_update=False, target_cache=False``, the step as it
   was before those two (autograd, ``torch.autocast`` in bf16): the before/after ratio in one run;
@@ -45,8 +45,9 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from torch import nn
 
-from etnapatrol.agent import DQNAgent, DQNConfig
-from etnapatrol.networks import build_q_network, count_parameters
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.learning.networks import build_q_network, count_parameters
 
 OBS_SHAPE = (3, 16, 15)
 EPISODE_STEPS = 300
@@ -75,7 +76,7 @@ class RandomGridEnv(gym.Env):
 
 def make_env() -> tuple[gym.Env, str]:
     try:
-        from etnapatrol.env import PatrolEnv
+        from etnapatrol.problem.env import PatrolEnv
 
         env = PatrolEnv(map="etna", obs="rgb", max_steps=EPISODE_STEPS)
         return env, 'PatrolEnv(map="etna", obs="rgb")'
@@ -199,7 +200,9 @@ def learning_comparison(seeds: list[int], runs_dir: str, workers: int, eval_epis
     ``make reproduce`` has trained them); the fp32 ones differ only by ``bf16=False``.
     """
     from etnapatrol import study
-    from etnapatrol.training import BUDGETS, Budget, RunConfig, train_many
+    from etnapatrol.runs.budgets import BUDGETS, Budget
+    from etnapatrol.runs.config import RunConfig
+    from etnapatrol.runs.executors import train_many
 
     quick = BUDGETS["quick"]
     fp32 = Budget(f"{quick.name}-fp32", quick.episodes, quick.max_steps,

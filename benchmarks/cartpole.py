@@ -41,7 +41,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from etnapatrol.agent import DQNAgent, DQNConfig
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
 
 RL_ZOO_CARTPOLE = dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000,
                        learning_starts=1000, gamma=0.99, target_update_interval=10,

@@ -5,7 +5,7 @@ avalanche map, Fig. 5.30) are not available, so the project draws its own stand-
 terrain with the real places at their approximate coordinates, an area of interest in one colour
 on a background of other colours (terrain, contours, forest, labels, noise) so that the HSV
 thresholds matter, and markers of the features that set the interest. Then it runs
-:func:`etnapatrol.gridmap.make_map` with the parameters below, which writes ``maps/<name>/``.
+:func:`etnapatrol.problem.gridmap.make_map` with the parameters below, which writes ``maps/<name>/``.
 
 The drawing is deterministic (fixed seeds, matplotlib Agg). The committed ``source.png`` is the
 reference: the tests re-run the pipeline on it, not this script.
@@ -28,8 +28,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
-from etnapatrol.gridmap import InterestClass, InterestFeature, make_map  # noqa: E402
-from etnapatrol.maps import latlon_to_metres, metres_to_latlon  # noqa: E402
+from etnapatrol.problem.gridmap import InterestClass, InterestFeature, make_map  # noqa: E402
+from etnapatrol.problem.maps import latlon_to_metres, metres_to_latlon  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 METRES_PER_PIXEL = 10.0

@@ -6,7 +6,8 @@ screenshot of 03_dqn_vs_ddqn training at the ``quick`` budget with its progress 
 
 Needs ``chromium`` on the PATH (Debian: ``apt-get install chromium``). Everything runs on a copy
 of ``notebooks/`` in a scratch folder (results and runs go there too), with the project kernel
-installed in a scratch Jupyter data folder as ``make kernel`` installs it into the venv. Chromium
+installed in a scratch Jupyter data folder as ``make kernel`` installs it into the venv
+(``scripts/lab_server.py``). Chromium
 is driven over its DevTools protocol (``--remote-debugging-port``) with websocket-client,
 which JupyterLab installs; the notebook is run with the keyboard (Shift+Enter), as a user does.
 For the screenshot the copy's parameters cell says ``budget = "quick"``; the run is stopped once
@@ -18,10 +19,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
-import os
-import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -33,13 +31,7 @@ import websocket
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
-from notebook_metadata import KERNEL_DISPLAY_NAME, KERNEL_NAME  # noqa: E402
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from lab_server import JupyterServer, free_port  # noqa: E402
 
 
 def _wait_http(url: str, seconds: float = 60) -> bytes:
@@ -58,7 +50,7 @@ class Browser:
     """A headless Chromium page driven over the DevTools protocol."""
 
     def __init__(self, scratch: Path, width: int = 1280, height: int = 860):
-        self.port = _free_port()
+        self.port = free_port()
         self.process = subprocess.Popen(
             ["chromium", "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
              f"--remote-debugging-port={self.port}", f"--user-data-dir={scratch / 'chromium'}",
@@ -115,43 +107,23 @@ class Browser:
         self.process.wait(timeout=30)
 
 
-class Lab:
-    """``jupyter lab`` on a loopback port with a token, serving ``root``."""
+def start_lab(root: Path, scratch: Path) -> JupyterServer:
+    """JupyterLab serving ``root``, without its news and update checks, one BLAS thread a kernel."""
+    return JupyterServer(root, scratch, app="jupyterlab",
+                         args=["--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
+                         env={"OMP_NUM_THREADS": "1", "ETNAPATROL_PROGRESS": None})
 
-    def __init__(self, root: Path, scratch: Path):
-        self.port, self.token = _free_port(), secrets.token_hex(16)
-        prefix = scratch / "prefix"
-        subprocess.run([sys.executable, "-m", "ipykernel", "install", "--prefix", str(prefix), "--name", KERNEL_NAME,
-                        "--display-name", KERNEL_DISPLAY_NAME], check=True, capture_output=True)
-        env = {**os.environ, "JUPYTER_PATH": str(prefix / "share" / "jupyter"),
-               "JUPYTER_RUNTIME_DIR": str(scratch / "runtime"), "JUPYTER_CONFIG_DIR": str(scratch / "config"),
-               "IPYTHONDIR": str(scratch / "ipython"), "MPLCONFIGDIR": str(scratch / "mpl"),
-               "OMP_NUM_THREADS": "1"}
-        env.pop("ETNAPATROL_PROGRESS", None)
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "jupyterlab", "--no-browser", f"--port={self.port}", "--ip=127.0.0.1",
-             f"--IdentityProvider.token={self.token}", f"--ServerApp.root_dir={root}", "--allow-root",
-             "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        _wait_http(f"http://127.0.0.1:{self.port}/api/status?token={self.token}")
 
-    def url(self, path: str) -> str:
-        return f"http://127.0.0.1:{self.port}/lab/tree/{path}?token={self.token}&reset"
-
-    def close(self) -> None:
-        self.process.terminate()
-        try:
-            self.process.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
+def lab_url(lab: JupyterServer, path: str) -> str:
+    return f"{lab.base}/lab/tree/{path}?token={lab.token}&reset"
 
 
 #: The first cell of the notebook on screen (JupyterLab hides the panels of other tabs).
 CELL = ".jp-NotebookPanel:not(.lm-mod-hidden) .jp-Notebook .jp-Cell"
 
 
-def open_notebook(browser: Browser, lab: Lab, path: str) -> None:
-    browser.call("Page.navigate", url=lab.url(path))
+def open_notebook(browser: Browser, lab: JupyterServer, path: str) -> None:
+    browser.call("Page.navigate", url=lab_url(lab, path))
     browser.wait_for("document.querySelectorAll('.jp-Notebook .jp-Cell').length > 2")
     # the kernel is up (JupyterLab has then written kernelspec and language_info into the model)
     browser.wait_for("[...document.querySelectorAll('.jp-Notebook-ExecutionIndicator')]"
@@ -161,7 +133,7 @@ def open_notebook(browser: Browser, lab: Lab, path: str) -> None:
 def save_check(scratch: Path) -> int:
     root = scratch / "root"
     shutil.copytree(ROOT / "notebooks", root / "notebooks")
-    lab, browser = Lab(root, scratch), Browser(scratch)
+    lab, browser = start_lab(root, scratch), Browser(scratch)
     failed = 0
     try:
         for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
@@ -199,7 +171,7 @@ def screenshot(scratch: Path, out: Path, wait: float) -> int:
     params = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
     params.source = params.source.replace('budget = "smoke"', 'budget = "quick"')
     nbformat.write(nb, path)
-    lab, browser = Lab(root, scratch), Browser(scratch)
+    lab, browser = start_lab(root, scratch), Browser(scratch)
     try:
         open_notebook(browser, lab, "notebooks/03_dqn_vs_ddqn.ipynb")
         browser.click(CELL)

@@ -14,8 +14,9 @@ import json, sys, time
 import numpy as np, torch
 torch.set_num_threads(1)
 from etnapatrol import PatrolEnv, PatrolVectorEnv
-from etnapatrol.agent import DQNAgent, DQNConfig
-from etnapatrol.evaluation import evaluate_policy
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.measures.evaluation import evaluate_policy
 
 args = dict(a.split("=", 1) for a in sys.argv[1:])
 tag = args.pop("tag")

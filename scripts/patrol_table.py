@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from etnapatrol.evaluation import seed_interval
+from etnapatrol.measures.evaluation import seed_interval
 
 METRICS = (("kappa", 3), ("t_eff", 1), ("weighted_idleness", 1), ("stuck_steps", 1))
 

@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from etnapatrol import plotting
-from etnapatrol.training import read_episodes
+from etnapatrol.runs.store import read_episodes
 
 RUNS = {"text settings (tuned, Table 4.1 reward)": "tuned_etna_seed0",
         "appendix settings (appendix-tuned, ancestor reward)": "appendix_tuned_etna_seed0"}

@@ -11,7 +11,8 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from etnapatrol.agent import DQNAgent, DQNConfig
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
 
 torch.set_num_threads(1)
 
@@ -325,7 +326,7 @@ def test_truncation_ends_the_return_when_asked():
 
 def test_mirrors_store_each_transition_with_its_mirror_images():
     from etnapatrol import PatrolEnv, PatrolMap
-    from etnapatrol.dynamics import MIRRORS
+    from etnapatrol.problem.dynamics import MIRRORS
 
     grid = np.ones((3, 4), bool)
     env = PatrolEnv(map=PatrolMap.from_arrays(grid, np.arange(12).reshape(3, 4) * 20.0), obs="ego", max_steps=5)
@@ -346,7 +347,7 @@ def test_mask_illegal_picks_only_legal_greedy_moves_in_training_and_evaluation(v
     """mask_illegal: the greedy choice is the best legal move, in training (epsilon 0 here) and
     in every evaluation; the same untrained network without it asks for illegal moves."""
     from etnapatrol import PatrolEnv, PatrolMap, PatrolVectorEnv
-    from etnapatrol.evaluation import evaluate_policy
+    from etnapatrol.measures.evaluation import evaluate_policy
 
     grid = np.ones((4, 5), bool)
     grid[1, 1:4] = False  # a wall in the middle: many moves off the area
@@ -386,8 +387,10 @@ def test_evaluation_selected_weights_are_the_best_evaluation(tmp_path):
     import csv
 
     from etnapatrol import PatrolMap
-    from etnapatrol.evaluation import evaluate_policy
-    from etnapatrol.training import EVAL_SEED, Budget, RunConfig, train
+    from etnapatrol.measures.evaluation import evaluate_policy
+    from etnapatrol.runs.budgets import Budget
+    from etnapatrol.runs.config import RunConfig
+    from etnapatrol.runs.training import EVAL_SEED, train
 
     grid = np.ones((4, 4), bool)
     m = PatrolMap.from_arrays(grid, np.arange(16).reshape(4, 4) * 15.0 + 15, name="square")
@@ -540,8 +543,8 @@ def test_vector_env_resume_is_bit_identical_when_all_episodes_end_together():
 
 @pytest.mark.parametrize("vector", [False, True])
 def test_patrol_env_resume_is_bit_identical(vector):
-    from etnapatrol.env import PatrolEnv, PatrolVectorEnv
-    from etnapatrol.maps import PatrolMap
+    from etnapatrol.problem.env import PatrolEnv, PatrolVectorEnv
+    from etnapatrol.problem.maps import PatrolMap
 
     grid = PatrolMap.from_arrays(np.ones((6, 7), bool), name="open-6x7")
 

@@ -13,8 +13,9 @@ import pytest
 import torch
 from torch import nn
 
-from etnapatrol.agent import DQNAgent, DQNConfig
-from etnapatrol.replay import ReplaySample
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.learning.replay import ReplaySample
 
 sb3 = pytest.importorskip("stable_baselines3")
 from stable_baselines3.common.logger import Logger  # noqa: E402

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv, PatrolMap
-from etnapatrol.baselines import (BASELINES, GreedyPolicy, LawnmowerPolicy, PatrolPolicy, TourPolicy,
-                                  make_baseline, routing)
-from etnapatrol.dynamics import ACTION_DELTAS
-from etnapatrol.evaluation import confidence_interval, evaluate_policy
+from etnapatrol.classical import BASELINES, make_baseline
+from etnapatrol.classical.baselines import GreedyPolicy, LawnmowerPolicy, PatrolPolicy, TourPolicy
+from etnapatrol.classical.routing import routing
+from etnapatrol.measures.evaluation import confidence_interval, evaluate_policy
+from etnapatrol.problem.dynamics import ACTION_DELTAS
 
 
 @pytest.fixture(scope="module")

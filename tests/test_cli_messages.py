@@ -137,7 +137,8 @@ def test_output_onto_an_existing_file_or_folder(capsys, tmp_path):
 @pytest.mark.parametrize("checkpoint_saved", [False, True])
 def test_ctrl_c_says_whether_there_is_a_checkpoint_to_resume_from(capsys, tmp_path, monkeypatch,
                                                                    checkpoint_saved):
-    import etnapatrol.training as training
+    import etnapatrol.runs.training as training
+    from etnapatrol.runs.store import CHECKPOINT_FILE
 
     out_dir = tmp_path / "runs"
 
@@ -145,7 +146,7 @@ def test_ctrl_c_says_whether_there_is_a_checkpoint_to_resume_from(capsys, tmp_pa
         run_dir = out_dir / run_config.run_hash()
         run_dir.mkdir(parents=True)
         if checkpoint_saved:
-            (run_dir / training.CHECKPOINT_FILE).write_bytes(b"saved")
+            (run_dir / CHECKPOINT_FILE).write_bytes(b"saved")
         raise KeyboardInterrupt
 
     monkeypatch.setattr(training, "train", interrupted)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv, PatrolMap, PatrolParams
-from etnapatrol.dynamics import neighbour_table
-from etnapatrol.metrics import metrics_from_visit_times
+from etnapatrol.problem.dynamics import neighbour_table
+from etnapatrol.problem.metrics import metrics_from_visit_times
 from reference_model import ReferencePatrol
 
 N, NE, E, SE, S, SW, W, NW = range(8)
@@ -251,7 +251,7 @@ def test_params_validation_messages():
 @pytest.mark.parametrize("obs", ["ego", "channels"])
 def test_mirrors_map_transitions_onto_the_mirrored_map(mirror, obs):
     """dynamics.MIRRORS: flying perm[a] on the mirrored map is the mirror image of flying a."""
-    from etnapatrol.dynamics import MIRRORS
+    from etnapatrol.problem.dynamics import MIRRORS
 
     axes, permutation = MIRRORS[mirror]
     rng = np.random.default_rng(mirror)

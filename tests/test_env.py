@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import etnapatrol
 from etnapatrol import PatrolEnv, PatrolMap, PatrolVectorEnv
-from etnapatrol.env import SB3ImageObservation
+from etnapatrol.problem.env import SB3ImageObservation
 
 
 @pytest.fixture

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import torch
 
-from etnapatrol.executors import LocalExecutor, RayExecutor, make_executor, train_many
-from etnapatrol.runstore import CHECKPOINT_FILE, EPISODES_FILE, LOCK_FILE, TIMING_COLUMNS
-from etnapatrol.training import RunConfig
+from etnapatrol.runs.config import RunConfig
+from etnapatrol.runs.executors import LocalExecutor, RayExecutor, make_executor, train_many
+from etnapatrol.runs.store import CHECKPOINT_FILE, EPISODES_FILE, LOCK_FILE, TIMING_COLUMNS
 
 ray = pytest.importorskip("ray", reason="the Ray backend's tests need ray (pinned in environment.lock)")
 
@@ -81,7 +81,7 @@ def test_ray_runs_the_local_processes_runs_to_the_same_results(local_ray, tmp_pa
 
 
 def test_a_bad_run_fails_alone_on_ray_with_its_own_message(local_ray, tmp_path):
-    from etnapatrol.training import TrainManyError
+    from etnapatrol.runs.executors import TrainManyError
 
     good, = _configs(seeds=(0,))
     bad = good.replace(env={**good.env, "reward": "nonsense"})  # fails in the task, not before
@@ -157,7 +157,7 @@ def test_a_killed_ray_worker_is_retried_and_resumes_to_the_uninterrupted_result(
 def test_ray_stays_off_the_env_and_agent_import_path():
     import subprocess
 
-    code = ("import sys, etnapatrol, etnapatrol.env, etnapatrol.agent, etnapatrol.training, "
-            "etnapatrol.executors; print('ray' in sys.modules)")
+    code = ("import sys, etnapatrol, etnapatrol.problem.env, etnapatrol.learning.agent, etnapatrol.runs.training, "
+            "etnapatrol.runs.executors; print('ray' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -1,4 +1,4 @@
-"""Patrol export (etnapatrol.export, `etnapatrol export`): files read back with their own
+"""Patrol export (etnapatrol.field.export, `etnapatrol export`): files read back with their own
 formats' parsers (json for GeoJSON and .plan, pymavlink's loader for WPL) give the cell centres to
 a metre, for a baseline and a trained run, on Etna and on a map made with `gridmap --anchor`."""
 
@@ -12,11 +12,12 @@ import pytest
 import torch
 from pyproj import Geod
 
-from etnapatrol.baselines import make_baseline
+from etnapatrol.classical import make_baseline
 from etnapatrol.cli import main
-from etnapatrol.export import FORMATS, patrol_path, write_geojson, write_plan, write_png, write_wpl
-from etnapatrol.maps import (MapError, PatrolMap, cell_centres_lonlat, latlon_to_metres, load_map,
-                             lonlat_to_cell, map_frame)
+from etnapatrol.field.export import FORMATS, patrol_path, write_geojson, write_plan, write_png, write_wpl
+from etnapatrol.problem.maps import (
+    MapError, PatrolMap, cell_centres_lonlat, latlon_to_metres, load_map, lonlat_to_cell, map_frame,
+)
 
 torch.set_num_threads(1)
 GEOD = Geod(ellps="WGS84")

@@ -1,9 +1,9 @@
 """The speed-ups of the gradient step compute the same update as the plain autograd step:
 
-- :class:`etnapatrol.fused.FusedQUpdate` (the step written out layer by layer) against the
+- :class:`etnapatrol.learning.fused.FusedQUpdate` (the step written out layer by layer) against the
   autograd step, for the conv and mlp networks, both targets, prioritized weights, gradient
   clipping, another Huber threshold, and in bf16 against float32;
-- :class:`etnapatrol.agent.TargetQCache` (target values kept per replay slot) against evaluating
+- :class:`etnapatrol.learning.target_cache.TargetQCache` (target values kept per replay slot) against evaluating
   the target network on every batch, including slots the memory overwrites and target updates.
 """
 
@@ -15,10 +15,12 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from etnapatrol.agent import DQNAgent, DQNConfig, TargetQCache
-from etnapatrol.fused import FusedQUpdate
-from etnapatrol.networks import build_q_network
-from etnapatrol.replay import ReplayMemory, ReplaySample
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.learning.fused import FusedQUpdate
+from etnapatrol.learning.networks import build_q_network
+from etnapatrol.learning.replay import ReplayMemory, ReplaySample
+from etnapatrol.learning.target_cache import TargetQCache
 
 
 class ImageEnv(gym.Env):

@@ -11,18 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
-from etnapatrol.gridmap import (
-    InterestClass,
-    InterestFeature,
-    cell_edges,
-    compute_gridmap,
-    grid_shape,
-    hsv_mask,
-    make_map,
-    read_image,
-    remake_map,
+from etnapatrol.problem.gridmap import (
+    InterestClass, InterestFeature, cell_edges, compute_gridmap, grid_shape, hsv_mask, make_map,
+    read_image, remake_map,
 )
-from etnapatrol.maps import MapError, load_map
+from etnapatrol.problem.maps import MapError, load_map
 
 MAPS = Path(__file__).resolve().parents[1] / "maps"
 
@@ -306,7 +299,7 @@ def test_make_map_takeoff_given_named_and_off_the_area(tmp_path):
     with pytest.raises(MapError, match=r"take-off cell \(5, 0\) is off the grid of 2 rows x 3 columns"):
         make_map(path, tmp_path / "c", takeoff=(5, 0), **kw)
     # a place 25 m east, 5 m south of the NW corner lies in the non-flyable cell (0, 2): nearest is (0, 1)
-    from etnapatrol.maps import metres_to_latlon
+    from etnapatrol.problem.maps import metres_to_latlon
     lat, lon = metres_to_latlon(46.0, 9.0, 25.0, 5.0)
     m = make_map(path, tmp_path / "d", takeoff="hut", anchor=(46.0, 9.0),
                  places=[{"name": "hut", "lat": lat, "lon": lon}], **kw)

@@ -1,5 +1,5 @@
 """A known-answer ladder (issue 9): tiny maps where the best return over a short horizon is known
-exactly (every legal flight enumerated through the env's own dynamics, etnapatrol.optimum), and
+exactly (every legal flight enumerated through the env's own dynamics, etnapatrol.measures.optimum), and
 the agents must reach at least 95% of the way from the worst legal flight to the best.
 
 Each rung trains through the package's own pipeline (training.train, evaluation-selected weights
@@ -12,10 +12,12 @@ import pytest
 import torch
 
 from etnapatrol import PatrolMap
-from etnapatrol.agent import DQNConfig
-from etnapatrol.evaluation import evaluate_policy
-from etnapatrol.optimum import optimum, ratio, small_map
-from etnapatrol.training import Budget, RunConfig, train
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.measures.evaluation import evaluate_policy
+from etnapatrol.measures.optimum import optimum, ratio, small_map
+from etnapatrol.runs.budgets import Budget
+from etnapatrol.runs.config import RunConfig
+from etnapatrol.runs.training import train
 
 REWARD = {"reward": "relevance", "r_min": -0.5}
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolMap
-from etnapatrol.manual import ManualSession, PlayWidget, play_terminal
+from etnapatrol.field.manual import ManualSession, PlayWidget, play_terminal
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etnapatrol.maps import MapError, PatrolMap, default_takeoff, list_maps, load_map, maps_dir
+from etnapatrol.problem.maps import MapError, PatrolMap, default_takeoff, list_maps, load_map, maps_dir
 
 PLUS = np.array([[0, 1, 0],
                  [1, 1, 1],

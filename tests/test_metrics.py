@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv, PatrolMap
-from etnapatrol.metrics import metrics_from_visit_times
+from etnapatrol.problem.metrics import metrics_from_visit_times
 
 N, NE, E, SE, S, SW, W, NW = range(8)
 
@@ -87,7 +87,7 @@ def _corridor_paths(cells, width=3):
 
 
 def test_path_metrics_by_hand():
-    from etnapatrol.metrics import path_metrics
+    from etnapatrol.problem.metrics import path_metrics
 
     interest = np.full((1, 3), 255.0)
     mask = np.ones((1, 3), bool)
@@ -112,8 +112,8 @@ def test_a_stuck_drone_cannot_beat_a_tour_on_the_stuck_proof_measure():
     """Issue finding: a drone that always moves off the map scores a lower ("better") thesis T_eff
     than a closed tour; the weighted idleness ranks it last, and the path measures flag it."""
     from etnapatrol import PatrolEnv
-    from etnapatrol.baselines import TourPolicy
-    from etnapatrol.evaluation import evaluate_policy
+    from etnapatrol.classical.baselines import TourPolicy
+    from etnapatrol.measures.evaluation import evaluate_policy
 
     class AlwaysNorth:
         name = "always-north"

@@ -4,12 +4,8 @@ import pytest
 import torch
 from torch import nn
 
-from etnapatrol.networks import (
-    NETWORK_SIZES,
-    DuelingHead,
-    build_q_network,
-    count_parameters,
-    describe_network,
+from etnapatrol.learning.networks import (
+    DuelingHead, NETWORK_SIZES, build_q_network, count_parameters, describe_network,
 )
 
 torch.set_num_threads(1)
@@ -123,7 +119,7 @@ def test_unknown_size_lists_table_sizes():
 ])
 def test_every_cell_reaches_q_or_the_blind_row_is_found(obs, padding, blind_rows):
     from etnapatrol import PatrolEnv
-    from etnapatrol.networks import build_q_network, cell_sensitivity
+    from etnapatrol.learning.networks import build_q_network, cell_sensitivity
 
     env = PatrolEnv(map="etna", obs=obs)
     observation, _ = env.reset(seed=3)
@@ -141,9 +137,10 @@ def test_every_cell_reaches_q_or_the_blind_row_is_found(obs, padding, blind_rows
 def test_every_preset_network_sees_every_cell_it_is_given():
     """For every preset's own observation: the networks it builds see every cell, except the
     thesis presets on 16-row maps, whose blind last row is the thesis' (kept on purpose)."""
-    from etnapatrol.agent import DQNAgent, PRESETS
-    from etnapatrol.networks import cell_sensitivity
-    from etnapatrol.training import RunConfig
+    from etnapatrol.learning.agent import DQNAgent
+    from etnapatrol.learning.config import PRESETS
+    from etnapatrol.learning.networks import cell_sensitivity
+    from etnapatrol.runs.config import RunConfig
 
     for preset in PRESETS:
         config = RunConfig.create(map="etna", preset=preset, budget="smoke")

@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from etnapatrol import plotting, reproduce, study
-from etnapatrol.maps import PatrolMap, load_map
-from etnapatrol.training import RunConfig, train_many
+from etnapatrol import plotting, study
+from etnapatrol.problem.maps import PatrolMap, load_map
+from etnapatrol.runs.config import RunConfig
+from etnapatrol.runs.executors import train_many
+from etnapatrol.study import reproduce
 
 REPO_MAPS = Path(__file__).resolve().parents[1] / "maps"
 

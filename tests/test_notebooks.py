@@ -17,7 +17,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from etnapatrol import reproduce, study
+from etnapatrol import study
+from etnapatrol.study import reproduce
 
 NOTEBOOKS_DIR = reproduce.default_notebooks_dir()
 REQUIRED_PARAMETERS = {"budget", "seeds", "results_dir", "runs_dir", "device", "workers", "backend", "address",
@@ -224,7 +225,7 @@ def test_reproduce_on_a_local_ray_trains_the_same_runs_to_the_same_results(smoke
     (hashes) as the local smoke reproduction above, with the same learning in each."""
     import numpy as np
 
-    from etnapatrol.training import TIMING_COLUMNS, read_episodes
+    from etnapatrol.runs.store import TIMING_COLUMNS, read_episodes
 
     out = scratch / "ray"
     env = {**os.environ, "MPLBACKEND": "Agg", "ETNAPATROL_PROGRESS": "0"}

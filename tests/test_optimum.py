@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv, PatrolMap
-from etnapatrol.baselines import make_baseline
-from etnapatrol.evaluation import evaluate_policy
-from etnapatrol.optimum import (ActionSequences, Optimum, _env, flight_metrics, higher_is_better,
-                                idleness_lower_bound, legal_walks, lower_bounds, optimum, ratio,
-                                ratio_to_optimum, small_map, t_eff_lower_bound,
-                                worst_idleness_lower_bound)
+from etnapatrol.classical import make_baseline
+from etnapatrol.measures.evaluation import evaluate_policy
+from etnapatrol.measures.optimum import (
+    ActionSequences, Optimum, _env, flight_metrics, higher_is_better, idleness_lower_bound, legal_walks,
+    lower_bounds, optimum, ratio, ratio_to_optimum, small_map, t_eff_lower_bound,
+    worst_idleness_lower_bound,
+)
 
 CORRIDOR = PatrolMap.from_arrays(np.ones((1, 3), bool), np.array([[100.0, 255.0, 50.0]]), name="corridor3")
 E, W = 2, 6  # the actions east and west
@@ -133,7 +134,7 @@ def test_weighted_idleness_bound_by_hand():
     # Four cells of equal weight, 10 moves: first visits no earlier than 0, 1, 2, 3, each cell charged
     # 10 a step before it: (0 + 0 + 1 + 2) * 10 / (10 * 4) = 0.75; the idleness bound is
     # 10 * 16 / (2 * 15 * 4) - 1/2 = 0.83, the larger.
-    from etnapatrol.optimum import weighted_idleness_lower_bound
+    from etnapatrol.measures.optimum import weighted_idleness_lower_bound
 
     assert weighted_idleness_lower_bound(np.ones(4), 10) == pytest.approx(10 * 16 / 120 - 0.5)
     # 174 cells of equal weight, 300 moves: sum_k (k - 1)+ / 174 = 172 * 173 / 2 / 174.
@@ -141,7 +142,7 @@ def test_weighted_idleness_bound_by_hand():
 
 
 def test_reference_rows_and_best_known_on_a_large_map():
-    from etnapatrol.optimum import best_known, reference_rows
+    from etnapatrol.measures.optimum import best_known, reference_rows
 
     env = PatrolEnv(map="alps", obs="position", max_steps=60)
     rows = reference_rows(env, n_episodes=2)

@@ -1,4 +1,4 @@
-"""The relevance-first planners (etnapatrol.planners): hand-computed flights, legality, speed."""
+"""The relevance-first planners (etnapatrol.classical.planners): hand-computed flights, legality, speed."""
 
 import time
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv, PatrolMap
-from etnapatrol.baselines import BASELINES, make_baseline
-from etnapatrol.evaluation import evaluate_policy
-from etnapatrol.planners import RelevanceFirstPlanner, RevisitAwarePlanner
+from etnapatrol.classical import BASELINES, make_baseline
+from etnapatrol.classical.planners import RelevanceFirstPlanner, RevisitAwarePlanner
+from etnapatrol.measures.evaluation import evaluate_policy
 
 # A corridor of five cells, R_abs0 = 10, 200, 50, 255, 100, flown from its west end.
 CORRIDOR = PatrolMap.from_arrays(np.ones((1, 5), bool), np.array([[10.0, 200, 50, 255, 100]]),
@@ -70,7 +70,7 @@ def test_planners_stay_in_their_part_of_a_split_area_and_fly_legally(name, takeo
     """Each part in turn as the map's main area (the take-off cell's; maps.py makes the other
     part transit cells, never a start): the planners cover their part, never leave it, and make
     no illegal move."""
-    from etnapatrol.maps import MapWarning
+    from etnapatrol.problem.maps import MapWarning
 
     with pytest.warns(MapWarning, match="2 areas"):
         patrol_map = PatrolMap.from_arrays(TWO_PARTS, np.where(TWO_PARTS, np.arange(15).reshape(3, 5) * 15.0 + 30, 0),

@@ -132,7 +132,7 @@ def test_heatmap_panels(small_map):
 
 
 def test_network_diagram_from_the_model():
-    from etnapatrol.networks import build_q_network, describe_network
+    from etnapatrol.learning.networks import build_q_network, describe_network
 
     layers = describe_network(build_q_network("conv", (3, 16, 15), 8))
     fig = plotting.network_diagram({"x1": layers})
@@ -142,7 +142,7 @@ def test_network_diagram_from_the_model():
 
 
 def test_gridmap_figures_on_a_drawn_image():
-    from etnapatrol.gridmap import compute_gridmap
+    from etnapatrol.problem.gridmap import compute_gridmap
 
     image = np.zeros((40, 60, 3), dtype=np.uint8)
     image[5:35, 10:50] = (0, 0, 255)  # a red rectangle (BGR)

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv
-from etnapatrol.baselines import BASELINES, make_baseline
+from etnapatrol.classical import BASELINES, make_baseline
 from etnapatrol.cli import main
-from etnapatrol.evaluation import evaluate_policy
-from etnapatrol.gridmap import make_map
-from etnapatrol.maps import MapError, MapWarning, PatrolMap, flyable_components, load_map
+from etnapatrol.measures.evaluation import evaluate_policy
+from etnapatrol.problem.gridmap import make_map
+from etnapatrol.problem.maps import MapError, MapWarning, PatrolMap, flyable_components, load_map
 
 RED = (0, 0, 255)
 RED_HSV = ((0, 100, 100), (10, 255, 255))

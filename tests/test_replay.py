@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from etnapatrol.replay import ReplayMemory
+from etnapatrol.learning.replay import ReplayMemory
 
 
 def _add(memory, values, rewards=None, terminated=None, truncated=None, env_indices=None):

@@ -6,8 +6,9 @@ import json
 
 import pytest
 
-from etnapatrol import reproduce, study
+from etnapatrol import study
 from etnapatrol.cli import build_parser, main
+from etnapatrol.study import reproduce
 
 
 def test_select_notebooks():

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from etnapatrol import study
-from etnapatrol.evaluation import EvaluationResult, evaluate_policy
-from etnapatrol.baselines import make_baseline
-from etnapatrol.env import PatrolEnv
-from etnapatrol.runstore import Run
-from etnapatrol.training import RunConfig, train
+from etnapatrol.classical import make_baseline
+from etnapatrol.measures.evaluation import EvaluationResult, evaluate_policy
+from etnapatrol.problem.env import PatrolEnv
+from etnapatrol.runs.config import RunConfig
+from etnapatrol.runs.store import Run
+from etnapatrol.runs.training import train
 
 
 @pytest.fixture(scope="module")

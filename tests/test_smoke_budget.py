@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from etnapatrol import plotting, study
-from etnapatrol.agent import DQNConfig
-from etnapatrol.training import BUDGETS, SMOKE_BATCH_SIZE, RunConfig, scale_agent_config, train_many
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.runs.budgets import BUDGETS, SMOKE_BATCH_SIZE
+from etnapatrol.runs.config import RunConfig, scale_agent_config
+from etnapatrol.runs.executors import train_many
 
 SMOKE = BUDGETS["smoke"]
 #: The nominal RGB network on Etna's 16 x 15 grid (thesis 5.1.1, Table 5.1 x1), counted by hand:

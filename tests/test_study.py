@@ -195,8 +195,8 @@ def test_preferred_directions_and_their_numbers():
 
 
 def test_replay_episode_matches_evaluation():
-    from etnapatrol.baselines import make_baseline
-    from etnapatrol.evaluation import evaluate_policy
+    from etnapatrol.classical import make_baseline
+    from etnapatrol.measures.evaluation import evaluate_policy
 
     env = PatrolEnv(map="etna", obs="position", max_steps=40)
     res = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=5)
@@ -215,7 +215,7 @@ def test_tables():
     tuned = study.tuned_table("quick")
     row = {r[0]: r for r in tuned.rows}
     assert row["Batch Size"][1:3] == [32, 32]
-    from etnapatrol.training import BUDGETS
+    from etnapatrol.runs.budgets import BUDGETS
 
     # the decay is scaled to the quick budget's episodes (SPEC §5)
     assert float(row["epsilon-decay"][3]) == pytest.approx(2e-3 * 1500 / BUDGETS["quick"].episodes)
@@ -239,8 +239,8 @@ def test_manual_walk_leaves_a_trail():
 
 
 def test_kept_weights_round_trip(tmp_path):
-    from etnapatrol.evaluation import evaluate_policy
-    from etnapatrol.training import train
+    from etnapatrol.measures.evaluation import evaluate_policy
+    from etnapatrol.runs.training import train
 
     run = train(study.EXPERIMENTS["dqn_position"].run_config("smoke", 0), tmp_path / "runs", progress=False)
     ctx = study.setup("02_state_representations", results_dir=tmp_path / "r", runs_dir=tmp_path / "runs")
@@ -333,14 +333,16 @@ def test_the_study_modules_share_only_public_names():
             own = {name for name, value in vars(module).items()
                    if not name.startswith("_") and getattr(value, "__module__", None) == module.__name__}
             assert own <= set(module.__all__), (path.name, own - set(module.__all__))
-            assert set(module.__all__) <= set(study.__all__)
+            # reproduce is the study's runner, a floor above the rest: its names stay its own
+            if path.stem != "reproduce":
+                assert set(module.__all__) <= set(study.__all__)
     assert all(hasattr(study, name) for name in study.__all__)
 
 
 def test_the_context_trains_the_plan_reproduce_lists(tmp_path):
     """ctx.train() (no arguments) trains exactly the runs of reproduce's plan: the sweep points of
     04 at the first seed, its tuned DDQN at every seed."""
-    from etnapatrol import reproduce
+    from etnapatrol.study import reproduce
 
     seeds = [0, 1, 2, 3, 4]
     ctx = study.setup("04_hyperparameters", budget="quick", seeds=seeds, results_dir=tmp_path / "r")

@@ -1,4 +1,4 @@
-"""Training runs (etnapatrol.training): budgets, run folders, CSV, cache, checkpoints, resume.
+"""Training runs (etnapatrol.runs.training): budgets, run folders, CSV, cache, checkpoints, resume.
 
 Every run here is tiny (a 4 x 5 map, 20 moves, a position observation and a small MLP), so the
 whole file takes seconds; the kill-and-resume test starts three short Python processes.
@@ -21,24 +21,17 @@ import numpy as np
 import pytest
 import torch
 
-from etnapatrol import runstore, training
-from etnapatrol.agent import DQNAgent, DQNConfig
-from etnapatrol.maps import PatrolMap
-from etnapatrol.training import (
-    BUDGETS,
-    EPISODE_COLUMNS,
-    Budget,
-    CheckpointError,
-    Run,
-    RunConfig,
-    TrainManyError,
-    filter_rewards,
-    format_runs_table,
-    get_budget,
-    list_runs,
-    train,
-    train_many,
-)
+from etnapatrol import files
+from etnapatrol.learning.agent import DQNAgent
+from etnapatrol.learning.config import DQNConfig
+from etnapatrol.problem.maps import PatrolMap
+from etnapatrol.runs import training
+from etnapatrol.runs.budgets import BUDGETS, Budget, filter_rewards, get_budget
+from etnapatrol.runs.config import RunConfig, infer_preset
+from etnapatrol.runs.executors import TrainManyError, train_many
+from etnapatrol.runs.progress import progress_enabled
+from etnapatrol.runs.store import CheckpointError, EPISODE_COLUMNS, TIMING_COLUMNS, Run, format_runs_table, list_runs
+from etnapatrol.runs.training import train
 
 torch.set_num_threads(1)
 
@@ -98,7 +91,7 @@ def test_agent_config_is_scaled_to_the_budget():
 
 
 def test_a_preset_may_train_its_own_episodes_at_a_named_budget(monkeypatch):
-    from etnapatrol import runconfig
+    from etnapatrol.runs import config as runconfig
 
     monkeypatch.setitem(runconfig.PRESET_RUN, "patrol", {**runconfig.PRESET_RUN["patrol"], "episodes": {"quick": 7}})
     patrol = RunConfig.create(map=tiny_map(), preset="patrol", budget="quick")
@@ -248,9 +241,10 @@ _TRAIN_SCRIPT = textwrap.dedent(
     import json, os, sys, time
     import torch
     torch.set_num_threads(1)
-    from etnapatrol import training
+    from etnapatrol.runs import training
+    from etnapatrol.runs.config import RunConfig
 
-    config = training.RunConfig.from_dict(json.load(open(sys.argv[1])))
+    config = RunConfig.from_dict(json.load(open(sys.argv[1])))
     runs_dir, hang_after = sys.argv[2], int(sys.argv[3])
     if hang_after:
         # Stand still after episode `hang_after` is logged, so the parent kills us mid-run.
@@ -275,7 +269,7 @@ def _run_script(script: Path, config_file: Path, runs_dir: Path, hang_after: int
 def _csv_without_timing(path: Path) -> list[list[str]]:
     lines = path.read_text().splitlines()
     header = lines[0].split(",")
-    keep = [j for j, name in enumerate(header) if name not in training.TIMING_COLUMNS]
+    keep = [j for j, name in enumerate(header) if name not in TIMING_COLUMNS]
     return [[row.split(",")[j] for j in keep] for row in lines]
 
 
@@ -330,7 +324,7 @@ def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path):
 
 def test_checkpoint_is_replaced_atomically(tmp_path, monkeypatch):
     target = tmp_path / "checkpoint.pt"
-    runstore.torch_save_atomic({"episode": torch.tensor(1)}, target)
+    files.torch_save_atomic({"episode": torch.tensor(1)}, target)
     real_save = torch.save
 
     def crashing_save(obj, path, *args, **kwargs):
@@ -339,7 +333,7 @@ def test_checkpoint_is_replaced_atomically(tmp_path, monkeypatch):
 
     monkeypatch.setattr(torch, "save", crashing_save)
     with pytest.raises(OSError, match="disk full"):
-        runstore.torch_save_atomic({"episode": torch.tensor(2)}, target)
+        files.torch_save_atomic({"episode": torch.tensor(2)}, target)
     monkeypatch.setattr(torch, "save", real_save)
     assert torch.load(target, weights_only=True)["episode"].item() == 1  # the old one, whole
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]  # no temporary file left
@@ -386,8 +380,8 @@ def test_list_runs_reports_done_and_partial_runs(tmp_path):
 
 def test_preset_is_recognised_exactly():
     config = RunConfig.create(map=tiny_map(), preset="tuned", budget=TINY)
-    assert training.infer_preset(config.agent) == "tuned"
-    assert training.infer_preset(DQNConfig.preset("dqn", learning_rate=5e-4)) == "dqn*"
+    assert infer_preset(config.agent) == "tuned"
+    assert infer_preset(DQNConfig.preset("dqn", learning_rate=5e-4)) == "dqn*"
 
 
 def test_train_many_runs_in_parallel_and_reports_failures_by_hash(tmp_path):
@@ -411,11 +405,11 @@ def test_train_many_runs_in_parallel_and_reports_failures_by_hash(tmp_path):
 
 
 def test_progress_switch(monkeypatch):
-    assert training.progress_enabled(False) is False
+    assert progress_enabled(False) is False
     monkeypatch.setenv("ETNAPATROL_PROGRESS", "0")
-    assert training.progress_enabled(True) is False
+    assert progress_enabled(True) is False
     monkeypatch.setenv("ETNAPATROL_PROGRESS", "1")
-    assert training.progress_enabled(True) is True
+    assert progress_enabled(True) is True
 
 
 def test_run_config_from_dict_names_unknown_fields():

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import gymnasium
 
-from .dynamics import ACTION_NAMES, PatrolParams
-from .env import PatrolEnv, PatrolVectorEnv
-from .maps import MapError, PatrolMap, list_maps, load_map
+from .problem.dynamics import ACTION_NAMES, PatrolParams
+from .problem.env import PatrolEnv, PatrolVectorEnv
+from .problem.maps import MapError, PatrolMap, list_maps, load_map
 
 __version__ = "0.1.0"
 
@@ -21,6 +21,6 @@ ENV_ID = "etnapatrol/Patrol-v0"
 if ENV_ID not in gymnasium.registry:
     gymnasium.register(
         id=ENV_ID,
-        entry_point="etnapatrol.env:PatrolEnv",
-        vector_entry_point="etnapatrol.env:PatrolVectorEnv",
+        entry_point="etnapatrol.problem.env:PatrolEnv",
+        vector_entry_point="etnapatrol.problem.env:PatrolVectorEnv",
     )

@@ -17,7 +17,7 @@ Figure kinds:
   interpolated), :func:`heatmap_panels` (heat maps side by side), :func:`rgb_state` (5.6),
   :func:`preferred_directions` (5.4);
 - models and tables: :func:`network_diagram` (5.2, 5.7, 5.25, from
-  :func:`etnapatrol.networks.describe_network`), :class:`Table`, :func:`table_figure`,
+  :func:`etnapatrol.learning.networks.describe_network`), :class:`Table`, :func:`table_figure`,
   :func:`write_table` (CSV, markdown and PNG).
 """
 
@@ -201,7 +201,7 @@ def _overlay_cells(ax, result, *, tint: bool = True) -> None:
 
 def map_image(result, *, title: str | None = None, cells: bool = True) -> Figure:
     """Figs. 4.3 and 5.30: the map's source image, with the cells of the grid overlaid and the
-    flyable ones tinted (``result``: a :class:`etnapatrol.gridmap.GridmapResult`)."""
+    flyable ones tinted (``result``: a :class:`etnapatrol.problem.gridmap.GridmapResult`)."""
     h_px, w_px = result.image.shape[:2]
     fig, ax = new_figure(figsize=(6.0, 6.0 * h_px / max(w_px, 1) + 0.4))
     ax.imshow(_rgb(result.image), interpolation="antialiased")
@@ -219,7 +219,7 @@ def map_image(result, *, title: str | None = None, cells: bool = True) -> Figure
 def gridmap_pipeline(result, hsv_ranges: Any, *, median_ksize: int = 5, title: str | None = None) -> Figure:
     """Figs. 4.4 and 5.31, the gridmap program's stages (thesis 4.1.1): the image, the HSV
     ``inRange`` mask, the mask after the median filter, and the discretised grid (eq. 4.1)."""
-    from .gridmap import hsv_mask
+    from .problem.gridmap import hsv_mask
 
     raw = hsv_mask(result.image, hsv_ranges, median_ksize=1)
     fig, axes = new_figure(1, 4, figsize=(15.0, 4.3))
@@ -366,7 +366,7 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
     ``thesis``: metric -> a value the thesis reports, drawn as a dotted line. ``raw``: draw the
     per-episode values (default: with at most three labels, where they stay readable).
     """
-    from .training import filter_rewards
+    from .runs.budgets import filter_rewards
 
     if band not in ("ci", "minmax", "std"):
         raise ValueError(f"band must be 'ci', 'minmax' or 'std', got {band!r}")
@@ -421,7 +421,7 @@ def _summary(item: Any, metric: str) -> Mapping[str, float]:
     the seed means under ``"seed_means"``; one result, the bootstrap interval over its episodes."""
     if isinstance(item, Mapping):
         return item[metric]
-    from .evaluation import seed_interval, summarize
+    from .measures.evaluation import seed_interval, summarize
 
     items = list(item) if isinstance(item, (list, tuple)) else [item]
     if len(items) > 1:
@@ -631,7 +631,7 @@ def _shape_text(shape: Sequence[int]) -> str:
 
 def network_diagram(networks: Mapping[str, Sequence[Any]] | Sequence[Any], *, title: str | None = None) -> Figure:
     """Figs. 5.2, 5.7 and 5.25: each network drawn as a column of layer boxes (kind, output
-    shape, activation, parameters), from :func:`etnapatrol.networks.describe_network`.
+    shape, activation, parameters), from :func:`etnapatrol.learning.networks.describe_network`.
 
     ``networks``: a list of LayerInfo, or label -> list of LayerInfo for several side by side.
     """

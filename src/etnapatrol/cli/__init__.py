@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if args.command is None else 2
     import warnings
 
-    from etnapatrol.maps import MapError, MapWarning
+    from etnapatrol.problem.maps import MapError, MapWarning
 
     shown: set[str] = set()
 

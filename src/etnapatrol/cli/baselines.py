@@ -13,10 +13,10 @@ from __future__ import annotations
 import json
 import time
 
-from ..baselines import BASELINES, make_baseline
-from ..env import PatrolEnv
-from ..evaluation import evaluate_policy
-from ..optimum import lower_bounds
+from ..classical import BASELINES, make_baseline
+from ..measures.evaluation import evaluate_policy
+from ..measures.optimum import lower_bounds
+from ..problem.env import PatrolEnv
 from .train import UsageError, parse_set_options
 
 COLUMNS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
@@ -106,7 +106,7 @@ def run(args) -> int:
     shown = ", ".join(f"{m} {b:.1f}" + (" (among flights with kappa = 1)" if m == "t_eff" else "")
                       for m, b in bounds.items() if m in measured)
     print(f"no flight of {args.max_steps} moves does better than (provable lower bounds, "
-          f"etnapatrol.optimum): {shown}")
+          f"etnapatrol.measures.optimum): {shown}")
     if args.json:
         results["lower_bounds"] = bounds
         with open(args.json, "w") as fh:

@@ -1,5 +1,5 @@
 """``etnapatrol export``: a policy's patrol on a map as GeoJSON, a QGroundControl .plan, a MAVLink
-WPL file or a PNG (:mod:`etnapatrol.export`).
+WPL file or a PNG (:mod:`etnapatrol.field.export`).
 
     etnapatrol export RUN [--dir runs] [--which best|last] [--map MAP] ... -o patrol.plan
     etnapatrol export --policy tour --map etna --moves 300 --start 14,7 --altitude 60 -o tour.plan
@@ -28,7 +28,7 @@ def _positive_float(text: str) -> float:
 
 def register(subparsers) -> None:
     """Add ``export`` to the ``etnapatrol`` command."""
-    from ..export import DEFAULT_ALTITUDE_M, FORMATS
+    from ..field.export import DEFAULT_ALTITUDE_M, FORMATS
 
     p = subparsers.add_parser(
         "export", help="write a patrol (a trained run or a baseline) as GeoJSON, .plan, WPL or PNG",
@@ -62,7 +62,7 @@ def register(subparsers) -> None:
 
 
 def _format(args) -> str:
-    from ..export import FORMATS
+    from ..field.export import FORMATS
 
     if args.format:
         return args.format
@@ -76,8 +76,8 @@ def _format(args) -> str:
 
 
 def run_export(args) -> int:
-    from ..export import patrol_path, write_patrol
-    from ..maps import load_map, map_frame
+    from ..field.export import patrol_path, write_patrol
+    from ..problem.maps import load_map, map_frame
 
     if (args.run is None) == (args.policy is None):
         raise UserError("give a trained RUN or --policy NAME (one of the two), e.g. "
@@ -86,7 +86,7 @@ def run_export(args) -> int:
         raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
     fmt = _format(args)
     if args.policy is not None:
-        from ..baselines import make_baseline
+        from ..classical import make_baseline
 
         patrol_map = load_map(args.map or "etna")
         map_frame(patrol_map)   # a map without an anchor fails before any flying
@@ -103,9 +103,9 @@ def run_export(args) -> int:
 
 
 def _run_path(args):
-    from ..env import PatrolEnv
-    from ..export import patrol_path
-    from ..maps import load_map, map_frame
+    from ..field.export import patrol_path
+    from ..problem.env import PatrolEnv
+    from ..problem.maps import load_map, map_frame
     from .train import load_run_agent, open_run
 
     try:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..maps import COMPONENT_CHOICES, MapError, PatrolMap, list_maps, load_map, maps_dir
+from ..problem.maps import COMPONENT_CHOICES, MapError, PatrolMap, list_maps, load_map, maps_dir
 from . import comma_ints
 
 
@@ -88,7 +88,7 @@ def register(subparsers) -> None:
 
 
 def run_gridmap(args) -> int:
-    from ..gridmap import InterestClass, make_map
+    from ..problem.gridmap import InterestClass, make_map
 
     if args.out.exists() and not args.out.is_dir():
         raise MapError(f"{args.out} is a file, not a map folder; give a new folder with -o")
@@ -207,7 +207,7 @@ def run_show(args) -> int:
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
-        from ..gridmap import draw_map
+        from ..problem.gridmap import draw_map
 
         fig, ax = plt.subplots(figsize=(6.4, 6))
         im = draw_map(m, ax)

@@ -16,7 +16,7 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from ..manual import ManualSession, play_terminal
+    from ..field.manual import ManualSession, play_terminal
 
     session = ManualSession(map=args.map, relevance=args.relevance, max_steps=args.max_steps,
                             start=args.start, seed=args.seed)

@@ -68,7 +68,7 @@ def register(subparsers) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from etnapatrol.reproduce import default_runs_dir, format_plan, plan, reproduce
+    from etnapatrol.study.reproduce import default_runs_dir, format_plan, plan, reproduce
 
     if args.dry_run:
         runs_dir = args.runs_dir or default_runs_dir(args.results_dir)

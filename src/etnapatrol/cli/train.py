@@ -42,7 +42,7 @@ class UsageError(ValueError):
 
 
 def _agent_fields() -> dict[str, Any]:
-    from etnapatrol.agent import DQNConfig
+    from etnapatrol.learning.config import DQNConfig
 
     return _dataclass_types(DQNConfig)
 
@@ -66,13 +66,13 @@ def _env_parameters() -> dict[str, Any]:
     """Environment parameters settable with --set: PatrolParams fields and PatrolEnv keywords."""
     params: dict[str, Any] = {}
     try:
-        from etnapatrol.dynamics import PatrolParams
+        from etnapatrol.problem.dynamics import PatrolParams
 
         params.update(_dataclass_types(PatrolParams))
     except ImportError:
         pass
     try:
-        from etnapatrol.env import PatrolEnv
+        from etnapatrol.problem.env import PatrolEnv
 
         signature = inspect.signature(PatrolEnv.__init__)
         try:
@@ -212,12 +212,12 @@ def _error(command: str, exc: BaseException | str) -> int:
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
-    from etnapatrol.training import CheckpointError, RunLockedError
+    from etnapatrol.runs.store import CheckpointError, RunLockedError
 
     errors: list[type[BaseException]] = [ValueError, TypeError, KeyError, FileNotFoundError, CheckpointError,
                                          RunLockedError]
     try:
-        from etnapatrol.maps import MapError
+        from etnapatrol.problem.maps import MapError
 
         errors.append(MapError)
     except ImportError:
@@ -227,7 +227,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 def open_run(run: str, runs_dir: str) -> Any:
     """``Run.open``, plus ``latest``: the run most recently started under ``runs_dir``."""
-    from etnapatrol.training import CONFIG_FILE, Run
+    from etnapatrol.runs.store import CONFIG_FILE, Run
 
     if str(run) == "latest" and not (Path(run) / CONFIG_FILE).exists():
         folders = [p for p in Path(runs_dir).glob(f"*/{CONFIG_FILE}")] if Path(runs_dir).is_dir() else []
@@ -249,7 +249,8 @@ def load_run_agent(run: Any, which: str, env: Any) -> Any:
 
 
 def _build_run_config(args: argparse.Namespace) -> Any:
-    from etnapatrol.training import BUDGETS, Budget, RunConfig, get_budget
+    from etnapatrol.runs.budgets import BUDGETS, Budget, get_budget
+    from etnapatrol.runs.config import RunConfig
 
     agent_overrides, env_params = parse_set_options(args.set or [])
     if args.budget not in BUDGETS:
@@ -271,7 +272,7 @@ def _build_run_config(args: argparse.Namespace) -> Any:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from etnapatrol.training import prepare, train
+    from etnapatrol.runs.training import prepare, train
 
     user_errors = _user_errors()
     out = Path(args.out)
@@ -317,7 +318,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _interrupted_message(run_config: Any, args: argparse.Namespace) -> str:
     """One line after Ctrl-C: where the run can resume from, or that nothing was saved yet."""
-    from etnapatrol.training import CHECKPOINT_FILE, apply_device
+    from etnapatrol.runs.store import CHECKPOINT_FILE
+    from etnapatrol.runs.training import apply_device
 
     run_dir = Path(args.out) / apply_device(run_config, args.device).run_hash()
     checkpoint = run_dir / CHECKPOINT_FILE
@@ -336,21 +338,14 @@ _METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"),
 
 
 def _as_policy(agent: Any) -> Any:
-    """The agent if it speaks the PatrolPolicy protocol, else a greedy adapter around predict()."""
+    """The agent, if it speaks the PatrolPolicy protocol (reset, act)."""
     if callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None)):
         return agent
-    try:
-        from etnapatrol.evaluation import AgentPolicy  # type: ignore[attr-defined]
-
-        return AgentPolicy(agent)
-    except ImportError:
-        pass
     raise TypeError("the agent does not implement the PatrolPolicy protocol (reset, act)")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from etnapatrol.evaluation import evaluate_policy
-    from etnapatrol.training import Run
+    from etnapatrol.measures.evaluation import evaluate_policy
 
     user_errors = _user_errors()
     try:
@@ -366,7 +361,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         mask = "on (legal moves only: the agent's own, mask_illegal)"
     else:
         mask = "on (legal moves only)" if args.masked else "off (illegal moves possible)"
-    from etnapatrol.dynamics import PatrolParams
+    from etnapatrol.problem.dynamics import PatrolParams
 
     moves, thesis_moves = env.params.max_steps, PatrolParams().max_steps
     print(f"run {run.hash} ({run.config.describe()}), {args.which} weights")
@@ -401,7 +396,7 @@ def _json_default(obj: Any) -> Any:
 
 
 def _cmd_runs_list(args: argparse.Namespace) -> int:
-    from etnapatrol.training import format_runs_table, list_runs
+    from etnapatrol.runs.store import format_runs_table, list_runs
 
     rows = list_runs(args.dir)
     if not rows:
@@ -413,7 +408,6 @@ def _cmd_runs_list(args: argparse.Namespace) -> int:
 
 def _cmd_runs_plot(args: argparse.Namespace) -> int:
     from etnapatrol import plotting
-    from etnapatrol.training import Run
 
     user_errors = _user_errors()
     try:

@@ -11,13 +11,13 @@ module has one job:
   :class:`FigureSpec`: a stable file name, the notebook that makes it, the caption and the
   thesis' own reported value where it gives one.
 - :mod:`~etnapatrol.study.records`: what each notebook made, in
-  ``results/records/<notebook>.json`` (which :mod:`etnapatrol.reproduce` merges into
+  ``results/records/<notebook>.json`` (which :mod:`etnapatrol.study.reproduce` merges into
   ``results/manifest.json``), and the thesis-vs-ours comparison of each record.
 - :mod:`~etnapatrol.study.run_records`: the compact record of each finished run under
   ``results/records/runs/<hash>/`` (its config, CSVs and the results of its weights the figures
   need), from which the figures render without ``runs/`` and which ``reproduce`` does not train again.
 - :mod:`~etnapatrol.study.experiments`: :data:`EXPERIMENTS` names every training run of the
-  study (:class:`Experiment`, one :class:`~etnapatrol.training.RunConfig` per seed);
+  study (:class:`Experiment`, one :class:`~etnapatrol.runs.config.RunConfig` per seed);
   :data:`NOTEBOOK_EXPERIMENTS` lists those each notebook needs, and :data:`SWEEPS` the
   one-parameter-at-a-time studies of thesis 5.4.
 - :mod:`~etnapatrol.study.context`: :func:`setup` opens a :class:`StudyContext` (budget, seeds,
@@ -30,7 +30,7 @@ module has one job:
   baselines, the stuck drone, the blind row, the reward laws, the training cost).
 - :mod:`~etnapatrol.study.sb3`: the Stable-Baselines3 comparison of notebook 06.
 
-Runs are shared between notebooks through the run cache (:func:`etnapatrol.training.train_many`):
+Runs are shared between notebooks through the run cache (:func:`etnapatrol.runs.executors.train_many`):
 the nominal DDQN of notebook 03 is the nominal point of every sweep of notebook 04, the tuned
 DDQN on Etna of 04 is the Etna side of 05 and seed 0 of 06.
 """

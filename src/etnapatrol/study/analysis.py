@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..metrics import LOWER_IS_BETTER
+from ..problem.metrics import LOWER_IS_BETTER
 from .experiments import REWARD_SWEEPS, SWEEPS, Sweep
 from .run_records import derived_arrays, derived_evaluation, derived_json
 
@@ -60,7 +60,7 @@ def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, w
 
     A run with a record (the study's runs) answers from it when it holds this evaluation, and
     records it otherwise (:func:`~etnapatrol.study.run_records.derived`)."""
-    from ..evaluation import evaluate_policy
+    from ..measures.evaluation import evaluate_policy
 
     overrides = dict(env_overrides or {})
     parameters = {"n_episodes": int(n_episodes), "seed": int(seed), "which": which, "masked": bool(masked),
@@ -86,7 +86,7 @@ def pooled_summary(results: Sequence[Any], metric: str) -> dict[str, float]:
     interval of the mean of the seed means (``seed_means``), the spread that a new training run
     would show; the bootstrap interval over all their episodes is kept as ``episode_ci_low`` /
     ``episode_ci_high``. With one seed it is the bootstrap interval over its episodes."""
-    from ..evaluation import seed_interval, summarize
+    from ..measures.evaluation import seed_interval, summarize
 
     values = np.concatenate([np.asarray(r.metrics[metric], dtype=float) for r in results])
     out = dict(summarize(values))
@@ -232,8 +232,8 @@ def map_numbers(patrol_map: Any) -> dict[str, Any]:
 def network_layers(obs: str = "rgb", size: float = 1.0, map: str = "etna") -> list[Any]:
     """The layers (``describe_network``) of the thesis network for an observation of ``map``
     (Figs. 5.2, 5.7, 5.25), built from the model code."""
-    from ..env import PatrolEnv
-    from ..networks import build_q_network, describe_network
+    from ..learning.networks import build_q_network, describe_network
+    from ..problem.env import PatrolEnv
 
     env = PatrolEnv(map=map, obs=obs)
     return describe_network(build_q_network("auto", env.observation_space.shape, 8, size=size))
@@ -243,7 +243,7 @@ def run_network_layers(run: Any) -> list[Any]:
     """The layers of a trained run's Q-network (read from its record when it holds them)."""
     import dataclasses
 
-    from ..networks import LayerInfo, describe_network
+    from ..learning.networks import LayerInfo, describe_network
 
     def compute(run) -> list[dict[str, Any]]:
         return [dataclasses.asdict(layer) for layer in describe_network(run.load_agent("best").q_net)]
@@ -268,7 +268,7 @@ def network_numbers(label: str, layers: Sequence[Any]) -> dict[str, Any]:
 def direction_numbers(actions: np.ndarray, patrol_map: Any) -> dict[str, Any]:
     """How the greedy directions of Fig. 5.4 spread: the share of the most frequent direction,
     the number of directions used and of cells whose greedy move leaves the area."""
-    from ..dynamics import ACTION_DELTAS, ACTION_NAMES
+    from ..problem.dynamics import ACTION_DELTAS, ACTION_NAMES
 
     cells = np.argwhere(actions >= 0)
     a = actions[cells[:, 0], cells[:, 1]]
@@ -328,7 +328,7 @@ def sweep_results(sweep: Sweep, runs: Mapping[str, Sequence[Any]], n_episodes: i
 
 def network_size_table(results: Mapping[str, Sequence[Any]] | None = None, map: str = "etna") -> Any:
     """Table 5.1 with our parameter counts (and our kappa, given the sweep's results)."""
-    from ..networks import layer_sizes
+    from ..learning.networks import layer_sizes
     from ..plotting import Table
 
     sweep = SWEEPS["network_size"]
@@ -351,9 +351,10 @@ def network_size_table(results: Mapping[str, Sequence[Any]] | None = None, map: 
 def tuned_table(budget: Any) -> Any:
     """Table 5.2: the tuned hyperparameters, thesis beside ours (the ``tuned`` preset) and the
     value the budget trains with (epsilon-decay scaled to the budget's episodes, SPEC §5)."""
-    from ..agent import DQNConfig
+    from ..learning.config import DQNConfig
     from ..plotting import Table
-    from ..training import get_budget, scale_agent_config
+    from ..runs.budgets import get_budget
+    from ..runs.config import scale_agent_config
 
     b = get_budget(budget)
     ours = DQNConfig.preset("tuned")

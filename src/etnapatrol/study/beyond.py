@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 
-#: The classical policies of :mod:`etnapatrol.baselines`, in the order the figures show them.
+#: The classical policies of :mod:`etnapatrol.classical.baselines`, in the order the figures show them.
 BASELINE_NAMES = ("random", "greedy", "lawnmower", "tour", "planner", "planner-revisit")
 
 
@@ -50,9 +50,9 @@ def evaluate_baselines(map: str, n_episodes: int, *, relevance: str = "interest"
                        names: Sequence[str] = BASELINE_NAMES, seed: int = 0, **env_params: Any) -> dict[str, Any]:
     """Each classical baseline over ``n_episodes`` seeded episodes of ``max_steps`` moves
     (``env_params``: environment parameters, e.g. a reward law; greedy is greedy on it)."""
-    from ..baselines import make_baseline
-    from ..env import PatrolEnv
-    from ..evaluation import evaluate_policy
+    from ..classical import make_baseline
+    from ..measures.evaluation import evaluate_policy
+    from ..problem.env import PatrolEnv
 
     env = PatrolEnv(map=map, relevance=relevance, obs="position", max_steps=max_steps, **env_params)
     return {name: evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=seed) for name in names}
@@ -131,9 +131,9 @@ def stuck_table(results: Mapping[str, Sequence[Any] | Any]) -> Any:
 
 def row_sensitivity(policy_or_network: Any, env: Any, n_observations: int = 8, seed: int = 0) -> np.ndarray:
     """Per grid row, the largest change of any Q-value when one cell of that row is redrawn
-    (:func:`etnapatrol.networks.cell_sensitivity`), over observations of a random legal walk."""
-    from ..baselines import RandomLegalWalk
-    from ..networks import cell_sensitivity
+    (:func:`etnapatrol.learning.networks.cell_sensitivity`), over observations of a random legal walk."""
+    from ..classical.baselines import RandomLegalWalk
+    from ..learning.networks import cell_sensitivity
 
     network = getattr(policy_or_network, "network", policy_or_network)
     walk = RandomLegalWalk()
@@ -150,8 +150,8 @@ def row_sensitivity(policy_or_network: Any, env: Any, n_observations: int = 8, s
 def blind_row_curves(thesis_network: Any, map: str = "etna", seed: int = 0) -> dict[str, np.ndarray]:
     """label -> per-row Q sensitivity of the thesis' network (trained weights, when given) and of a
     freshly initialised one with and without padding 2 (the finding does not depend on training)."""
-    from ..env import PatrolEnv
-    from ..networks import build_q_network
+    from ..learning.networks import build_q_network
+    from ..problem.env import PatrolEnv
 
     env = PatrolEnv(map=map, obs="rgb")
     import torch
@@ -186,7 +186,7 @@ def reward_law_table(map: str, n_episodes: int, agents: Mapping[str, Sequence[An
     """The reward laws side by side: for each law, the classical policies (greedy is greedy on that
     law) and the patrol agent trained under it: return, kappa, T_eff, weighted idleness."""
     from ..plotting import Table
-    from ..training import preset_env
+    from ..runs.config import preset_env
 
     rows = []
     for law, env_params in REWARD_LAWS.items():
@@ -253,8 +253,8 @@ def evaluate_policy_on(policy: Any, map: str, n_episodes: int, max_steps: int = 
                        env: Any = None, relevance: str = "interest", seed: int = 0) -> Any:
     """``policy`` over ``n_episodes`` seeded episodes of ``max_steps`` moves on ``map`` (or on
     ``env``'s parameters with ``max_steps`` moves, for an agent that needs its own observation)."""
-    from ..env import PatrolEnv
-    from ..evaluation import evaluate_policy
+    from ..measures.evaluation import evaluate_policy
+    from ..problem.env import PatrolEnv
 
     if env is None:
         env = PatrolEnv(map=map, relevance=relevance, obs="position", max_steps=max_steps)

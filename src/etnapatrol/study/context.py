@@ -61,7 +61,7 @@ class StudyContext:
     results_dir: Path
     """Where ``figures/``, ``tables/``, ``records/`` and ``weights/`` go."""
     runs_dir: Path
-    """The run cache shared by all notebooks (:mod:`etnapatrol.training`)."""
+    """The run cache shared by all notebooks (:mod:`etnapatrol.runs.training`)."""
     workers: int = 1
     """Parallel training processes, one torch thread each."""
     device: str = "cpu"
@@ -75,7 +75,7 @@ class StudyContext:
     None. Its figures and kept weights go to ``<results_dir>/executed/map-<name>/``, never over
     the study's own."""
     backend: str = "local"
-    """Where the runs train (:func:`etnapatrol.executors.make_executor`): ``local`` processes or
+    """Where the runs train (:func:`etnapatrol.runs.executors.make_executor`): ``local`` processes or
     ``ray`` (one Ray task per run)."""
     address: str | None = None
     """With ``backend="ray"``: the cluster's address (``"auto"``, ``HOST:PORT``), or None for a
@@ -113,7 +113,7 @@ class StudyContext:
     def run_configs(self, names: Iterable[str] | None = None, seeds: Sequence[int] | None = None) -> dict[str, list[Any]]:
         """experiment name -> its RunConfigs, one per seed; by default the notebook's experiments
         at its seeds, those of :data:`NOTEBOOK_FIRST_SEED_EXPERIMENTS` at the first seed only (the
-        plan that :func:`etnapatrol.reproduce.plan` lists)."""
+        plan that :func:`etnapatrol.study.reproduce.plan` lists)."""
         first_only = NOTEBOOK_FIRST_SEED_EXPERIMENTS.get(self.notebook, ()) if names is None and seeds is None else ()
         names = NOTEBOOK_EXPERIMENTS[self.notebook] if names is None else tuple(names)
         seeds = self.seeds if seeds is None else tuple(seeds)
@@ -136,12 +136,13 @@ class StudyContext:
 
         A run finished in ``runs/`` is used as it is; else its record (``records/runs/<hash>``,
         :mod:`~etnapatrol.study.run_records`) stands for it; only the runs with neither are
-        trained, all in one :func:`~etnapatrol.executors.train_many` call so that ``workers``
+        trained, all in one :func:`~etnapatrol.runs.executors.train_many` call so that ``workers``
         processes (or Ray) share them, and each gets its record. With ``from_records`` nothing
         trains: a run without a record is a :class:`RecordMissingError`.
         """
-        from ..runstore import Run
-        from ..training import apply_device, train_many
+        from ..runs.executors import train_many
+        from ..runs.store import Run
+        from ..runs.training import apply_device
 
         configs = self.run_configs(names, seeds)
         device = None if self.device == "cpu" else self.device
@@ -184,7 +185,7 @@ class StudyContext:
 
     def _train_again(self, config: Any) -> Any:
         """Train a run known only by its record (for a result of its weights that the record lacks)."""
-        from ..training import train_many
+        from ..runs.executors import train_many
 
         run, = train_many([config], self.runs_dir, workers=1, progress=self.progress, keep_checkpoint=False)
         return run
@@ -289,8 +290,8 @@ def load_kept_policy(path: str | os.PathLike) -> Any:
     with the env it was trained on: returns ``(policy, env)``."""
     import torch
 
-    from ..agent import DQNAgent
-    from ..training import RunConfig
+    from ..learning.agent import DQNAgent
+    from ..runs.config import RunConfig
 
     data = torch.load(Path(path), map_location="cpu", weights_only=True)
     if not isinstance(data, dict) or data.get("format") != KEPT_POLICY_FORMAT:
@@ -317,10 +318,10 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
     ``<results_dir>/../runs``. Sets one torch thread per worker process. ``progress`` shows one
     bar per training cell. ``map`` (notebooks of :data:`MAP_PARAMETERS` only) is a map name or
     folder in place of the thesis' map; the thesis' own map gives None (the study as committed).
-    ``backend`` and ``address`` choose where the runs train (:func:`etnapatrol.executors.train_many`);
+    ``backend`` and ``address`` choose where the runs train (:func:`etnapatrol.runs.executors.train_many`);
     ``from_records`` trains nothing and takes every run from its record (:meth:`StudyContext.train`).
     """
-    from ..training import get_budget
+    from ..runs.budgets import get_budget
 
     check_notebook(notebook)
     budget_name = get_budget(budget).name if not isinstance(budget, str) else budget
@@ -332,7 +333,7 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
         raise ValueError(f"seeds must be a non-empty list of integers >= 0, got {seeds!r}")
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    from ..executors import make_executor
+    from ..runs.executors import make_executor
 
     make_executor(backend, workers=int(workers), address=address)  # a clear error for a bad choice
     results = _resolve_dir(results_dir, base_dir)
@@ -354,7 +355,7 @@ def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:
     if default is None:
         raise ValueError(f"notebook {notebook} has no map parameter (its experiments need the thesis' maps); "
                          f"the notebooks with one are {', '.join(MAP_PARAMETERS)}")
-    from ..maps import load_map
+    from ..problem.maps import load_map
 
     candidate = _resolve_dir(map_value, base_dir)
     value = str(candidate) if candidate.is_dir() else str(map_value)
@@ -365,7 +366,7 @@ def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:
 def _override_note(fig_id: str, budget: str, note: str | None) -> str | None:
     """``note``, plus a sentence when the budget itself sets the parameter a sweep figure varies
     (``smoke`` trains every run at batch 16: the batch-size curves are then one run)."""
-    from ..training import get_budget
+    from ..runs.budgets import get_budget
 
     overrides = dict(get_budget(budget).agent_overrides)
     for sweep in SWEEPS.values():

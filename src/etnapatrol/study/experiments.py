@@ -1,5 +1,5 @@
 """The experiments: every training run of the study (:class:`Experiment`, one
-:class:`~etnapatrol.training.RunConfig` per seed), the one-parameter sweeps of thesis 5.4
+:class:`~etnapatrol.runs.config.RunConfig` per seed), the one-parameter sweeps of thesis 5.4
 (:class:`Sweep`), the reward laws of notebook 06, the runs each notebook trains, and the budgets
 they train and evaluate at."""
 
@@ -63,7 +63,8 @@ class Experiment:
     env: tuple[tuple[str, Any], ...] = ()
 
     def run_config(self, budget: Any, seed: int = 0) -> Any:
-        from ..training import RunConfig, get_budget
+        from ..runs.budgets import get_budget
+        from ..runs.config import RunConfig
 
         agent = {**BUDGET_AGENT_OVERRIDES.get(get_budget(budget).name, {}), **dict(self.agent)}
         env = dict(self.env)

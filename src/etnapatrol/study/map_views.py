@@ -33,8 +33,8 @@ def gridmap_parameters(patrol_map: Any) -> dict[str, Any]:
 def gridmap_stages(patrol_map: Any, **overrides: Any) -> Any:
     """Run the gridmap pipeline (thesis 4.1.1) again on a map's source image, with its own
     parameters changed by ``overrides`` (``hsv_ranges``, ``median_ksize``, ``cell_size_m``,
-    ``fill_threshold``...); returns the :class:`~etnapatrol.gridmap.GridmapResult`."""
-    from ..gridmap import compute_gridmap, read_image
+    ``fill_threshold``...); returns the :class:`~etnapatrol.problem.gridmap.GridmapResult`."""
+    from ..problem.gridmap import compute_gridmap, read_image
 
     params = gridmap_parameters(patrol_map)
     source = Path(patrol_map.folder) / patrol_map.metadata["pipeline"]["source_image"]
@@ -49,7 +49,7 @@ def gridmap_explorer(patrol_map: Any):
     from IPython.display import Image, display
 
     from .. import plotting
-    from ..maps import MapError
+    from ..problem.maps import MapError
 
     params = gridmap_parameters(patrol_map)
     (lo, hi), *others = [tuple(map(tuple, r)) for r in params["hsv_ranges"]]
@@ -87,7 +87,7 @@ def gridmap_explorer(patrol_map: Any):
 def manual_walk(patrol_map: Any, moves: int = 40, seed: int = 0, relevance: str = "interest") -> Any:
     """R after a short random legal walk from the take-off cell (as in the thesis' manual mode,
     Fig. 4.6): returns the env, whose ``relative_interest()`` is the heat map."""
-    from ..env import PatrolEnv
+    from ..problem.env import PatrolEnv
 
     env = PatrolEnv(map=patrol_map, relevance=relevance, obs="position", start="takeoff", max_steps=max(moves, 1))
     env.reset(seed=seed)

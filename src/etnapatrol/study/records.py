@@ -1,5 +1,5 @@
 """The records: what each notebook made, in ``results/records/<notebook>.json`` (which
-:mod:`etnapatrol.reproduce` merges into ``results/manifest.json``), our numbers beside the
+:mod:`etnapatrol.study.reproduce` merges into ``results/manifest.json``), our numbers beside the
 thesis' as rows, markdown and the README's anchor sentences, and :class:`Published`, a saved
 figure shown with its comparison in Jupyter."""
 
@@ -210,7 +210,7 @@ class Published:
     @property
     def budget_text(self) -> str:
         """The budget the figure stands at, with its size (``smoke (4 episodes x 30 moves, ...)``)."""
-        from ..training import get_budget
+        from ..runs.budgets import get_budget
 
         name = self.entry.get("budget")
         try:

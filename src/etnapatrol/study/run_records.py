@@ -2,7 +2,7 @@
 
 A record is what the figures need of a run, small enough to commit: ``config.json``,
 ``episodes.csv``, ``evaluations.csv`` (the periodic held-out evaluations) and ``done.json`` (the
-run folder's own files, so that a record opens as a finished :class:`~etnapatrol.runstore.Run`),
+run folder's own files, so that a record opens as a finished :class:`~etnapatrol.runs.store.Run`),
 and under ``derived/`` every result the notebooks computed from the run's weights (greedy
 evaluations as ``.json`` + ``.npz``, replays of the best test episode, network layer tables,
 preferred directions). The weights themselves stay in the gitignored ``runs/`` (the headline
@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..runstore import AGENT_FILE, CONFIG_FILE, DONE_FILE, EPISODES_FILE, EVALUATIONS_FILE, Run, atomic_path
+from ..files import atomic_path
+from ..runs.store import AGENT_FILE, CONFIG_FILE, DONE_FILE, EPISODES_FILE, EVALUATIONS_FILE, Run
 from .records import jsonable
 
 __all__ = [
@@ -88,7 +89,7 @@ def open_record(results_dir: str | Path, config: Any) -> Run | None:
 def list_records(results_dir: str | Path) -> list[dict[str, Any]]:
     """One row per run record under ``results_dir`` (SB3 records aside): hash, map, preset, obs,
     budget, seed, episodes, and the study experiment it is (None for a run of its own)."""
-    from ..runconfig import RunConfig, infer_preset
+    from ..runs.config import RunConfig, infer_preset
     from .experiments import EXPERIMENTS
 
     root = Path(results_dir) / RUN_RECORDS_DIR
@@ -176,9 +177,9 @@ def derived_arrays(run: Any, name: str, parameters: Mapping[str, Any],
 
 
 def derived_evaluation(run: Any, parameters: Mapping[str, Any], compute: Callable[[Any], Any]) -> Any:
-    """:func:`derived` for an :class:`~etnapatrol.evaluation.EvaluationResult` (its JSON and its
-    maps as ``.npz``: :meth:`~etnapatrol.evaluation.EvaluationResult.save` / ``load``)."""
-    from ..evaluation import EvaluationResult
+    """:func:`derived` for an :class:`~etnapatrol.measures.evaluation.EvaluationResult` (its JSON and its
+    maps as ``.npz``: :meth:`~etnapatrol.measures.evaluation.EvaluationResult.save` / ``load``)."""
+    from ..measures.evaluation import EvaluationResult
 
     def save(result: Any, path: Path) -> None:
         result.save(path, atomic=True)

@@ -76,14 +76,14 @@ class SB3Run:
 
     @property
     def episodes(self) -> dict[str, np.ndarray]:
-        from ..training import filter_rewards
+        from ..runs.budgets import filter_rewards
 
         ep = _read_monitor(self.path / MONITOR_FILE)
         ep["filtered_reward"] = filter_rewards(ep["reward"])
         return ep
 
     def make_env(self, **overrides: Any) -> Any:
-        from ..env import PatrolEnv
+        from ..problem.env import PatrolEnv
 
         return PatrolEnv(**{**self.env_kwargs, **overrides})
 
@@ -141,8 +141,8 @@ def train_sb3(algorithm: str, env_kwargs: Mapping[str, Any], budget: Any, seed: 
     import hashlib
     import shutil
 
-    from ..training import get_budget
-    from ..runstore import atomic_path
+    from ..files import atomic_path
+    from ..runs.budgets import get_budget
     from .run_records import RUN_RECORDS_DIR, RecordMissingError
 
     if algorithm not in SB3_ALGORITHMS:
@@ -180,7 +180,7 @@ def _train_sb3(sb3: Any, algorithm: str, env_kwargs: Mapping[str, Any], b: Any, 
                key: str) -> None:
     from stable_baselines3.common.monitor import Monitor
 
-    from ..env import PatrolEnv
+    from ..problem.env import PatrolEnv
 
     folder.mkdir(parents=True, exist_ok=True)
     env = Monitor(PatrolEnv(**env_kwargs), str(folder / "episodes"),
@@ -223,7 +223,7 @@ def train_sb3_all(env_kwargs: Mapping[str, Any], budget: Any, seeds: Sequence[in
 
 def evaluate_sb3(runs: Mapping[str, Sequence[SB3Run]], n_episodes: int, seed: int = 0) -> dict[str, list[Any]]:
     """Each SB3 run's deterministic policy over ``n_episodes`` seeded episodes (SPEC §3)."""
-    from ..evaluation import evaluate_policy
+    from ..measures.evaluation import evaluate_policy
     from .run_records import derived_evaluation
 
     def one(r: SB3Run) -> Any:

@@ -6,8 +6,8 @@ Two answers, one per map size:
   cell is fixed, so an open-loop flight (a fixed sequence of moves) is as good as any policy, and
   the optimum of a figure of merit over ``horizon`` moves is the best over every legal flight of
   that length. :func:`optimum` enumerates them all and measures each with the package's own
-  dynamics and evaluation (:class:`etnapatrol.dynamics.PatrolDynamics` stepping many flights at
-  once, measured as :func:`etnapatrol.evaluation.evaluate_policy` measures any policy), so every
+  dynamics and evaluation (:class:`etnapatrol.problem.dynamics.PatrolDynamics` stepping many flights at
+  once, measured as :func:`etnapatrol.measures.evaluation.evaluate_policy` measures any policy), so every
   metric the evaluation reports, today's and tomorrow's, has its optimum. :func:`ratio_to_optimum` then gives each policy as a ratio to it.
 * **Etna and the Alps: the best known and a lower bound.** Exhaustive search is out of reach
   (about 5^300 flights), so the best classical policy on each figure is the anchor
@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .dynamics import N_ACTIONS, PatrolDynamics, neighbour_table
-from .env import PatrolEnv
-from .maps import PatrolMap
+from ..problem.dynamics import N_ACTIONS, PatrolDynamics, neighbour_table
+from ..problem.env import PatrolEnv
+from ..problem.maps import PatrolMap
 
 #: Metrics where more is better; every other metric the evaluation reports is taken as
 #: lower-is-better (waits, idleness, illegal moves, loops), except those in UNRANKED.
@@ -125,7 +125,7 @@ def _env(patrol_map: PatrolMap, start: int, horizon: int, relevance: str, params
 
 def flight_metrics(patrol_map: PatrolMap, start: int, actions: np.ndarray, relevance: str = "interest",
                    chunk: int = 100_000, **params) -> dict[str, np.ndarray]:
-    """Every metric of :func:`etnapatrol.evaluation.evaluate_policy` for each move sequence in
+    """Every metric of :func:`etnapatrol.measures.evaluation.evaluate_policy` for each move sequence in
     ``actions`` (K, horizon), flown from the flat cell ``start``: metric name -> (K,).
 
     The flights are stepped as one batch of the env's own dynamics and measured by the evaluation's
@@ -286,13 +286,13 @@ def ratio_to_optimum(patrol_map: PatrolMap | str, horizon: int, policies=None, r
 
     Args:
         patrol_map: a :class:`PatrolMap` or a name of :data:`SMALL_MAPS`.
-        policies: ``{name: policy}`` or names of :data:`etnapatrol.baselines.BASELINES` (default:
+        policies: ``{name: policy}`` or names of :data:`etnapatrol.classical.BASELINES` (default:
             all of them); an agent with ``reset``/``act`` or ``predict`` works as well.
         n_episodes: episodes per start cell (a random policy's value is its mean over them).
         starts: flat start cells (default: every metric cell).
         params: environment parameters, ``obs`` included (the observation the policies see).
     """
-    from .baselines import BASELINES, make_baseline
+    from ..classical import BASELINES, make_baseline
     from .evaluation import evaluate_policy
 
     if isinstance(patrol_map, str):
@@ -383,7 +383,7 @@ def idleness_lower_bound(weights: np.ndarray, n_moves: int) -> float:
 
 
 def weighted_idleness_lower_bound(weights: np.ndarray, n_moves: int) -> float:
-    """A lower bound on :mod:`etnapatrol.metrics`' ``weighted_idleness`` of any flight of ``n_moves``
+    """A lower bound on :mod:`etnapatrol.problem.metrics`' ``weighted_idleness`` of any flight of ``n_moves``
     moves: the mean over moves 1..T of sum_c w_c I_c(t) / sum_c w_c, where I_c(t) is the moves since
     cell c was last visited, or the whole horizon T while it has not been visited yet.
 
@@ -436,7 +436,7 @@ PLANNERS = ("planner", "planner-revisit")
 
 def best_known(env: PatrolEnv, policies=None, n_episodes: int = 20, seed: int = 0) -> dict[str, dict]:
     """The anchor on a large map: for each metric the evaluation reports, the best of ``policies``
-    (names of :data:`etnapatrol.baselines.BASELINES` or ``{name: policy}``; default: every classical
+    (names of :data:`etnapatrol.classical.BASELINES` or ``{name: policy}``; default: every classical
     baseline, planners included), its summary (mean, std, 95% interval) and, where one is proved,
     the lower bound. The best is not the same policy for every metric: on Etna the relevance-first
     planner has the lowest T_eff by flying back and forth between two cells, the revisit-aware
@@ -444,7 +444,7 @@ def best_known(env: PatrolEnv, policies=None, n_episodes: int = 20, seed: int = 
 
     Returns metric name -> ``{"policy", "mean", "std", "ci_low", "ci_high", "lower_bound"}``.
     """
-    from .baselines import BASELINES, make_baseline
+    from ..classical import BASELINES, make_baseline
     from .evaluation import evaluate_policy
 
     if policies is None:
@@ -471,7 +471,7 @@ def reference_rows(env: PatrolEnv, policies=PLANNERS, n_episodes: int = 20, seed
     bound"`` holding :func:`lower_bounds` (NaN where none is proved). ``pandas.DataFrame(rows)``
     makes the table.
     """
-    from .baselines import make_baseline
+    from ..classical import make_baseline
     from .evaluation import evaluate_policy
 
     if not isinstance(policies, dict):

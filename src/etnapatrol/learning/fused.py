@@ -2,7 +2,7 @@
 
 :class:`FusedQUpdate` computes exactly what ``DQNAgent``'s autograd step computes, the Huber
 loss of Q(s, a) against the TD target and one Adam step, for the networks of
-:func:`etnapatrol.networks.build_q_network` without a dueling head (``conv`` and ``mlp``: an
+:func:`etnapatrol.learning.networks.build_q_network` without a dueling head (``conv`` and ``mlp``: an
 optional 5x5 convolution, linear layers, ELU after every layer but the last). Written out, the
 step can do what autograd cannot:
 
@@ -108,7 +108,7 @@ class FusedQUpdate:
     Parameters
     ----------
     network:
-        The online :class:`~etnapatrol.networks.QNetwork`; see :meth:`supports`.
+        The online :class:`~etnapatrol.learning.networks.QNetwork`; see :meth:`supports`.
     optimizer:
         Its optimizer (Adam); :meth:`step` sets ``p.grad`` and calls ``optimizer.step()``.
     dtype:

@@ -13,13 +13,13 @@ the cells it flies over as
   latitude in param 5, longitude in param 6);
 - a PNG of the path over the map, coloured by step with numbered steps.
 
-Cell centres come from the map's anchor through pyproj (:func:`etnapatrol.maps.map_frame`).
+Cell centres come from the map's anchor through pyproj (:func:`etnapatrol.problem.maps.map_frame`).
 A mission item is a change of cell: a move that leaves the drone in place (an illegal move,
 counted in :attr:`PatrolPath.illegal_moves`) adds no waypoint.
 
 Example::
 
-    >>> from etnapatrol.baselines import make_baseline
+    >>> from etnapatrol.classical import make_baseline
     >>> path = patrol_path(make_baseline("tour"), "etna", moves=300)
     >>> write_plan(path, "etna-tour.plan", altitude_m=60)
 """
@@ -34,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .maps import MapError, PatrolMap, cell_centres_lonlat, load_map
+from ..problem.maps import MapError, PatrolMap, cell_centres_lonlat, load_map
 
 __all__ = ["PatrolPath", "patrol_path", "write_geojson", "write_plan", "write_wpl", "write_png",
            "write_patrol", "FORMATS", "DEFAULT_ALTITUDE_M"]
@@ -91,12 +91,12 @@ def patrol_path(policy: Any, patrol_map: "str | os.PathLike | PatrolMap" = "etna
     """Fly ``policy`` for ``moves`` moves from ``start`` (default: the map's take-off cell).
 
     ``policy`` follows the PatrolPolicy interface (``reset(env)``, ``act(obs, env, action_mask)``):
-    a baseline from :func:`etnapatrol.baselines.make_baseline` or a trained ``DQNAgent``.
+    a baseline from :func:`etnapatrol.classical.make_baseline` or a trained ``DQNAgent``.
     ``masked``: the policy chooses among legal moves (a mission never aims outside the area).
-    ``env_kwargs`` go to :class:`etnapatrol.env.PatrolEnv` (``obs``, ``relevance``, dynamics
+    ``env_kwargs`` go to :class:`etnapatrol.problem.env.PatrolEnv` (``obs``, ``relevance``, dynamics
     parameters: a trained agent needs its run's, see ``Run.env_kwargs``).
     """
-    from .env import PatrolEnv
+    from ..problem.env import PatrolEnv
 
     if isinstance(moves, bool) or not isinstance(moves, (int, np.integer)) or moves < 1:
         raise ValueError(f"moves must be a whole number >= 1, got {moves!r}")
@@ -228,7 +228,7 @@ def write_png(path: PatrolPath, file: str | os.PathLike, *, label_every: int | N
     (default: about 25 labels)."""
     from matplotlib.collections import LineCollection
 
-    from . import plotting
+    from .. import plotting
 
     m = path.patrol_map
     fig = plotting.interest_map(m, title=f"{m.name}: {path.policy}\n{path.moves} moves from {path.start} "

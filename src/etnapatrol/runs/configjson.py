@@ -1,6 +1,6 @@
 """The JSON form of run configs: plain values, patrol maps and dataclass fields.
 
-Shared by :mod:`etnapatrol.budgets` and :mod:`etnapatrol.runconfig`, so that a config written to
+Shared by :mod:`etnapatrol.runs.budgets` and :mod:`etnapatrol.runs.config`, so that a config written to
 ``config.json`` reads back equal, and hashes the same, on any machine.
 """
 
@@ -49,7 +49,7 @@ def _map_to_json(patrol_map: Any) -> dict[str, Any]:
 
 
 def map_from_json(data: Mapping[str, Any]) -> Any:
-    from etnapatrol.maps import PatrolMap
+    from etnapatrol.problem.maps import PatrolMap
 
     d = data[MAP_TAG]
     takeoff = tuple(d["takeoff"]) if d.get("takeoff") is not None else None

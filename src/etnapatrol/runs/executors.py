@@ -3,7 +3,7 @@
 :func:`train_many` takes run configs and an executor: ``backend="local"`` trains in this process
 (``workers=1``) or in spawned processes (one torch thread each); ``backend="ray"`` submits one Ray
 task per run (one CPU each) to a local Ray started on demand or to a cluster (``address``). Every
-backend calls the same :func:`etnapatrol.training.train`, so a run has the same hash and the same
+backend calls the same :func:`etnapatrol.runs.training.train`, so a run has the same hash and the same
 result wherever it trains; finished runs are cache hits and a killed run resumes from its last
 checkpoint.
 """
@@ -17,9 +17,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from .runconfig import RunConfig
-from .runstore import Run
+from .config import RunConfig
 from .progress import PlanBar, progress_enabled
+from .store import Run
 from .training import apply_device, as_run_config, train
 
 __all__ = [
@@ -110,7 +110,7 @@ class Executor:
     """Trains the pending runs of a plan: one interface, one backend a subclass.
 
     :meth:`run` trains every config of ``pending`` (run hash -> :class:`RunConfig`) into
-    ``runs_dir/<hash>/`` with :func:`etnapatrol.training.train` and the keyword arguments
+    ``runs_dir/<hash>/`` with :func:`etnapatrol.runs.training.train` and the keyword arguments
     ``kwargs``; it reports each logged episode with ``bar.episode(note, running)`` and each ended
     run with ``bar.run_done(hash, failed)``, and puts the exception of each failed run into
     ``failures`` by hash (one failing run does not stop the others).
@@ -206,7 +206,8 @@ def _train_in_ray(config_data: dict[str, Any], runs_dir: str, kwargs: dict[str, 
 def _receive_run(run_dir: Path, files: Mapping[str, bytes]) -> None:
     """Write a finished run sent back by a Ray task, unless this machine already sees it finished
     (a shared file system, or the local Ray). Atomic per file, ``done.json`` last."""
-    from .runstore import DONE_FILE, atomic_path
+    from ..files import atomic_path
+    from .store import DONE_FILE
 
     if (run_dir / DONE_FILE).is_file():
         return
@@ -349,14 +350,14 @@ def train_many(
     address=address)``: ``backend="local"`` trains in ``workers`` spawned processes (one torch
     thread each; ``workers=1``: here, one after the other), ``backend="ray"`` one Ray task per run
     on the cluster at ``address`` or on a local Ray of ``workers`` CPUs. Every backend runs the same
-    :func:`~etnapatrol.training.train`: same hashes, same results.
+    :func:`~etnapatrol.runs.training.train`: same hashes, same results.
 
     Finished runs are cache hits and start nothing; the same config given twice trains once. One
     bar stands for the whole plan: runs done, running and failed of runs planned (cached ones
     count as done), the time left, and the current run's hash, episode, filtered reward, kappa and
     steps/s. One failing run does not stop the others: when all are done, :class:`TrainManyError`
     names each failed run's hash and carries the finished Runs. ``keep_checkpoint=False`` removes
-    each finished run's ``checkpoint.pt`` (see :func:`~etnapatrol.training.train`).
+    each finished run's ``checkpoint.pt`` (see :func:`~etnapatrol.runs.training.train`).
 
     In a script, call it under ``if __name__ == "__main__":`` (spawned workers import the script).
     """

@@ -1,6 +1,6 @@
 """Classical patrol policies, which the thesis lacks and the field's practice asks for.
 
-Every policy follows the shared interface of :mod:`etnapatrol.evaluation` (the DQN agents follow
+Every policy follows the shared interface of :mod:`etnapatrol.measures.evaluation` (the DQN agents follow
 it too)::
 
     policy.reset(env)                          # after env.reset(), before the first move
@@ -14,23 +14,21 @@ it too)::
 
 The last two move along shortest 8-connected paths between their waypoints, over the cells the
 start cell can reach, so they never make an illegal move, whatever the shape of the area (a map of
-several areas too: see :mod:`etnapatrol.maps`, "Reachability").
+several areas too: see :mod:`etnapatrol.problem.maps`, "Reachability").
 """
 
 from __future__ import annotations
 
-from collections import deque
-from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .dynamics import ACTION_DELTAS, N_ACTIONS, neighbour_table
+from .routing import routing
 
 
 @runtime_checkable
 class PatrolPolicy(Protocol):
-    """What :func:`etnapatrol.evaluation.evaluate_policy` needs of a policy."""
+    """What :func:`etnapatrol.measures.evaluation.evaluate_policy` needs of a policy."""
 
     name: str
 
@@ -69,44 +67,6 @@ class GreedyPolicy(_SeededPolicy):
         rewards = np.where(env.action_masks(), env.preview_rewards(), -np.inf)
         best = np.flatnonzero(rewards == rewards.max())
         return int(self._rng.choice(best))
-
-
-@lru_cache(maxsize=32)
-def _routing(grid_bytes: bytes, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """All-pairs shortest 8-connected paths over the flyable cells, by one BFS from each cell.
-
-    Returns ``distance`` (N, N) in moves (-1 when unreachable) and ``first_move`` (N, N): the
-    action that starts a shortest path from the row cell to the column cell (-1 when none).
-    """
-    grid = np.frombuffer(grid_bytes, dtype=bool).reshape(shape)
-    neighbours = neighbour_table(grid)
-    n = grid.size
-    distance = np.full((n, n), -1, dtype=np.int64)
-    first_move = np.full((n, n), -1, dtype=np.int64)
-    for source in np.flatnonzero(grid.reshape(-1)):
-        distance[source, source] = 0
-        queue = deque()
-        for action in range(N_ACTIONS):
-            cell = neighbours[source, action]
-            if cell >= 0 and distance[source, cell] < 0:
-                distance[source, cell] = 1
-                first_move[source, cell] = action
-                queue.append(cell)
-        while queue:
-            cell = queue.popleft()
-            for action in range(N_ACTIONS):
-                nxt = neighbours[cell, action]
-                if nxt >= 0 and distance[source, nxt] < 0:
-                    distance[source, nxt] = distance[source, cell] + 1
-                    first_move[source, nxt] = first_move[source, cell]
-                    queue.append(nxt)
-    return distance, first_move
-
-
-def routing(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cached :func:`_routing` for a flyable mask."""
-    grid = np.ascontiguousarray(grid, dtype=bool)
-    return _routing(grid.tobytes(), grid.shape)
 
 
 class _WaypointPolicy:
@@ -204,22 +164,4 @@ class TourPolicy(_WaypointPolicy):
         return cells[tour]
 
 
-BASELINES = {cls.name: cls for cls in (RandomLegalWalk, GreedyPolicy, LawnmowerPolicy, TourPolicy)}
-
-
-def make_baseline(name: str, **kwargs) -> PatrolPolicy:
-    """A classical policy by name: ``random``, ``greedy``, ``lawnmower``, ``tour``, ``planner`` or
-    ``planner-revisit`` (see :mod:`etnapatrol.planners`)."""
-    if name not in BASELINES:
-        raise ValueError(f"unknown baseline {name!r}: choose one of {', '.join(BASELINES)}")
-    return BASELINES[name](**kwargs)
-
-
-__all__ = ["BASELINES", "GreedyPolicy", "LawnmowerPolicy", "PatrolPolicy", "RandomLegalWalk",
-           "TourPolicy", "make_baseline", "routing", "ACTION_DELTAS"]
-
-# The planners (etnapatrol.planners) are classical baselines too; registered here so that
-# make_baseline, the CLI and the study list them with the others.
-from .planners import RelevanceFirstPlanner, RevisitAwarePlanner  # noqa: E402
-
-BASELINES.update({cls.name: cls for cls in (RelevanceFirstPlanner, RevisitAwarePlanner)})
+__all__ = ["GreedyPolicy", "LawnmowerPolicy", "PatrolPolicy", "RandomLegalWalk", "TourPolicy"]

@@ -1,7 +1,7 @@
 """Relevance-first patrol planners: the classical answer a rescue team would fly (issue 13).
 
 Both planners pick a target cell, fly to it along a shortest 8-connected path
-(:func:`etnapatrol.baselines.routing`), and pick the next target when they arrive:
+(:func:`etnapatrol.classical.routing.routing`), and pick the next target when they arrive:
 
 * :class:`RelevanceFirstPlanner` (``planner``): the unvisited cell of highest
   ``R_abs0 / distance**exponent``; once every cell has been visited, the same rule over every cell.
@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .routing import routing
+
 
 class RelevanceFirstPlanner:
     """Fly to the unvisited cell of highest ``R_abs0 / distance**exponent`` by a shortest path;
@@ -43,10 +45,6 @@ class RelevanceFirstPlanner:
         self._target = -1
 
     def reset(self, env) -> None:
-        # Imported here: baselines registers the planners at its bottom, so a top-level import
-        # would make a circle.
-        from .baselines import routing
-
         self._distance, self._first_move = routing(env.patrol_map.grid)
         here = int(env.dynamics.positions[0])
         reachable = self._distance[here] >= 0

@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from .env import PatrolEnv, PatrolVectorEnv
-from .metrics import LOWER_IS_BETTER, METRIC_NAMES, metrics_from_log, path_metrics
+from ..files import atomic_path
+from ..problem.env import PatrolEnv, PatrolVectorEnv
+from ..problem.metrics import LOWER_IS_BETTER, METRIC_NAMES, metrics_from_log, path_metrics
 
 
 def confidence_interval(values: np.ndarray, confidence: float = 0.95, n_resamples: int = 2000,
@@ -67,7 +68,7 @@ class EvaluationResult:
     metrics: dict[str, np.ndarray]
     """metric name -> (n_episodes,): kappa, t_mean, t_eff, coverage, avg_idleness, worst_idleness,
     illegal_moves, full_coverage_step, the stuck-proof weighted_idleness, reversal_share,
-    longest_loop and stuck_steps (:func:`etnapatrol.metrics.path_metrics`), and the return."""
+    longest_loop and stuck_steps (:func:`etnapatrol.problem.metrics.path_metrics`), and the return."""
     visit_counts: np.ndarray
     """(n_episodes, H, W) visits per cell."""
     final_interest: np.ndarray
@@ -114,8 +115,6 @@ class EvaluationResult:
             path.write_text(text)
             np.savez_compressed(npz, **maps)
             return path
-        from .runstore import atomic_path
-
         with atomic_path(npz) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **maps)
         with atomic_path(path) as tmp:  # the JSON last: its presence means the pair is whole

@@ -1,10 +1,10 @@
-"""The run store: run folders, their files, atomic writes, locks and provenance.
+"""The run store: run folders, their files, locks and provenance.
 
 A run folder ``runs/<hash>/`` holds ``config.json`` (the config, versions, git commit),
 ``episodes.csv`` (:data:`EPISODE_COLUMNS`), ``evaluations.csv`` (periodic held-out evaluations),
 ``agent.pt`` (last and kept weights), ``checkpoint.pt`` (everything to resume exactly) and
 ``done.json`` (written last: a finished run is a cache hit). :class:`Run` reads one;
-:func:`list_runs` lists them. Every file is written atomically (temporary file, fsync, rename).
+:func:`list_runs` lists them. Every file is written atomically (:mod:`etnapatrol.files`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import os
 import platform
 import subprocess
 import sys
-import tempfile
 from collections.abc import Iterator, Mapping
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from .runconfig import RunConfig, agent_module, infer_preset, map_label
+from ..files import atomic_path
+from .config import RunConfig, infer_preset, map_label
 
 __all__ = [
     "AGENT_FILE",
-    "atomic_path",
     "CHECKPOINT_FILE",
     "CHECKPOINT_FORMAT",
     "CheckpointError",
@@ -54,11 +53,9 @@ __all__ = [
     "RUN_TABLE_COLUMNS",
     "RunLockedError",
     "TIMING_COLUMNS",
-    "torch_save_atomic",
     "truncate_episodes",
     "WEIGHTS",
     "write_episodes_header",
-    "write_json_atomic",
 ]
 
 
@@ -134,49 +131,6 @@ class CheckpointError(RuntimeError):
 
 class RunLockedError(RuntimeError):
     """Another process is training the same run (same hash) right now."""
-
-
-def _fsync_dir(folder: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-@contextlib.contextmanager
-def atomic_path(target: Path) -> Iterator[Path]:
-    """A temporary path beside ``target``; renamed onto it (after fsync) when the block succeeds.
-
-    A crash at any point leaves either the old file or the new one at ``target``, never a part;
-    the temporary file is removed if the block fails.
-    """
-    target = Path(target)
-    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}")
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-        _fsync_dir(target.parent)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=True) + "\n")
-
-
-def torch_save_atomic(obj: Any, path: Path) -> None:
-    import torch
-
-    with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
 
 
 def package_versions() -> dict[str, str | None]:
@@ -390,7 +344,9 @@ class Run:
                 f"{path} does not exist: run {self.hash} has saved no weights yet (status {self.status}); "
                 "train it first"
             )
-        return agent_module().DQNAgent.load(
+        from ..learning.agent import DQNAgent
+
+        return DQNAgent.load(
             path, env=env if env is not None else self.make_env(), weights=which, **config_overrides
         )
 

@@ -53,19 +53,8 @@ import cv2
 import numpy as np
 
 from .maps import (
-    GRID_FILE,
-    INTEREST_FILE,
-    METADATA_FILE,
-    MapError,
-    FRAMES,
-    MapWarning,
-    PatrolMap,
-    _check_takeoff,
-    _nearest_flyable,
-    default_takeoff,
-    flyable_components,
-    latlon_to_metres,
-    write_csv_matrix,
+    FRAMES, GRID_FILE, INTEREST_FILE, METADATA_FILE, MapError, MapWarning, PatrolMap, _check_takeoff,
+    _nearest_flyable, default_takeoff, flyable_components, latlon_to_metres, write_csv_matrix,
 )
 
 __all__ = [
@@ -514,10 +503,10 @@ def make_map(image_path: str | os.PathLike, out_dir: str | os.PathLike, *, cell_
     the map frame in the image (default: the whole image); ``takeoff`` a (row, col), the name of a
     place in ``places`` (the flyable cell nearest it) or None (the flyable cell nearest the
     centroid); ``anchor`` the (lat, lon) of the frame's NW corner (WGS84) and ``frame`` how the grid
-    lies on the Earth (``"local"``, the default, or ``"utm"``: :func:`etnapatrol.maps.map_frame`),
+    lies on the Earth (``"local"``, the default, or ``"utm"``: :func:`etnapatrol.problem.maps.map_frame`),
     recorded in the anchor; ``places`` dicts with
     ``name``, ``lat``, ``lon`` (and any other keys, e.g. ``kind``); ``components`` what the map
-    does with flyable cells its main area cannot reach (:mod:`etnapatrol.maps`, "Reachability"),
+    does with flyable cells its main area cannot reach (:mod:`etnapatrol.problem.maps`, "Reachability"),
     recorded in metadata.json; ``extra_metadata`` more top-level metadata (title, provenance, ...).
     The map is checked before anything is written: a map refused on load leaves no folder.
     """

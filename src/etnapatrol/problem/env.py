@@ -2,7 +2,7 @@
 
 ``PatrolEnv`` is a ``gymnasium.Env``; ``PatrolVectorEnv`` is a numpy-batched
 ``gymnasium.vector.VectorEnv`` (the model is Gymnasium's ``CartPoleVectorEnv``). Both are thin
-wrappers of :class:`etnapatrol.dynamics.PatrolDynamics`: the single env is a batch of one.
+wrappers of :class:`etnapatrol.problem.dynamics.PatrolDynamics`: the single env is a batch of one.
 
     >>> import gymnasium, etnapatrol
     >>> env = gymnasium.make("etnapatrol/Patrol-v0", map="etna", obs="rgb")
@@ -21,7 +21,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .dynamics import ACTION_NAMES, N_ACTIONS, RUNNING_METRICS, PatrolDynamics, PatrolParams
+from .dynamics import ACTION_NAMES, N_ACTIONS, PatrolDynamics, PatrolParams, RUNNING_METRICS
 from .maps import PatrolMap, load_map
 
 OBS_KINDS = PatrolDynamics.OBS_KINDS
@@ -95,7 +95,7 @@ class PatrolEnv(_PatrolCommon, gymnasium.Env):
         connectors: for a map with connector cells (the Alps): ``"interest"`` (minimal interest,
             the thesis' workaround) or ``"transit"`` (flyable, R_abs0 = 0, counted in no metric).
         render_mode: ``"rgb_array"`` (an upscaled uint8 image) or ``"ansi"`` (text).
-        **params: any field of :class:`etnapatrol.dynamics.PatrolParams` (``max_steps``, ``start``,
+        **params: any field of :class:`etnapatrol.problem.dynamics.PatrolParams` (``max_steps``, ``start``,
             ``recovery_rate``, ``s_reset``, ``visit_decay``, ``r_max``, ``r_min``, ``illegal_penalty``,
             ``first_visit_reward``, ``terminate_on_illegal``, ...).
 

@@ -1,19 +1,20 @@
 """Training one run: the loop around ``DQNAgent.learn`` with its CSV log, checkpoints and resume.
 
-:func:`train` trains one :class:`~etnapatrol.runconfig.RunConfig` into ``runs/<hash>/`` (the run
-store, :mod:`etnapatrol.runstore`); asking for a finished run returns it without training (the
+:func:`train` trains one :class:`~etnapatrol.runs.config.RunConfig` into ``runs/<hash>/`` (the run
+store, :mod:`etnapatrol.runs.store`); asking for a finished run returns it without training (the
 cache), and a run killed mid-way resumes from its last checkpoint to the result of an
 uninterrupted run with the same seed. :func:`prepare` builds the env and agent of a config.
-Many runs at once: :func:`etnapatrol.executors.train_many`.
+Many runs at once: :func:`etnapatrol.runs.executors.train_many`.
 
-The jobs around it live in their own modules and their public names are importable from here as
-before: budgets (:mod:`etnapatrol.budgets`), run configs and hashes (:mod:`etnapatrol.runconfig`),
-run folders, atomic files and the run list (:mod:`etnapatrol.runstore`), progress bars
-(:mod:`etnapatrol.progress`) and executors (:mod:`etnapatrol.executors`).
+The jobs around it live in their own modules of :mod:`etnapatrol.runs`: budgets
+(:mod:`~etnapatrol.runs.budgets`), run configs and hashes (:mod:`~etnapatrol.runs.config`), run
+folders and the run list (:mod:`~etnapatrol.runs.store`), progress bars
+(:mod:`~etnapatrol.runs.progress`) and executors (:mod:`~etnapatrol.runs.executors`).
 
 Typical use::
 
-    from etnapatrol.training import RunConfig, train
+    from etnapatrol.runs.config import RunConfig
+    from etnapatrol.runs.training import train
     run = train(RunConfig.create(map="etna", preset="tuned", obs="rgb", budget="quick", seed=0))
     run.episodes["filtered_reward"]          # numpy array, one value per episode
     agent = run.load_agent("best")
@@ -32,54 +33,19 @@ from typing import Any
 
 import numpy as np
 
-from .configjson import jsonable
+from ..files import atomic_path, torch_save_atomic, write_json_atomic
 from .budgets import filter_step
-from .runconfig import RunConfig, agent_module
-from .runstore import (
+from .config import RunConfig
+from .configjson import jsonable
+from .store import (
     AGENT_FILE, CHECKPOINT_FILE, CHECKPOINT_FORMAT, CONFIG_FILE, CheckpointError, DONE_FILE,
-    EPISODES_FILE, EPISODE_COLUMNS, EVALUATIONS_FILE, RESTART_FIX, Run, atomic_path,
-    format_value, git_commit, load_checkpoint, now, one_line, package_versions, read_episodes,
-    run_lock, torch_save_atomic, truncate_episodes, write_episodes_header, write_json_atomic,
+    EPISODES_FILE, EPISODE_COLUMNS, EVALUATIONS_FILE, RESTART_FIX, Run, format_value, git_commit,
+    load_checkpoint, now, one_line, package_versions, read_episodes, run_lock, truncate_episodes,
+    write_episodes_header,
 )
 from .progress import episode_note, make_bar, progress_enabled
-# The public names of the modules split out of this one, importable from here as before.
-from .budgets import (  # noqa: F401
-    Budget, BUDGETS, filter_rewards, get_budget, REFERENCE_EPISODES, REWARD_FILTER_FACTOR,
-    SMOKE_BATCH_SIZE,
-)
-from .runconfig import infer_preset, preset_env, PRESET_RUN, scale_agent_config  # noqa: F401
-from .runstore import (  # noqa: F401
-    format_runs_table, list_runs, RUN_TABLE_COLUMNS, RunLockedError, TIMING_COLUMNS, WEIGHTS,
-)
 
-__all__ = [
-    "BUDGETS",
-    "Budget",
-    "CheckpointError",
-    "EPISODE_COLUMNS",
-    "REFERENCE_EPISODES",
-    "REWARD_FILTER_FACTOR",
-    "Run",
-    "RunConfig",
-    "RunLockedError",
-    "TrainManyError",
-    "filter_rewards",
-    "format_runs_table",
-    "TIMING_COLUMNS",
-    "get_budget",
-    "infer_preset",
-    "list_runs",
-    "load_checkpoint",
-    "prepare",
-    "progress_enabled",
-    "read_episodes",
-    "scale_agent_config",
-    "PRESET_RUN",
-    "preset_env",
-    "EVAL_SEED",
-    "train",
-    "train_many",
-]
+__all__ = ["EVAL_SEED", "apply_device", "as_run_config", "prepare", "train"]
 
 
 #: Seed of the first held-out start of the periodic evaluations (keep_best="evaluation"): far
@@ -177,7 +143,7 @@ class _KeepBestEvaluator:
     ``evaluations.csv``."""
 
     def __init__(self, run_dir: Path, run_config: RunConfig, agent_config: Any, episode: int):
-        from etnapatrol.metrics import LOWER_IS_BETTER
+        from etnapatrol.problem.metrics import LOWER_IS_BETTER
 
         self.env = run_config.make_env()
         self.every = int(agent_config.eval_every)
@@ -193,7 +159,7 @@ class _KeepBestEvaluator:
     def __call__(self, agent: Any) -> None:
         if int(agent.episode) % self.every:
             return
-        from etnapatrol.evaluation import evaluate_policy
+        from etnapatrol.measures.evaluation import evaluate_policy
 
         result = evaluate_policy(agent, self.env, n_episodes=self.n_episodes, seed=EVAL_SEED)
         if self.metric not in result.metrics:
@@ -243,7 +209,9 @@ def prepare(run_config: RunConfig, device: str | None = None) -> tuple[Any, Any]
     if callable(validate):
         validate()
     env = run_config.make_training_env()
-    agent = agent_module().DQNAgent(env, agent_config, seed=run_config.seed)
+    from ..learning.agent import DQNAgent  # torch: imported by the commands that train
+
+    agent = DQNAgent(env, agent_config, seed=run_config.seed)
     return env, agent
 
 
@@ -419,16 +387,3 @@ def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
         },
     )
     write_episodes_header(run_dir / EPISODES_FILE)
-
-
-_FROM_EXECUTORS = ("train_many", "TrainManyError")
-
-
-def __getattr__(name: str) -> Any:
-    # train_many and TrainManyError live in etnapatrol.executors, which imports this module:
-    # looked up on first use rather than imported here.
-    if name in _FROM_EXECUTORS:
-        from . import executors
-
-        return getattr(executors, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

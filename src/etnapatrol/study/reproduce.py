@@ -20,7 +20,6 @@ import difflib
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -29,7 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import study
+from .experiments import BUDGET_NAMES, STUDY_SEEDS, notebook_run_configs
+from .figures import FIGURES, NOTEBOOKS
+from .records import anchor_rows, anchor_sentences, comparison_rows, jsonable, read_records
+from .run_records import list_records, open_record
 
 __all__ = [
     "CELL_TIMEOUTS",
@@ -39,6 +41,7 @@ __all__ = [
     "default_notebooks_dir",
     "default_runs_dir",
     "format_plan",
+    "notebook_parameters",
     "plan",
     "reproduce",
     "select_notebooks",
@@ -80,30 +83,30 @@ def _rel(path: Path, root: Path) -> str:
 
 
 def default_notebooks_dir() -> Path:
-    """``notebooks/`` of the source checkout (the package lives in ``src/etnapatrol``)."""
-    return Path(__file__).resolve().parents[2] / "notebooks"
+    """``notebooks/`` of the source checkout (this module is ``src/etnapatrol/study/reproduce.py``)."""
+    return Path(__file__).resolve().parents[3] / "notebooks"
 
 
 def select_notebooks(only: Iterable[str] | None = None) -> list[str]:
     """The notebooks to run, in study order: all, or those named in ``only`` (a full name like
     ``03_dqn_vs_ddqn``, its number ``03`` / ``3``, or its title part ``dqn_vs_ddqn``)."""
     if not only:
-        return list(study.NOTEBOOKS)
+        return list(NOTEBOOKS)
     chosen = set()
     for item in only:
         for part in str(item).split(","):
             part = part.strip().removesuffix(".ipynb")
             if not part:
                 continue
-            matches = [nb for nb in study.NOTEBOOKS
+            matches = [nb for nb in NOTEBOOKS
                        if part == nb or part == nb[:2] or part.zfill(2) == nb[:2] or part == nb[3:]]
             if not matches:
-                close = difflib.get_close_matches(part, [*study.NOTEBOOKS, *(nb[3:] for nb in study.NOTEBOOKS)], n=1)
+                close = difflib.get_close_matches(part, [*NOTEBOOKS, *(nb[3:] for nb in NOTEBOOKS)], n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 raise ReproduceError(f"--only {part!r} names no notebook{hint} "
-                                     f"(the notebooks are {', '.join(study.NOTEBOOKS)})")
+                                     f"(the notebooks are {', '.join(NOTEBOOKS)})")
             chosen.update(matches)
-    return [nb for nb in study.NOTEBOOKS if nb in chosen]
+    return [nb for nb in NOTEBOOKS if nb in chosen]
 
 
 def check_parameters(notebook_path: str | os.PathLike, parameters: Mapping[str, Any]) -> dict[str, Any]:
@@ -136,7 +139,7 @@ def _ray_for_notebooks(backend: str, address: str | None, workers: int) -> Itera
     if backend != "ray" or address is not None:
         yield address
         return
-    from .executors import RayExecutor
+    from ..runs.executors import RayExecutor
 
     ray = RayExecutor(num_cpus=workers).connect()
     try:
@@ -209,7 +212,7 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     in the terminal for the whole plan: runs done of runs planned, with the training run's
     episode, filtered reward, kappa and steps/s, read from the run folders while papermill runs.
 
-    ``backend="ray"`` trains every run as a Ray task (:class:`etnapatrol.executors.RayExecutor`):
+    ``backend="ray"`` trains every run as a Ray task (:class:`etnapatrol.runs.executors.RayExecutor`):
     on the cluster at ``address`` (``"auto"``: the one this machine is a node of), or, with no
     address, on a local Ray of ``workers`` CPUs that this call starts once and shuts down at the
     end (the notebooks' kernels connect to it).
@@ -227,14 +230,14 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     """
     import papermill
 
-    from .training import get_budget
+    from ..runs.budgets import get_budget
 
     try:
         get_budget(budget)
     except ValueError as exc:
         raise ReproduceError(str(exc)) from None
-    if budget not in study.BUDGET_NAMES:
-        raise ReproduceError(f"--budget must be one of {', '.join(study.BUDGET_NAMES)}, got {budget!r}")
+    if budget not in BUDGET_NAMES:
+        raise ReproduceError(f"--budget must be one of {', '.join(BUDGET_NAMES)}, got {budget!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ReproduceError(f"--workers must be a positive integer, got {workers!r}")
     if backend not in ("local", "ray"):
@@ -246,7 +249,7 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
     names = select_notebooks(only)
     if seeds is None:
-        seeds = study.STUDY_SEEDS.get(budget)
+        seeds = STUDY_SEEDS.get(budget)
     timeout = CELL_TIMEOUTS.get(budget) if cell_timeout == "budget" else cell_timeout
     say = log or (lambda _msg: None)
 
@@ -264,7 +267,7 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     runs.mkdir(parents=True, exist_ok=True)
     done: list[NotebookRun] = []
     failure: BaseException | None = None
-    from .training import progress_enabled
+    from ..runs.progress import progress_enabled
 
     show = progress_enabled(True if progress is None else progress)
     bar = _PlanBar(_plan_runs(budget, names, seeds, runs, nb_dir, results), runs) if show else None
@@ -313,7 +316,7 @@ def _plan_runs(budget: str, names: Sequence[str], seeds: Sequence[int] | None, r
                notebooks_dir: Path, results_dir: Path | None = None) -> dict[str, int]:
     """run hash -> episodes, of every run the notebooks will use from ``runs_dir`` or train
     (:func:`plan`; runs taken from their records are not in it)."""
-    from .training import get_budget
+    from ..runs.budgets import get_budget
 
     episodes = get_budget(budget).episodes
     return {r["hash"]: episodes for r in plan(budget, only=names, seeds=seeds, runs_dir=runs_dir,
@@ -342,7 +345,7 @@ class _PlanBar:
         return sum((self.runs_dir / h / "done.json").exists() for h in self.runs)
 
     def _current(self) -> dict[str, str]:
-        from .training import read_episodes
+        from ..runs.store import read_episodes
 
         training = [self.runs_dir / h / "episodes.csv" for h in self.runs
                     if not (self.runs_dir / h / "done.json").exists() and (self.runs_dir / h / "episodes.csv").exists()]
@@ -390,20 +393,21 @@ def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Seq
     is given."""
     import papermill
 
-    from .training import Run, get_budget
+    from ..runs.budgets import get_budget
+    from ..runs.store import Run
 
     b = get_budget(budget)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
     if seeds is None:
-        seeds = study.STUDY_SEEDS.get(budget)
+        seeds = STUDY_SEEDS.get(budget)
     rows = []
     for name in select_notebooks(only):
         declared = papermill.inspect_notebook(str(nb_dir / f"{name}.ipynb"))
         nb_seeds = list(seeds) if seeds is not None else list(ast.literal_eval(declared["seeds"]["default"]))
-        for experiment, configs in study.notebook_run_configs(name, b, nb_seeds).items():
+        for experiment, configs in notebook_run_configs(name, b, nb_seeds).items():
             for config in configs:
                 h = config.run_hash()
-                recorded = results_dir is not None and study.open_record(results_dir, config) is not None
+                recorded = results_dir is not None and open_record(results_dir, config) is not None
                 done = recorded or Run(Path(runs_dir) / h, config).is_done
                 rows.append({"notebook": name, "experiment": experiment, "seed": config.seed, "hash": h,
                              "cached": done, "recorded": recorded,
@@ -435,7 +439,7 @@ def _short_error(exc: BaseException) -> str:
 
 def _git_commit(root: Path) -> str | None:
     """``<commit>`` or ``<commit>-dirty`` of the checkout at ``root`` (results/ does not count)."""
-    from .runstore import git_commit as git_state
+    from ..runs.store import git_commit as git_state
 
     state = git_state(root)
     return None if state is None else state["commit"] + ("-dirty" if state["dirty"] else "")
@@ -466,14 +470,14 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
     for run in notebook_runs:
         notebooks[run.name] = {**run.to_dict(results), "budget": budget,
                                "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    records = study.read_records(results)
+    records = read_records(results)
     figures = {}
-    for fig_id, spec in study.FIGURES.items():
+    for fig_id, spec in FIGURES.items():
         rec = records.get(fig_id)
         files = [str(p.relative_to(results)) for p in spec.paths(results)]
         entry = {"id": fig_id, "file": spec.relpath(), "files": files, "notebook": spec.notebook,
                  "caption": spec.caption, "thesis_value": spec.thesis_value,
-                 "thesis": study.jsonable(dict(spec.thesis_numbers)),
+                 "thesis": jsonable(dict(spec.thesis_numbers)),
                  "exists": all((results / f).exists() for f in files)}
         if rec is not None:
             entry.update({k: rec.get(k) for k in ("budget", "seeds", "ours", "note", "created")})
@@ -481,11 +485,11 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
             entry.update({"budget": None, "seeds": None, "ours": None, "note": None, "created": None})
         figures[fig_id] = entry
     weights: dict[str, Any] = {}
-    for nb in study.NOTEBOOKS:
+    for nb in NOTEBOOKS:
         listing = results / "records" / f"{nb}.weights.json"
         if listing.exists():
             weights.update(json.loads(listing.read_text(encoding="utf-8")))
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     manifest = {
         "project": "etnapatrol",
         "budget": budget if budget is not None else old.get("budget"),
@@ -495,7 +499,7 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
         "versions": _versions(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "written": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "notebooks": {nb: notebooks[nb] for nb in study.NOTEBOOKS if nb in notebooks},
+        "notebooks": {nb: notebooks[nb] for nb in NOTEBOOKS if nb in notebooks},
         "total_wall_time_s": round(sum(float(v.get("wall_time_s") or 0) for v in notebooks.values()), 1),
         "figures": figures,
         "weights": weights,
@@ -511,7 +515,7 @@ def write_manifest(results_dir: str | os.PathLike, *, budget: str | None = None,
 def _records_section(results: Path) -> list[str]:
     """The run records committed under ``records/runs/``: how many per budget, and the table of
     the thesis-budget ones (which ``reproduce --budget thesis`` does not train again)."""
-    rows = study.list_records(results)
+    rows = list_records(results)
     if not rows:
         return []
     counts: dict[str, int] = {}
@@ -546,7 +550,7 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
     if missing:
         lines += ["", f"Not made yet: {', '.join(missing)}."]
     budgets = sorted({str(e.get('budget')) for e in manifest["figures"].values() if e.get("budget")})
-    from .training import BUDGETS
+    from ..runs.budgets import BUDGETS
 
     lines += ["", f"The figures stand at the budget(s): **{', '.join(budgets) or 'none yet'}**. "
                   f"`smoke`: seconds per run, a test of the pipeline, not a result; `quick`: {BUDGETS['quick']} "
@@ -561,7 +565,7 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
     lines += ["", "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v), ""]
     lines += _records_section(results)
     headline = [(e, q, t, o) for e in manifest["figures"].values() if e.get("thesis") and e.get("budget")
-                for q, t, o in study.comparison_rows(e) if t]
+                for q, t, o in comparison_rows(e) if t]
     if headline:
         lines += ["## The thesis' numbers beside ours", "",
                   "| figure | quantity | thesis | ours | budget |", "|---|---|---|---|---|"]
@@ -578,11 +582,11 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
                   "idleness is the stuck-proof figure of merit (lower is better; a stuck drone scores "
                   "about 300); the T_eff and idleness anchors are the best classical policies that cover "
                   "the whole area (kappa >= 0.95), since a T_eff can be won by not covering it. "
-                  + study.anchor_sentences(anchor), "",
+                  + anchor_sentences(anchor), "",
                   "| policy, map | kappa | T_eff | weighted idleness |", "|---|---|---|---|"]
-        lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in study.anchor_rows(anchor)]
+        lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in anchor_rows(anchor)]
         lines.append("")
-    for nb in study.NOTEBOOKS:
+    for nb in NOTEBOOKS:
         entries = [e for e in manifest["figures"].values() if e["notebook"] == nb]
         if not entries:
             continue
@@ -600,7 +604,7 @@ def write_readme(results_dir: str | os.PathLike, manifest: Mapping[str, Any]) ->
             else:
                 lines.append(f"![{title}]({e['file']})")
             lines.append("")
-            rows = study.comparison_rows(e)
+            rows = comparison_rows(e)
             lines.append(f"Thesis: {e.get('thesis_value') or 'no number given'}.")
             if rows:
                 lines += ["", "| quantity | thesis | ours |", "|---|---|---|"]
@@ -625,9 +629,3 @@ def _anchor(entry: Mapping[str, Any]) -> str:
 
     text = f"{_title(entry['id'])}: {entry['caption']}".lower()
     return re.sub(r"[^a-z0-9 _-]", "", text).replace(" ", "-")
-
-
-def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - the CLI is etnapatrol reproduce
-    from .cli import main as cli_main
-
-    return cli_main(["reproduce", *(argv if argv is not None else sys.argv[1:])])

@@ -78,7 +78,7 @@ def _plan_postfix(note: Mapping[str, Any]) -> dict[str, str]:
 
 
 class PlanBar:
-    """:func:`~etnapatrol.executors.train_many`'s bar: runs done, running and failed of runs
+    """:func:`~etnapatrol.runs.executors.train_many`'s bar: runs done, running and failed of runs
     planned in its description, the time left, and the current run's episode, filtered reward,
     kappa and steps/s after it; the bar itself moves with the episodes (a run in training counts
     for its share of episodes done), so it never sits at 0% for the length of a run. Does nothing

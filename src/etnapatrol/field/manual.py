@@ -2,7 +2,7 @@
 fly the drone by hand and watch each move's reward, the R heat map and the metrics.
 
 * In a terminal: ``etnapatrol play --map etna`` (keys below, one per line, several allowed).
-* In JupyterLab: ``etnapatrol.manual.PlayWidget(map="etna")`` shows eight arrow buttons,
+* In JupyterLab: ``etnapatrol.field.manual.PlayWidget(map="etna")`` shows eight arrow buttons,
   the R heat map and the metrics after each move.
 """
 
@@ -13,8 +13,8 @@ from typing import Callable
 
 import numpy as np
 
-from .dynamics import ACTION_NAMES
-from .env import PatrolEnv
+from ..problem.dynamics import ACTION_NAMES
+from ..problem.env import PatrolEnv
 
 # keyboard layout around 's': q w e / a . d / z x c
 KEYS = {"w": 0, "e": 1, "d": 2, "c": 3, "x": 4, "z": 5, "a": 6, "q": 7}

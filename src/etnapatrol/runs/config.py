@@ -1,7 +1,7 @@
 """What determines a run's result: :class:`RunConfig`, its hash and the presets' env settings.
 
 A run is data: the environment's keyword arguments, the agent's
-:class:`~etnapatrol.agent.DQNConfig`, the :class:`~etnapatrol.budgets.Budget`, the seed and the
+:class:`~etnapatrol.learning.config.DQNConfig`, the :class:`~etnapatrol.runs.budgets.Budget`, the seed and the
 number of parallel envs. :meth:`RunConfig.run_hash` names the run folder (the cache key);
 :func:`scale_agent_config` fits the agent's episode-based schedules to a budget.
 """
@@ -19,11 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from .configjson import MAP_TAG, field_types, is_patrol_map, is_tuple_type, jsonable, map_from_json
 from .budgets import BUDGETS, Budget, REFERENCE_EPISODES, get_budget
+from .configjson import MAP_TAG, field_types, is_patrol_map, is_tuple_type, jsonable, map_from_json
 
 __all__ = [
-    "agent_module",
     "infer_preset",
     "map_label",
     "preset_budget",
@@ -46,14 +45,11 @@ _HASH_NEUTRAL_DEFAULTS = {"fused_update": True, "target_cache": True, "keep_best
                           "bootstrap_truncation": True, "mask_illegal": False}
 
 
-def agent_module():
-    from etnapatrol import agent
-
-    return agent
-
-
 def _agent_config_class():
-    return agent_module().DQNConfig
+    # imported when first needed: the agent's config imports torch, which a run's hash does not need
+    from ..learning.config import DQNConfig
+
+    return DQNConfig
 
 
 def _agent_config_from_dict(data: Mapping[str, Any]) -> Any:
@@ -79,10 +75,10 @@ class RunConfig:
     """Everything that determines a training run's result; its hash names the run folder.
 
     Attributes:
-        env: keyword arguments of :class:`~etnapatrol.env.PatrolEnv` (``map``, ``relevance``,
+        env: keyword arguments of :class:`~etnapatrol.problem.env.PatrolEnv` (``map``, ``relevance``,
             ``obs``, ``start`` and any SPEC environment parameter), except ``max_steps``, which
             the budget sets. ``map`` is a map name, a map folder or a ``PatrolMap``.
-        agent: the agent's :class:`~etnapatrol.agent.DQNConfig` at the thesis' scale (epsilon-decay
+        agent: the agent's :class:`~etnapatrol.learning.config.DQNConfig` at the thesis' scale (epsilon-decay
             per episode as for 1500 episodes); :meth:`agent_config` scales it to the budget. A dict
             (its ``asdict``) is accepted.
         budget: a :class:`Budget` or a budget name (``thesis``, ``quick``, ``smoke``).
@@ -173,7 +169,7 @@ class RunConfig:
 
     def make_env(self, **overrides: Any) -> Any:
         """One ``PatrolEnv`` with this run's parameters (``overrides`` change some)."""
-        from etnapatrol.env import PatrolEnv
+        from etnapatrol.problem.env import PatrolEnv
 
         return PatrolEnv(**{**self.env_kwargs(), **overrides})
 
@@ -181,7 +177,7 @@ class RunConfig:
         """The env the agent trains on: a ``PatrolEnv``, or a ``PatrolVectorEnv`` for num_envs > 1."""
         if self.num_envs == 1:
             return self.make_env()
-        from etnapatrol.env import PatrolVectorEnv
+        from etnapatrol.problem.env import PatrolVectorEnv
 
         return PatrolVectorEnv(num_envs=self.num_envs, **self.env_kwargs())
 
@@ -327,7 +323,7 @@ def map_label(map_value: Any) -> str:
 
 def _map_digest(map_value: Any) -> str:
     """sha256 of a map's flyable cells, interest and take-off cell (the data that shapes a run)."""
-    from etnapatrol.maps import load_map
+    from etnapatrol.problem.maps import load_map
 
     patrol_map = map_value if is_patrol_map(map_value) else load_map(map_value)
     h = hashlib.sha256()
@@ -362,4 +358,6 @@ def infer_preset(agent_config: Any) -> str:
 
 
 def _preset_names(cls: type) -> tuple[str, ...]:
-    return tuple(getattr(agent_module(), "PRESETS", ("dqn", "ddqn", "tuned")))
+    from ..learning.config import PRESETS
+
+    return tuple(PRESETS)

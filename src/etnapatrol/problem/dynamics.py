@@ -6,7 +6,7 @@ State of one environment (thesis 4.2.1):
 * the recovery matrix ``S`` in [0, 1] (eq. 4.2),
 * the current absolute interest ``R_abs`` and the original ``R_abs0``,
 * the visit log: visit counts, last visit time, longest wait, from which the metrics of
-  thesis 4.3 follow (see :mod:`etnapatrol.metrics`).
+  thesis 4.3 follow (see :mod:`etnapatrol.problem.metrics`).
 
 ``S`` is stored lazily: each cell keeps the value it was last set to and the step at which that
 happened, so that ``S(t) = min(S_anchor + delta * (t - t_anchor), 1)``. This is exactly eq. 4.2
@@ -15,7 +15,7 @@ happened, so that ``S(t) = min(S_anchor + delta * (t - t_anchor), 1)``. This is 
 Every array is batched: per-cell state has shape ``(B, fields, N)`` with ``N = H * W`` cells in
 row-major order, per-env state ``(B, fields)``. The kernels below loop over the batch and the
 affected cells only, compiled by numba; :class:`PatrolDynamics` owns the arrays. The single
-Gymnasium env is this code with a batch of one (see :mod:`etnapatrol.env`).
+Gymnasium env is this code with a batch of one (see :mod:`etnapatrol.problem.env`).
 """
 
 from __future__ import annotations
@@ -425,8 +425,8 @@ def neighbour_table(grid: np.ndarray) -> np.ndarray:
 class PatrolDynamics:
     """Batched state and dynamics of ``num_envs`` patrol episodes on one map (SPEC §2).
 
-    This class knows nothing of Gymnasium: :class:`etnapatrol.env.PatrolEnv` (a batch of one) and
-    :class:`etnapatrol.env.PatrolVectorEnv` wrap it. Randomness (start cells) is the caller's.
+    This class knows nothing of Gymnasium: :class:`etnapatrol.problem.env.PatrolEnv` (a batch of one) and
+    :class:`etnapatrol.problem.env.PatrolVectorEnv` wrap it. Randomness (start cells) is the caller's.
     """
 
     OBS_KINDS = ("position", "rgb", "channels", "ego")
@@ -551,7 +551,7 @@ class PatrolDynamics:
         return self._metrics
 
     def visit_log(self) -> dict[str, np.ndarray]:
-        """The per-env visit log that :func:`etnapatrol.metrics.metrics_from_log` reads."""
+        """The per-env visit log that :func:`etnapatrol.problem.metrics.metrics_from_log` reads."""
         shape = (self.num_envs, self.height, self.width)
         return {
             "visits": self.cells_i[:, _VISITS].reshape(shape).copy(),

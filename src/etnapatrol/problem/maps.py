@@ -7,7 +7,7 @@ A map is a folder holding
   every cell outside the area. Without it the map is homogeneous: 255 on every flyable cell;
 - ``metadata.json``: name, cell size in metres, geographic anchor, take-off cell, provenance and,
   for maps made from an image, the exact parameters of the gridmap pipeline
-  (:mod:`etnapatrol.gridmap`, thesis 4.1.1) that reproduce the CSVs from the source image.
+  (:mod:`etnapatrol.problem.gridmap`, thesis 4.1.1) that reproduce the CSVs from the source image.
 
 The maps shipped with the project live in the repository's ``maps/`` folder (``etna``, ``alps``);
 the environment variable ``ETNAPATROL_MAPS`` points :func:`load_map` at another folder of maps.
@@ -642,8 +642,9 @@ def maps_dir() -> Path:
     env = os.environ.get(MAPS_ENV_VAR)
     if env:
         return Path(env)
-    repo_maps = Path(__file__).resolve().parents[2] / "maps"
-    packaged = Path(__file__).resolve().parent / "data" / "maps"
+    package = Path(__file__).resolve().parents[1]  # src/etnapatrol
+    repo_maps = package.parents[1] / "maps"
+    packaged = package / "data" / "maps"
     if not repo_maps.is_dir() and packaged.is_dir():
         return packaged
     return repo_maps
