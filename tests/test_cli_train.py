@@ -97,7 +97,7 @@ def test_train_then_list_then_evaluate(capsys, tmp_path):
     assert max(data["episodes"]["illegal_moves"]) == 0  # the mask allows legal moves only
 
     # the thesis' own test: epsilon-greedy at the run's final training epsilon, from the take-off cell
-    from etnapatrol.runstore import Run
+    from etnapatrol.runs.store import Run
 
     final = Run(run_dir).config.final_epsilon()
     report = tmp_path / "thesis.json"

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from etnapatrol import PatrolEnv
-from etnapatrol.dynamics import ACTION_DELTAS
-from etnapatrol.evaluation import PROTOCOLS, TestProtocol, evaluate_policy, get_protocol
+from etnapatrol.problem.dynamics import ACTION_DELTAS
+from etnapatrol.measures.evaluation import PROTOCOLS, TestProtocol, evaluate_policy, get_protocol
 
 
 class _FirstLegal:
@@ -70,7 +70,7 @@ def test_the_named_protocols():
 
 
 def test_greedy_protocol_is_the_plain_evaluation(env):
-    from etnapatrol.baselines import make_baseline
+    from etnapatrol.classical import make_baseline
 
     plain = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=4)
     named = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=4, protocol="greedy")
@@ -94,7 +94,7 @@ def test_epsilon_moves_are_the_same_batched_and_one_by_one(env):
 
 
 def test_epsilon_one_is_the_same_random_walk_for_any_policy(env):
-    from etnapatrol.baselines import make_baseline
+    from etnapatrol.classical import make_baseline
 
     a = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=1, epsilon=1.0)
     b = evaluate_policy(make_baseline("lawnmower"), env, n_episodes=3, seed=1, epsilon=1.0)
@@ -118,7 +118,7 @@ def test_thesis_protocol_tests_at_the_policys_training_epsilon(env):
 
 
 def test_takeoff_start_reading(env):
-    from etnapatrol.baselines import make_baseline
+    from etnapatrol.classical import make_baseline
 
     res = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=0, start="takeoff")
     takeoff = tuple(env.patrol_map.takeoff)
@@ -132,7 +132,7 @@ def test_takeoff_start_reading(env):
 
 
 def test_seed_interval_stays_within_the_metrics_range():
-    from etnapatrol.evaluation import seed_interval
+    from etnapatrol.measures.evaluation import seed_interval
 
     kappas = np.array([0.0, 0.01, 0.02, 0.15, 0.2])  # a t interval of these goes below 0
     low, high = seed_interval(kappas)
@@ -142,7 +142,7 @@ def test_seed_interval_stays_within_the_metrics_range():
 
 
 def test_difference_interval_and_verdicts():
-    from etnapatrol.evaluation import difference_interval, trend_verdict
+    from etnapatrol.measures.evaluation import difference_interval, trend_verdict
 
     ddqn, dqn = [0.60, 0.65, 0.62, 0.70, 0.66], [0.40, 0.42, 0.45, 0.38, 0.41]
     diff, low, high = difference_interval(ddqn, dqn)
@@ -163,7 +163,7 @@ def test_difference_interval_and_verdicts():
 
 
 def _result(kappas, t_effs):
-    from etnapatrol.evaluation import EvaluationResult
+    from etnapatrol.measures.evaluation import EvaluationResult
 
     n = len(kappas)
     return EvaluationResult(policy="x", seed=0, masked=False,
@@ -200,3 +200,16 @@ def test_claim_rows_read_the_seeds_as_the_thesis_read_its_tests():
     rgb = trends["RGB covers more than position"]
     assert rgb["difference"] > 0 and rgb["verdict"] == "reproduced"
     assert trends["DDQN covers more than DQN"]["verdict"] == "not measured"
+
+
+def test_a_trained_agents_policy_carries_its_final_epsilon(tmp_path):
+    from etnapatrol.runs.config import RunConfig
+    from etnapatrol.runs.training import train
+
+    config = RunConfig.create(map="etna", preset="ddqn", obs="position", budget="smoke", seed=0)
+    run = train(config, tmp_path / "runs", progress=False)
+    agent = run.load_agent("best")
+    assert agent.policy("best").training_epsilon == pytest.approx(config.final_epsilon())
+    assert config.final_epsilon() == pytest.approx(max(0.01, 1.0 - config.agent_config().epsilon_decay * 4))
+    thesis = evaluate_policy(agent.policy("best"), run.make_env(), n_episodes=2, protocol="thesis")
+    assert thesis.extra["epsilon"] == pytest.approx(config.final_epsilon())

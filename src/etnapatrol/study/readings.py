@@ -47,7 +47,7 @@ READING_CLAIMS: tuple[Claim, ...] = tuple(c for c in THESIS_CLAIMS if c.experime
 def tuned_run_config(setting: str, budget: Any, seed: int, map: str = "etna") -> Any:
     """The RunConfig of the tuned DDQN in ``setting`` (``text``: the study's ``tuned_etna`` /
     ``tuned_alps``, the same hash)."""
-    from ..runconfig import RunConfig
+    from ..runs.config import RunConfig
 
     if setting not in SETTINGS:
         raise ValueError(f"unknown setting {setting!r}; use one of {', '.join(SETTINGS)}")

@@ -4,7 +4,7 @@
 experiment that reproduces it, the metric, how the thesis read it off its 20 tests) and
 :data:`TRENDS` every comparison it draws (DDQN against DQN, RGB against position, each sweep's
 direction, Etna against the Alps). :func:`claim_rows` and :func:`trend_rows` turn the evaluations
-of the study's runs (one :class:`~etnapatrol.evaluation.EvaluationResult` per training seed) into
+of the study's runs (one :class:`~etnapatrol.measures.evaluation.EvaluationResult` per training seed) into
 the rows of the thesis-vs-ours tables: our value per seed, the mean over seeds with its 95%
 percentile-bootstrap interval (within the metric's range), and a verdict. Nothing here holds a
 number of ours: every row is computed from the results it is given.
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ..evaluation import difference_interval, seed_interval, trend_verdict
+from ..measures.evaluation import difference_interval, seed_interval, trend_verdict
 
 __all__ = [
     "Claim",
@@ -204,7 +204,7 @@ def _ratio_interval(a: np.ndarray, b: np.ndarray, n_resamples: int = 10_000, see
 def trend_rows(evaluations: Mapping[str, Sequence[Any]], trends: Sequence[Trend] = TRENDS) -> list[dict]:
     """One row per thesis trend: the difference of seed means (first minus second), its 95%
     bootstrap interval (each arm's seeds resampled on their own), and the verdict
-    (:func:`~etnapatrol.evaluation.trend_verdict`); ``not measured`` where an arm has no results."""
+    (:func:`~etnapatrol.measures.evaluation.trend_verdict`); ``not measured`` where an arm has no results."""
     rows = []
     for t in trends:
         a, b = list(evaluations.get(t.first, ())), list(evaluations.get(t.second, ()))
