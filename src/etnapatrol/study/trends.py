@@ -25,8 +25,13 @@ __all__ = [
     "THESIS_CLAIMS",
     "TRENDS",
     "Trend",
+    "TABLE_BUDGETS",
+    "TABLE_PROTOCOLS",
     "claim_rows",
+    "format_thesis_table",
     "per_seed",
+    "recorded_evaluations",
+    "thesis_table",
     "trend_rows",
 ]
 
@@ -217,3 +222,77 @@ def trend_rows(evaluations: Mapping[str, Sequence[Any]], trends: Sequence[Trend]
             row.update(difference=diff, ci_low=low, ci_high=high, verdict=trend_verdict(low, high, t.expected_sign))
         rows.append(row)
     return rows
+
+
+# --------------------------------------------------------------------------------------------
+# The thesis-vs-ours table, from the committed run records
+# --------------------------------------------------------------------------------------------
+
+#: The budgets a claim is read at, the largest first: the first with a recorded run wins.
+TABLE_BUDGETS: tuple[str, ...] = ("study", "thesis", "quick")
+#: The protocols of the table's two columns of ours: the thesis' own test, and the strict one.
+TABLE_PROTOCOLS: tuple[str, ...] = ("thesis", "greedy")
+
+
+def recorded_evaluations(results_dir: Any, experiment: str, budget: str, seeds: Sequence[int], *,
+                         protocol: str = "greedy", start: str | None = None, n_episodes: int = 20
+                         ) -> list[Any]:
+    """The recorded evaluations of ``experiment``'s runs at ``budget`` (one per seed that has a
+    record holding this evaluation; seeds without one are left out: the row counts its seeds)."""
+    from .analysis import evaluate_runs
+    from .experiments import EXPERIMENTS
+    from .run_records import RecordMissingError, open_record
+
+    out = []
+    for seed in seeds:
+        config = EXPERIMENTS[experiment].run_config(budget, seed)
+        run = open_record(results_dir, config)
+        if run is None:
+            continue
+        run.record = run.path
+        try:
+            out.extend(evaluate_runs([run], n_episodes, protocol=protocol, start=start))
+        except RecordMissingError:
+            continue
+    return out
+
+
+def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claims: Sequence[Claim] = THESIS_CLAIMS,
+                 start: str | None = None) -> list[dict]:
+    """Every chapter-5 claim beside ours under each of :data:`TABLE_PROTOCOLS` (``row["ours"][protocol]``),
+    read from the run records under ``results_dir`` at the largest of :data:`TABLE_BUDGETS` that
+    has the claim's runs recorded under that protocol (a cell says its budget and its seeds)."""
+    rows = []
+    for c in claims:
+        row: dict[str, Any] = {"figure": c.figure, "quantity": c.quantity, "thesis": c.thesis, "bound": c.bound,
+                               "ours": {}}
+        for protocol in TABLE_PROTOCOLS:
+            found: dict[str, Any] = {"budget": None, "n_seeds": 0, "mean": float("nan"), "ci_low": float("nan"),
+                                     "ci_high": float("nan"), "seed_values": [], "verdict": "not measured"}
+            for budget in TABLE_BUDGETS:
+                evaluations = {name: recorded_evaluations(results_dir, name, budget, seeds, protocol=protocol,
+                                                          start=start)
+                               for name in {c.experiment, c.ratio_to} - {None}}
+                if all(evaluations.values()):
+                    (found,) = claim_rows(evaluations, [c])
+                    found["budget"] = budget
+                    break
+            row["ours"][protocol] = found
+        rows.append(row)
+    return rows
+
+
+def format_thesis_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The rows of :func:`thesis_table` as a markdown table."""
+    def ours(cell: Mapping[str, Any]) -> str:
+        if cell["verdict"] == "not measured":
+            return "not measured"
+        return (f"{cell['mean']:.3g} [{cell['ci_low']:.3g}, {cell['ci_high']:.3g}], "
+                f"{cell['n_seeds']} seed{'s' if cell['n_seeds'] != 1 else ''} at {cell['budget']}: {cell['verdict']}")
+
+    lines = ["| figure | quantity | thesis | ours, thesis protocol | ours, greedy |", "|---|---|---|---|---|"]
+    for r in rows:
+        thesis = f"{'< ' if r['bound'] == '<' else ''}{r['thesis']:g}"
+        lines.append(f"| {r['figure']} | {r['quantity']} | {thesis} | {ours(r['ours']['thesis'])} "
+                     f"| {ours(r['ours']['greedy'])} |")
+    return "\n".join(lines) + "\n"
