@@ -164,12 +164,16 @@ BUDGETS: dict[str, Budget] = {
 #: own (same hash). ``scripts/study_budget.py`` trains and compares them; its table is
 #: ``results/study_budget/README.md``. S1: 600 episodes (epsilon at its floor after the same
 #: third of training as Table 5.2's 2e-3 over 1500), one gradient step every second move (90,000
-#: steps, a fifth of the thesis'), bf16 products (1.6x at the nominal batch of 256, no measured
-#: effect on learning; benchmarks/bench_train.py --learning).
+#: steps, a fifth of the thesis'), fp32. No bf16: on a CPU without bf16 instructions (this
+#: project's machine on 2026-12-18, an AMD EPYC without AVX-512 or AMX) a bf16 run of the tuned
+#: DDQN trained at 7 moves a second against about 100 in fp32 beside it (`lscpu` names the flags:
+#: look for avx512_bf16 or amx_bf16 before choosing bf16 anywhere).
 STUDY_CANDIDATES: dict[str, Budget] = {
-    "S1": Budget("study", episodes=600, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.5}),
-    "S2": Budget("study", episodes=900, max_steps=300, agent_overrides={"bf16": True, "replay_ratio": 0.5}),
+    "S1": Budget("study", episodes=600, max_steps=300, agent_overrides={"replay_ratio": 0.5}),
+    "S2": Budget("study", episodes=900, max_steps=300, agent_overrides={"replay_ratio": 0.5}),
 }
+
+
 #: The candidate the study trains at (``BUDGETS["study"]``). Provisional until the table of
 #: ``results/study_budget/README.md`` holds its five seeds beside the thesis-budget runs': it is
 #: the first candidate tried, and the table says whether it matches.
