@@ -213,3 +213,17 @@ def test_a_trained_agents_policy_carries_its_final_epsilon(tmp_path):
     assert config.final_epsilon() == pytest.approx(max(0.01, 1.0 - config.agent_config().epsilon_decay * 4))
     thesis = evaluate_policy(agent.policy("best"), run.make_env(), n_episodes=2, protocol="thesis")
     assert thesis.extra["epsilon"] == pytest.approx(config.final_epsilon())
+
+
+def test_one_seed_gives_no_interval_and_no_verdict():
+    from etnapatrol.measures.evaluation import difference_interval
+    from etnapatrol.study.trends import claim_rows, trend_rows
+
+    diff, low, high = difference_interval([0.5], [0.3, 0.4])
+    assert diff == pytest.approx(0.15) and np.isnan(low) and np.isnan(high)
+    one = [_result([0.5, 0.6], [60, 70])]
+    (row,) = [r for r in trend_rows({"dqn_rgb": one, "dqn_position": one + one})
+              if r["trend"] == "RGB covers more than position"]
+    assert row["verdict"] == "not distinguishable (one seed: no interval)"
+    rows = {r["quantity"]: r for r in claim_rows({"tuned_etna": one})}
+    assert rows["tuned DDQN, Etna: kappa (mean)"]["verdict"] == "ours lower, one seed: no interval"

@@ -139,14 +139,16 @@ def difference_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95, 
                         seed: int = 0) -> tuple[float, float, float]:
     """(mean(a) - mean(b), low, high): the difference of two arms' seed means with its
     percentile-bootstrap interval, each arm's seeds resampled on their own (two independent
-    samples, scipy.stats.bootstrap)."""
+    samples, scipy.stats.bootstrap); no interval (nan) when an arm has a single seed."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
     if a.size == 0 or b.size == 0:
         return float("nan"), float("nan"), float("nan")
     diff = float(a.mean() - b.mean())
-    if a.size < 2 or b.size < 2 or (np.all(a == a[0]) and np.all(b == b[0])):
+    if a.size < 2 or b.size < 2:  # one seed says nothing of the spread between seeds
+        return diff, float("nan"), float("nan")
+    if np.all(a == a[0]) and np.all(b == b[0]):
         return diff, diff, diff
     res = stats.bootstrap((a, b), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
                           confidence_level=confidence, n_resamples=n_resamples, method="percentile",

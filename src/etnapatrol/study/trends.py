@@ -159,6 +159,12 @@ def _claim_verdict(claim: Claim, low: float, high: float) -> str:
     return "ours lower" if high < claim.thesis else "ours higher"
 
 
+def _point_verdict(claim: Claim, value: float) -> str:
+    if claim.bound == "<":
+        return "below the bound" if value < claim.thesis else "above the bound"
+    return "ours lower" if value < claim.thesis else "ours higher" if value > claim.thesis else "equal"
+
+
 def claim_rows(evaluations: Mapping[str, Sequence[Any]], claims: Sequence[Claim] = THESIS_CLAIMS) -> list[dict]:
     """The thesis-vs-ours rows for one reading: ``evaluations`` maps an experiment to its runs'
     results (one per seed, all under one protocol). A claim whose experiment has no results is
@@ -186,8 +192,11 @@ def claim_rows(evaluations: Mapping[str, Sequence[Any]], claims: Sequence[Claim]
         else:
             mean = float(np.nanmean(values))
             low, high = seed_interval(values)
+        verdict = _claim_verdict(c, low, high)
+        if len(values) < 2 or (denominator is not None and len(denominator) < 2):
+            verdict = f"{_point_verdict(c, mean)}, one seed: no interval"
         row.update(mean=mean, ci_low=low, ci_high=high, seed_values=[round(float(v), 4) for v in values],
-                   verdict=_claim_verdict(c, low, high))
+                   verdict=verdict)
         rows.append(row)
     return rows
 
@@ -219,7 +228,9 @@ def trend_rows(evaluations: Mapping[str, Sequence[Any]], trends: Sequence[Trend]
             row.update(difference=float("nan"), ci_low=float("nan"), ci_high=float("nan"), verdict="not measured")
         else:
             diff, low, high = difference_interval(per_seed(a, t.metric), per_seed(b, t.metric))
-            row.update(difference=diff, ci_low=low, ci_high=high, verdict=trend_verdict(low, high, t.expected_sign))
+            verdict = trend_verdict(low, high, t.expected_sign) if np.isfinite(low) else \
+                "not distinguishable (one seed: no interval)"
+            row.update(difference=diff, ci_low=low, ci_high=high, verdict=verdict)
         rows.append(row)
     return rows
 

@@ -1,0 +1,174 @@
+"""Write results/thesis_vs_ours.md from the committed run records (issue 18): every chapter-5
+number of the thesis beside ours under its own test protocol and under the strict greedy one,
+every thesis trend as a test over seeds, the reading that comes closest, and where the study
+stands (runs recorded at each budget against the plan, and what they cost).
+
+    python scripts/thesis_tables.py             # rewrites results/thesis_vs_ours.md
+
+Nothing in the file is typed by hand: every number, seed list, count and time comes from the
+records under results/records/runs/ (tests/test_thesis_tables.py checks that the committed file
+is what this script writes).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results"
+OUT = RESULTS / "thesis_vs_ours.md"
+
+from etnapatrol.study import experiments as ex  # noqa: E402
+from etnapatrol.study.readings import PROTOCOL_READINGS, START_READINGS, closest_reading, reading_rows  # noqa: E402
+from etnapatrol.study.trends import (TABLE_BUDGETS, format_thesis_table, recorded_evaluations,  # noqa: E402
+                                     thesis_table, trend_rows)
+
+SEEDS = (0, 1, 2, 3, 4)
+
+
+def _num(x: float) -> str:
+    return "-" if not np.isfinite(x) else f"{x:.3g}"
+
+
+def trends_section(results: Path) -> list[str]:
+    lines = ["## The thesis' trends, as tests over seeds", "",
+             "Difference of seed means (first arm minus second) with its 95% percentile-bootstrap interval "
+             "(each arm's seeds resampled on their own), at the largest budget where both arms are recorded.",
+             ""]
+    for protocol in ("thesis", "greedy"):
+        lines += [f"### protocol `{protocol}`", "", "| trend | figure | metric | budget | seeds | difference [95%] | verdict |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += _trend_rows(results, protocol)
+        lines.append("")
+    return lines
+
+
+def _trend_rows(results: Path, protocol: str) -> list[str]:
+    from etnapatrol.study.trends import TRENDS
+
+    out = []
+    for t in TRENDS:
+        row, used = None, None
+        for budget in TABLE_BUDGETS:
+            evals = {n: recorded_evaluations(results, n, budget, SEEDS, protocol=protocol) for n in (t.first, t.second)}
+            if all(evals.values()):
+                (row,) = trend_rows(evals, [t])
+                used = budget
+                break
+        if row is None:
+            out.append(f"| {t.name} | {t.figure} | {t.metric} | - | - | - | not measured |")
+        else:
+            seeds = "/".join(str(n) for n in row["n_seeds"])
+            out.append(f"| {t.name} | {t.figure} | {t.metric} | {used} | {seeds} | {_num(row['difference'])} "
+                       f"[{_num(row['ci_low'])}, {_num(row['ci_high'])}] | {row['verdict']} |")
+    return out
+
+
+def reading_section(results: Path) -> list[str]:
+    lines = ["## Which reading reproduces: settings x protocol x start (thesis budget)", "",
+             "The tuned DDQN at the thesis budget (1500 episodes x 300 moves), best weights, 20 tests a seed; "
+             "distance: the mean relative gap to the thesis' numbers of that agent (Figs. 5.29, 5.33, the "
+             "conclusion). Smaller is closer.", "",
+             "| settings | protocol | start | seeds | distance | " + " | ".join(
+                 c["quantity"] for c in _claim_names()) + " |",
+             "|---|---|---|---|---|" + "---|" * len(_claim_names())]
+    from etnapatrol.study.readings import SETTINGS, tuned_run_config
+
+    evaluations = {}
+    for setting in SETTINGS:
+        by = {}
+        for p in PROTOCOL_READINGS:
+            for s in START_READINGS:
+                results_ = []
+                for seed in SEEDS:
+                    config = tuned_run_config(setting, "thesis", seed)
+                    results_.extend(_recorded(results, config, p, s))
+                by[(p, s)] = results_
+        evaluations[setting] = by
+    rows = [r for r in reading_rows(evaluations) if r["n_seeds"]]
+    for r in rows:
+        cells = [f"{_num(c['mean'])} [{_num(c['ci_low'])}, {_num(c['ci_high'])}]" for c in r["claims"]]
+        lines.append(f"| {r['setting']} | {r['protocol']} | {r['start']} | {r['n_seeds']} | {r['distance']:.3f} | "
+                     + " | ".join(cells) + " |")
+    missing = [f"{setting} / {p} / {s}" for setting, by in evaluations.items() for (p, s), v in by.items() if not v]
+    lines.append("")
+    if rows:
+        best = closest_reading(rows)
+        lines.append(f"Closest so far: **{best['setting']} settings, `{best['protocol']}` protocol, "
+                     f"`{best['start']}` starts** (distance {best['distance']:.3f}, {best['n_seeds']} seeds).")
+    if missing:
+        lines.append(f"Not measured yet (no recorded thesis-budget run with that evaluation): {', '.join(missing)}.")
+    lines.append("")
+    return lines
+
+
+def _claim_names():
+    from etnapatrol.study.readings import READING_CLAIMS
+
+    return [{"quantity": c.quantity} for c in READING_CLAIMS]
+
+
+def _recorded(results: Path, config, protocol: str, start: str):
+    from etnapatrol.study.analysis import evaluate_runs
+    from etnapatrol.study.run_records import RecordMissingError, open_record
+
+    run = open_record(results, config)
+    if run is None:
+        return []
+    run.record = run.path
+    try:
+        return evaluate_runs([run], 20, protocol=protocol, start=start)
+    except RecordMissingError:
+        return []
+
+
+def progress_section(results: Path) -> list[str]:
+    from etnapatrol.study.run_records import list_records
+    from etnapatrol.study.reproduce import plan
+
+    records = list_records(results)
+    lines = ["## Where the study stands", "",
+             "Runs recorded under `results/records/runs/`, by budget, and the wall time each took (from its "
+             "`done.json`; two runs side by side on this project's 2-core machine unless noted).", "",
+             "| budget | recorded runs | seeds | wall time a run (min-max) |", "|---|---|---|---|"]
+    for budget in ("thesis", "study", "quick"):
+        rows = [r for r in records if r["budget"] == budget]
+        times = [json.loads((results / "records" / "runs" / r["hash"] / "done.json").read_text()).get("wall_time")
+                 for r in rows]
+        times = [t for t in times if t]
+        seeds = sorted({r["seed"] for r in rows})
+        span = f"{min(times) / 60:.1f}-{max(times) / 60:.1f} min" if times else "-"
+        lines.append(f"| {budget} | {len(rows)} | {seeds} | {span} |")
+    names = [n for n in ex.NOTEBOOK_EXPERIMENTS if n not in ("01_gridmap", "06_beyond")]
+    rows = plan("study", only=names, results_dir=results, runs_dir=ROOT / "runs")
+    todo = [r for r in rows if not r["recorded"]]
+    unique = {r["hash"] for r in rows}
+    lines += ["", f"`etnapatrol reproduce --budget study` (notebooks 02-05) plans {len(unique)} runs; "
+              f"{len(unique) - len({r['hash'] for r in todo})} are recorded, {len({r['hash'] for r in todo})} remain.", ""]
+    return lines
+
+
+def render(results: Path = RESULTS) -> str:
+    """The text of results/thesis_vs_ours.md, from the records under ``results``."""
+    lines = ["# The thesis' chapter-5 numbers beside ours", "",
+             "Generated by `python scripts/thesis_tables.py` from the run records; do not edit by hand.", "",
+             "Ours: the mean over training seeds [95% percentile-bootstrap interval over the seed means], from "
+             "20 test episodes a seed, best weights, at the largest budget with recorded runs (study, thesis, "
+             "quick), under the thesis' own test protocol (epsilon-greedy at the run's final training epsilon) "
+             "and the strict greedy one. Verdict: reproduced when the thesis' value lies in our interval (for a "
+             "bound, our interval lies under it); else ours lower / higher.", "",
+             format_thesis_table(thesis_table(results, SEEDS))]
+    lines += trends_section(results)
+    lines += reading_section(results)
+    lines += progress_section(results)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+if __name__ == "__main__":
+    text = render()
+    OUT.write_text(text)
+    sys.stdout.write(text)

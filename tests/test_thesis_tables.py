@@ -1,0 +1,20 @@
+"""results/thesis_vs_ours.md is generated from the run records: the committed file is what
+scripts/thesis_tables.py writes from them, so no number, seed list or time in it can go stale."""
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("thesis_tables", ROOT / "scripts" / "thesis_tables.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_committed_table_is_the_records():
+    committed = (ROOT / "results" / "thesis_vs_ours.md").read_text()
+    assert _script().render() == committed, (
+        "results/thesis_vs_ours.md is not what the records give: run `python scripts/thesis_tables.py`")
