@@ -63,12 +63,14 @@ def test_learning_curves_draw_the_thesis_filter_and_a_band():
     assert len(bands) == 1
     verts = bands[0].get_paths()[0].vertices
     assert np.isclose(verts[:, 1].min(), 0.0) and np.isclose(verts[:, 1].max(), 2.0)
-    # the default band: the 95% Student-t interval of the mean over the seeds, by hand at episode 1:
-    # filtered 0 and 2, mean 1, std 1.4142, t(0.975, 1) = 12.7062 -> 1 -/+ 12.7062 * 1.4142 / sqrt(2)
-    ax = plotting.learning_curves({"A": seeds}, metrics=("reward",)).axes[0]
+    # the default band: the 95% bootstrap interval of the mean over the seeds, within the seeds'
+    # range (a Student-t band of two seeds would reach 1 -/+ 12.7 at episode 1: far outside 0..2)
+    fig = plotting.learning_curves({"A": seeds}, metrics=("reward",))
+    ax = fig.axes[0]
     verts = [c for c in ax.collections if isinstance(c, PolyCollection)][0].get_paths()[0].vertices
-    assert np.isclose(verts[:, 1].min(), 1 - 12.7062, atol=1e-3) and np.isclose(verts[:, 1].max(), 1 + 12.7062, atol=1e-3)
+    assert 0.0 <= verts[:, 1].min() < 1.0 < verts[:, 1].max() <= 2.0
     assert "2 seeds, 95% band" in ax.get_legend_handles_labels()[1][0]
+    assert "band: 95% bootstrap interval of the mean over seeds" in fig._suptitle.get_text()
 
 
 def test_learning_curves_one_seed_has_no_band():
@@ -165,3 +167,26 @@ def test_table_files(tmp_path):
     assert _is_png(paths[2])
     with pytest.raises(ValueError, match="2 columns"):
         plotting.Table(["a", "b"], [[1]])
+
+
+def test_a_policy_keeps_its_colour_across_figures_and_maps():
+    from etnapatrol.plotting import POLICY_COLOURS, policy_colour
+
+    assert policy_colour("greedy") == policy_colour("greedy, etna") == policy_colour("greedy, alps")
+    assert policy_colour("tuned DDQN, Etna") == policy_colour("tuned DDQN, Alps") == POLICY_COLOURS["tuned ddqn"]
+    assert policy_colour("DDQN") == POLICY_COLOURS["ddqn"] != policy_colour("tuned DDQN")
+    assert policy_colour("planner-revisit") != policy_colour("planner")
+    assert policy_colour("batch 32") == policy_colour("batch 32")  # unknown labels: from the name
+    known = [policy_colour(n) for n in POLICY_COLOURS]
+    assert len(set(known)) == len(known)  # no two known policies share a colour
+
+
+def test_seed_band_is_a_bootstrap_interval_within_the_values():
+    import numpy as np
+
+    from etnapatrol.plotting import seed_band
+
+    values = np.array([[0.0, 0.1, 0.5], [0.02, 0.3, 0.6], [0.01, 0.2, 0.9]])
+    lo, hi = seed_band(values)
+    assert (lo >= values.min(0) - 1e-12).all() and (hi <= values.max(0) + 1e-12).all()
+    assert (lo <= values.mean(0)).all() and (values.mean(0) <= hi).all()

@@ -109,6 +109,51 @@ def _colour(i: int) -> str:
     return PALETTE[i % len(PALETTE)]
 
 
+#: One colour per policy, in every figure and on every map (issue 18): the classical policies and
+#: the study's agents by name; any other label gets a colour from its name (stable, not from its
+#: place in a legend), so a label never changes colour between figures.
+POLICY_COLOURS: dict[str, str] = {
+    "random": "#7f7f7f", "greedy": "#bcbd22", "lawnmower": "#8c564b", "tour": "#17becf",
+    "planner": "#e377c2", "planner-revisit": "#9467bd", "optimum": "#000000",
+    "dqn": "#1f77b4", "ddqn": "#d62728", "tuned ddqn": "#2ca02c", "patrol ddqn": "#ff7f0e",
+}
+_HASHED = ("#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354",
+           "#756bb1", "#636363", "#6baed6", "#fd8d3c", "#74c476", "#9e9ac8", "#969696", "#9c9ede")
+_MAP_WORDS = ("etna", "alps")
+
+
+def policy_colour(label: str) -> str:
+    """The colour of ``label`` in every figure: :data:`POLICY_COLOURS` for a known policy (the
+    map named after a comma is ignored, so a policy keeps its colour between maps), else one
+    drawn from the label's own name."""
+    import zlib
+
+    key = str(label).strip().lower()
+    parts = [p.strip() for p in key.split(",")]
+    key = ", ".join(p for p in parts if p not in _MAP_WORDS) or key
+    key = key.replace(" (thesis law)", "").replace(" (masked)", "")
+    for name, colour in POLICY_COLOURS.items():
+        if key == name or key.startswith(name + " ") or key.startswith(name + ","):
+            # the longest known name wins ("tuned ddqn" before "ddqn")
+            longer = [n for n in POLICY_COLOURS if len(n) > len(name) and (key == n or key.startswith(n + " ")
+                                                                         or key.startswith(n + ","))]
+            return POLICY_COLOURS[max(longer, key=len)] if longer else colour
+    return _HASHED[zlib.crc32(key.encode()) % len(_HASHED)]
+
+
+def seed_band(values: np.ndarray, confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The percentile-bootstrap interval of the mean over seeds at each point of a curve
+    (``values``: seeds x points), resampling whole seeds: within the values' range, as every
+    interval over seeds of the study."""
+    values = np.asarray(values, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, values.shape[0], size=(n_resamples, values.shape[0]))
+    means = values[picks].mean(axis=1)
+    alpha = (1.0 - confidence) / 2.0
+    return np.quantile(means, alpha, axis=0), np.quantile(means, 1.0 - alpha, axis=0)
+
+
 # --------------------------------------------------------------------------------------------
 # Maps
 # --------------------------------------------------------------------------------------------
@@ -354,13 +399,17 @@ METRIC_LABELS = {"reward": "reward per episode", "kappa": "kappa (training episo
                  "illegal_moves": "illegal moves"}
 
 
+_BAND_LABELS = {"ci": "95% bootstrap interval of the mean", "minmax": "min-max", "std": "mean +- std"}
+
+
 def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence[str] = ("reward", "kappa"), *,
                     band: str = "ci", filter_factor: float = 0.95, raw: bool | None = None,
                     title: str | None = None, thesis: Mapping[str, float] | None = None) -> Figure:
     """Training curves (Figs. 5.3, 5.8, 5.10, 5.14, 5.15, 5.19 ...): per label, the episode values
     (thin), the thesis' filtered value ``f = 0.95 f + 0.05 x`` (thick, mean over seeds) and a band
-    over seeds of the filtered value: ``band="ci"`` the 95% Student-t interval of the mean over
-    seeds (default), ``"minmax"`` or ``"std"``; none with one seed.
+    over seeds of the filtered value: ``band="ci"`` the 95% percentile-bootstrap interval of the
+    mean over seeds (default, :func:`seed_band`), ``"minmax"`` or ``"std"``; none with one seed.
+    The band named in the title is the band drawn.
 
     ``curves``: label -> a Run, an episodes dict, or a list of them (one per seed).
     ``thesis``: metric -> a value the thesis reports, drawn as a dotted line. ``raw``: draw the
@@ -380,7 +429,7 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
             values = _stack([_episodes(it)[metric] for it in items])
             filtered = np.stack([filter_rewards(v, filter_factor) for v in values])
             x = np.arange(1, values.shape[1] + 1)
-            colour = _colour(i)
+            colour = policy_colour(label)
             if raw:
                 ax.plot(x, values.mean(0), color=colour, lw=0.6, alpha=0.35)
             ax.plot(x, filtered.mean(0), color=colour, lw=1.8,
@@ -388,10 +437,7 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
                                         else f" ({len(items)} seeds)" if len(items) > 1 else ""))
             if len(items) > 1:
                 if band == "ci":
-                    from scipy import stats
-
-                    half = stats.t.ppf(0.975, len(items) - 1) * filtered.std(0, ddof=1) / np.sqrt(len(items))
-                    lo, hi = filtered.mean(0) - half, filtered.mean(0) + half
+                    lo, hi = seed_band(filtered)
                 elif band == "minmax":
                     lo, hi = filtered.min(0), filtered.max(0)
                 else:
@@ -404,7 +450,7 @@ def learning_curves(curves: Mapping[str, Sequence[Any] | Any], metrics: Sequence
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(title or (f"thin: per episode; " if raw else "") + f"thick: filtered (factor {filter_factor:g}); "
-                          f"band: {'min-max' if band == 'minmax' else 'mean +- std'} over seeds", fontsize=9)
+                          f"band: {_BAND_LABELS[band]} over seeds", fontsize=9)
     return fig
 
 
@@ -417,7 +463,7 @@ def _summary(item: Any, metric: str) -> Mapping[str, float]:
     """mean / ci_low / ci_high of ``metric`` from a summary dict, an EvaluationResult or a list.
 
     A list of several results (seeds of one setting) gives the mean of the seed means and the 95%
-    Student-t interval over them (the spread between seeds, not between the episodes of one), with
+    percentile-bootstrap interval over them (the spread between seeds, not between the episodes of one), with
     the seed means under ``"seed_means"``; one result, the bootstrap interval over its episodes."""
     if isinstance(item, Mapping):
         return item[metric]
@@ -438,14 +484,16 @@ MERIT_LABELS = {"kappa": "kappa (eq. 4.5)", "t_eff": "T_eff (moves, eq. 4.7)", "
 
 def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t_eff"), *,
                title: str | None = None, thesis: Mapping[str, Mapping[str, float]] | None = None,
-               xlabel: str | None = None) -> Figure:
+               xlabel: str | None = None, references: Mapping[str, Any] | None = None) -> Figure:
     """Figures of merit (5.12, 5.18, 5.20, 5.33 ...): one panel per metric, a bar per label at the
-    mean with its 95% interval: over the seeds where a label has several (Student-t over the seed
-    means, each seed's mean a dot), else the bootstrap interval over its episodes.
+    mean with its 95% interval: over the seeds where a label has several (the percentile bootstrap
+    over the seed means, each seed's mean a dot), else the bootstrap interval over its episodes.
 
     ``results``: label -> an EvaluationResult, a list of them (one per seed) or a
     summary dict ``{metric: {"mean", "ci_low", "ci_high"}}``. ``thesis``: label -> {metric:
-    value} drawn as black diamonds.
+    value} drawn as black diamonds. ``references``: label -> the same kinds of results for the
+    classical policies a reader compares with (a random walk, greedy), drawn as a horizontal line
+    across each panel at their mean, in their own colour.
     """
     labels = list(results)
     width = max(4.0, 0.9 * len(labels) + 1.8)
@@ -460,7 +508,7 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
             s = _summary(results[label], metric)
             mean = s["mean"]
             err = np.array([[max(mean - s["ci_low"], 0.0)], [max(s["ci_high"] - mean, 0.0)]])
-            ax.bar(i, mean, color=_colour(i), alpha=0.85, width=0.7)
+            ax.bar(i, mean, color=policy_colour(label), alpha=0.85, width=0.7)
             ax.errorbar(i, mean, yerr=err, color="black", capsize=4, lw=1.2)
             if "seed_means" in s:
                 dots = np.asarray(s["seed_means"])
@@ -471,6 +519,11 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
             if thesis and label in thesis and metric in thesis[label]:
                 ax.plot(i, thesis[label][metric], marker="D", color="black", linestyle="none",
                         label="thesis" if i == 0 or not ax.get_legend_handles_labels()[1] else None)
+        for ref_label, ref in (references or {}).items():
+            r = _summary(ref, metric)
+            ax.axhline(r["mean"], color=policy_colour(ref_label), ls="--", lw=1.2,
+                       label=f"{ref_label} {r['mean']:.2f}" if metric in ("kappa", "coverage")
+                       else f"{ref_label} {r['mean']:.1f}")
         ax.set_xticks(range(len(labels)))
         ax.set_xticklabels(labels, rotation=20 if len(labels) > 3 else 0, ha="right" if len(labels) > 3 else "center",
                            fontsize=8)

@@ -103,7 +103,7 @@ def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, w
 def pooled_summary(results: Sequence[Any], metric: str) -> dict[str, float]:
     """mean, std and 95% interval of ``metric`` over several results (the seeds of one setting).
 
-    With several seeds the interval (``ci_low``, ``ci_high``) is over the seeds: the Student-t
+    With several seeds the interval (``ci_low``, ``ci_high``) is over the seeds: the percentile bootstrap
     interval of the mean of the seed means (``seed_means``), the spread that a new training run
     would show; the bootstrap interval over all their episodes is kept as ``episode_ci_low`` /
     ``episode_ci_high``. With one seed it is the bootstrap interval over its episodes."""
