@@ -13,10 +13,15 @@ between cells (8-connected moves, :func:`etnapatrol.baselines.routing`):
   better on the Alps (two routes of 75 and 72 moves against 77 and 71), and made each solve 15
   to 60 times slower (10-22 s against 0.4-1 s). Every group holds at least floor(cells / N).
 
-Both start from ``PATH_CHEAPEST_ARC`` and improve by ``GREEDY_DESCENT``, which stops at a local
-optimum: the result is the same on every machine (a guided local search stops only at a time
-limit, so its result would follow the machine's load). Measured: the Etna tour is optimal (174
-moves through 174 cells) and the Alps tour 148 moves (a guided search given 60 s finds 147).
+Both improve a first solution by ``GREEDY_DESCENT``, which stops at a local optimum: the result
+is the same on every machine (a guided local search stops only at a time limit, so its result
+would follow the machine's load). A tour keeps the shortest of three descents, from
+``PATH_CHEAPEST_ARC``, ``PARALLEL_CHEAPEST_INSERTION`` and ``LOCAL_CHEAPEST_INSERTION`` (each
+alone misses the optimum somewhere: the first finds 25 moves on a 4 x 6 block and 148 on the
+Alps, the others 24 and 147); the regions start from ``PATH_CHEAPEST_ARC``. Measured: the Etna
+tour is optimal (174 moves through 174 cells), the Alps tour 147 moves (a guided search given
+60 s finds 147 too), against 179 and 150 for the single-drone ``tour`` baseline's nearest
+neighbour and 2-opt.
 ``time_limit_s`` is a guard that the committed maps never reach. Results are cached per input.
 
 :func:`walk` expands a closed tour of waypoints into the cells a drone flies through, one a
@@ -42,7 +47,11 @@ def tour_length(distance: np.ndarray, tour: np.ndarray) -> int:
     return int(distance[tour, np.roll(tour, -1)].sum()) if len(tour) > 1 else 0
 
 
-def _solve(matrix: np.ndarray, n_vehicles: int, time_limit_s: float) -> list[list[int]]:
+_TOUR_STARTS = ("PATH_CHEAPEST_ARC", "PARALLEL_CHEAPEST_INSERTION", "LOCAL_CHEAPEST_INSERTION")
+
+
+def _solve(matrix: np.ndarray, n_vehicles: int, time_limit_s: float,
+           first_solution: str = "PATH_CHEAPEST_ARC") -> list[list[int]]:
     """Routes (node lists, depot 0 left out) of ``n_vehicles`` from node 0 back to node 0, each
     through floor or ceil of (nodes - 1) / n_vehicles nodes."""
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
@@ -59,7 +68,7 @@ def _solve(matrix: np.ndarray, n_vehicles: int, time_limit_s: float) -> list[lis
         for v in range(n_vehicles):  # no empty region
             cells.CumulVar(model.End(v)).SetMin((n - 1) // n_vehicles)
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
     params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT
     params.time_limit.FromMilliseconds(int(time_limit_s * 1000))
     solution = model.SolveWithParameters(params)
@@ -80,8 +89,8 @@ def _solve(matrix: np.ndarray, n_vehicles: int, time_limit_s: float) -> list[lis
 @lru_cache(maxsize=64)
 def _closed_tour(distance_bytes: bytes, n: int, time_limit_s: float) -> tuple[int, ...]:
     distance = np.frombuffer(distance_bytes, dtype=np.int64).reshape(n, n)
-    (route,) = _solve(distance, 1, time_limit_s)
-    return (0, *route)
+    tours = [np.array([0, *_solve(distance, 1, time_limit_s, start)[0]]) for start in _TOUR_STARTS]
+    return tuple(int(c) for c in min(tours, key=lambda tour: tour_length(distance, tour)))
 
 
 def closed_tour(distance: np.ndarray, time_limit_s: float = TIME_LIMIT_S) -> np.ndarray:

@@ -1,0 +1,137 @@
+"""The classical fleet strategies and their OR-Tools routes (issue 20)."""
+
+import numpy as np
+import pytest
+
+from etnapatrol.baselines import TourPolicy, routing
+from etnapatrol.dynamics import neighbour_table
+from etnapatrol.env import PatrolEnv
+from etnapatrol.fleet import FleetEnv, evaluate_fleet, make_fleet_strategy
+from etnapatrol.fleet.routing import balanced_regions, closed_tour, tour_length, walk
+from etnapatrol.fleet.strategies import CyclicFleet
+from etnapatrol.maps import PatrolMap
+
+# A 4 x 6 block: a Hamiltonian cycle exists (24 moves through 24 cells), the shortest possible tour.
+BLOCK = PatrolMap.from_arrays(np.ones((4, 6), dtype=bool), name="block", takeoff=(0, 0))
+# Two 3 x 3 rooms joined by a one-cell corridor.
+ROOMS = PatrolMap.from_arrays(np.array([[1, 1, 1, 0, 1, 1, 1]] * 3, dtype=bool) | np.array(
+    [[0] * 7, [0, 0, 0, 1, 0, 0, 0], [0] * 7], dtype=bool), name="rooms", takeoff=(1, 0))
+
+
+def _distance(patrol_map):
+    distance, first_move = routing(patrol_map.grid)
+    cells = np.flatnonzero(patrol_map.grid.reshape(-1))
+    return distance[np.ix_(cells, cells)], cells, first_move
+
+
+def test_closed_tour_is_optimal_on_a_block():
+    d, cells, _ = _distance(BLOCK)
+    tour = closed_tour(d)
+    assert sorted(tour.tolist()) == list(range(24)) and tour[0] == 0
+    assert tour_length(d, tour) == 24  # one move a cell: no tour is shorter
+
+
+def test_walk_expands_a_tour_into_moves():
+    d, cells, first_move = _distance(ROOMS)
+    tour = closed_tour(d)
+    cycle = walk(cells[tour], first_move, neighbour_table(ROOMS.grid))
+    assert len(cycle) == tour_length(d, tour)
+    # consecutive cells (and the last back to the first) are one legal move apart
+    neighbours = neighbour_table(ROOMS.grid)
+    for a, b in zip(cycle, np.roll(cycle, -1)):
+        assert b in neighbours[a]
+    assert set(cycle.tolist()) == set(cells.tolist())
+
+
+def test_balanced_regions_split_every_cell_once_in_equal_shares():
+    d, cells, _ = _distance(BLOCK)
+    for n in (2, 3, 4):
+        regions = balanced_regions(d, n)
+        assert len(regions) == n
+        assert sorted(np.concatenate(regions).tolist()) == list(range(24))
+        assert {len(r) for r in regions} == {24 // n}
+
+
+def test_ortools_tour_is_no_longer_than_the_tour_baseline():
+    # issue 20: compare the single-drone tour baseline's length with OR-Tools' on both maps
+    lengths = {}
+    for name in ("etna", "alps"):
+        env = PatrolEnv(name, start="takeoff")
+        env.reset(seed=0)
+        baseline = TourPolicy()
+        baseline.reset(env)
+        distance, _ = routing(env.patrol_map.grid)
+        cells = np.flatnonzero(env.dynamics.metric_mask)
+        d = distance[np.ix_(cells, cells)]
+        ours = tour_length(d, closed_tour(d))
+        theirs = tour_length(d, np.searchsorted(cells, baseline._route))
+        lengths[name] = (theirs, ours)
+        assert ours <= theirs
+    assert lengths["etna"] == (179, 174)  # 174 metric cells: the OR-Tools tour is optimal
+    assert lengths["alps"] == (150, 147)
+
+
+@pytest.mark.parametrize("name", ["cyclic", "partition", "planner", "greedy", "random"])
+def test_every_strategy_flies_legal_moves_only_and_covers(name):
+    env = FleetEnv(ROOMS, n_drones=2, max_steps=60)
+    result = evaluate_fleet(make_fleet_strategy(name), env, n_episodes=3, seed=0)
+    assert result.n_drones == 2 and result.paths.shape == (3, 2, 61, 2)
+    assert (result.metrics["illegal_moves"] == 0).all()
+    if name != "random":
+        assert (result.metrics["kappa"] == 1.0).all()
+
+
+def test_cyclic_drones_are_evenly_spaced_on_the_tour():
+    env = FleetEnv(BLOCK, n_drones=3, max_steps=80, start="random")
+    policy = CyclicFleet()
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        policy.reset(env)
+        for _ in range(40):  # long enough for every drone to join
+            obs, *_ = env.step(dict(zip(env.possible_agents, policy.act(obs, env))))
+        cycle = policy._plans[next(iter(policy._plans))]
+        index = {int(c): i for i, c in enumerate(cycle)}
+        phases = sorted(index[int(c)] for c in env.dynamics.positions[0])
+        gaps = np.diff(phases + [phases[0] + len(cycle)])
+        assert sorted(gaps.tolist()) == [8, 8, 8]  # 24 / 3 moves apart: each cell waits 8 moves
+
+
+def test_cyclic_fleet_meets_the_ideal_worst_idleness_on_a_block():
+    env = FleetEnv(BLOCK, n_drones=2, max_steps=200, start="takeoff")
+    result = evaluate_fleet(make_fleet_strategy("cyclic"), env, n_episodes=1)
+    # once spaced, a cell waits L / N = 12 moves; the wait before the second drone joins is longer
+    last_visits = result.paths[0, :, -24:]
+    assert result.metrics["kappa"][0] == 1.0
+    assert len({tuple(c) for c in last_visits.reshape(-1, 2).tolist()}) == 24
+
+
+def test_partition_drones_keep_to_their_regions():
+    env = FleetEnv(BLOCK, n_drones=2, max_steps=100)
+    result = evaluate_fleet(make_fleet_strategy("partition"), env, n_episodes=2)
+    for episode in result.paths:
+        late = [{tuple(c) for c in drone[30:].tolist()} for drone in episode]
+        assert not late[0] & late[1] and len(late[0] | late[1]) == 24
+
+
+def test_reservation_planner_drones_never_chase_one_target():
+    env = FleetEnv("etna", n_drones=3, max_steps=120)
+    policy = make_fleet_strategy("planner")
+    obs, _ = env.reset(seed=2)
+    policy.reset(env)
+    for _ in range(120):
+        obs, *_ = env.step(dict(zip(env.possible_agents, policy.act(obs, env))))
+        claimed = policy._targets[policy._targets >= 0]
+        assert len(set(claimed.tolist())) == len(claimed)
+
+
+def test_more_drones_patrol_better():
+    idleness = []
+    for n in (1, 2, 4):
+        env = FleetEnv("etna", n_drones=n, max_steps=200)
+        idleness.append(evaluate_fleet(make_fleet_strategy("cyclic"), env, n_episodes=2).metrics["weighted_idleness"].mean())
+    assert idleness[0] > idleness[1] > idleness[2]
+
+
+def test_unknown_strategy():
+    with pytest.raises(ValueError, match="unknown fleet strategy 'ring': choose one of cyclic"):
+        make_fleet_strategy("ring")
