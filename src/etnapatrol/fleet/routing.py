@@ -65,8 +65,8 @@ def _solve(matrix: np.ndarray, n_vehicles: int, time_limit_s: float,
         count = model.RegisterUnaryTransitVector([0] + [1] * (n - 1))
         model.AddDimensionWithVehicleCapacity(count, 0, [-(-(n - 1) // n_vehicles)] * n_vehicles, True, "cells")
         cells = model.GetDimensionOrDie("cells")
-        for v in range(n_vehicles):  # no empty region
-            cells.CumulVar(model.End(v)).SetMin((n - 1) // n_vehicles)
+        for v in range(n_vehicles):  # no short region: a soft bound (a hard one defeats the first solution)
+            cells.SetCumulVarSoftLowerBound(model.End(v), (n - 1) // n_vehicles, 1000)
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = getattr(routing_enums_pb2.FirstSolutionStrategy, first_solution)
     params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GREEDY_DESCENT

@@ -1,0 +1,45 @@
+"""One mission per drone (issue 20): a .plan (and WPL) per drone, one GeoJSON of every drone's
+LineString, one PNG."""
+
+import json
+
+import numpy as np
+import pytest
+
+from etnapatrol.fleet.export import fleet_paths, write_fleet
+from etnapatrol.maps import MapError, load_map
+
+
+def test_two_drone_plans_geojson_and_png(tmp_path):
+    paths = fleet_paths("cyclic", "etna", 2, moves=60)
+    takeoff = load_map("etna").takeoff
+    assert paths[0].start == takeoff and max(abs(a - b) for a, b in zip(paths[1].start, takeoff)) == 1
+    plans = write_fleet(paths, tmp_path / "etna-cyclic", "plan")
+    assert [p.name for p in plans] == ["etna-cyclic-drone1.plan", "etna-cyclic-drone2.plan"]
+    for plan, path in zip(plans, paths):
+        data = json.loads(plan.read_text())
+        items = data["mission"]["items"]
+        assert data["fileType"] == "Plan" and len(items) == len(path.waypoints()[0])
+        lon, lat = path.lonlat(path.cells[:1])[0]
+        assert data["mission"]["plannedHomePosition"][:2] == pytest.approx([lat, lon])
+    (geo,) = write_fleet(paths, tmp_path / "etna-cyclic.geojson", "geojson")
+    features = json.loads(geo.read_text())["features"]
+    assert [f["geometry"]["type"] for f in features] == ["LineString", "LineString"]
+    assert [f["properties"]["drone"] for f in features] == [1, 2]
+    assert len(features[0]["geometry"]["coordinates"]) == 61
+    (png,) = write_fleet(paths, tmp_path / "etna-cyclic.png", "png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    wpl = write_fleet(paths, tmp_path / "m", "wpl")
+    assert all(p.read_text().startswith("QGC WPL 110") for p in wpl)
+
+
+def test_start_cells_and_bad_ones():
+    paths = fleet_paths("partition", "alps", 2, moves=10, starts=[(3, 6), (7, 13)])
+    assert [p.start for p in paths] == [(3, 6), (7, 13)]
+    assert all(p.illegal_moves == 0 for p in paths)
+    with pytest.raises(MapError, match="--start names 1 cell"):
+        fleet_paths("cyclic", "etna", 2, moves=10, starts=[(5, 5)])
+    with pytest.raises(ValueError, match="--moves 0"):
+        fleet_paths("cyclic", "etna", 2, moves=0)
+    with pytest.raises(ValueError, match="unknown export format 'kml'"):
+        write_fleet(fleet_paths("cyclic", "etna", 1, moves=5), "x", "kml")
