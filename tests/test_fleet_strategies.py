@@ -135,3 +135,19 @@ def test_more_drones_patrol_better():
 def test_unknown_strategy():
     with pytest.raises(ValueError, match="unknown fleet strategy 'ring': choose one of cyclic"):
         make_fleet_strategy("ring")
+
+
+def test_fleet_table_command_and_its_bad_input(capsys):
+    from etnapatrol.fleet.__main__ import main
+
+    assert main(["--map", "etna", "--drones", "1,2", "--strategies", "cyclic", "--episodes", "2",
+                 "--max-steps", "40"]) == 0
+    out = capsys.readouterr().out
+    assert "cyclic        2" in out and "ideal share" in out
+    for argv, message in ((["--drones", "0"], "--drones 0: a fleet needs at least one drone"),
+                          (["--drones", "two"], "--drones 'two': give whole numbers"),
+                          (["--drones", "999"], "--drones 999: map 'etna' has only"),
+                          (["--strategies", "ring"], "--strategies ring: choose from")):
+        assert main(argv + ["--episodes", "1", "--max-steps", "5"]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
