@@ -29,7 +29,7 @@ from . import int_at_least, one_line
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
-_BUDGET_NAMES = ("thesis", "quick", "smoke")
+_BUDGET_NAMES = ("thesis", "study", "quick", "smoke")
 
 
 class UsageError(ValueError):
@@ -42,7 +42,7 @@ class UsageError(ValueError):
 
 
 def _agent_fields() -> dict[str, Any]:
-    from etnapatrol.agent import DQNConfig
+    from etnapatrol.learning.config import DQNConfig
 
     return _dataclass_types(DQNConfig)
 
@@ -66,13 +66,13 @@ def _env_parameters() -> dict[str, Any]:
     """Environment parameters settable with --set: PatrolParams fields and PatrolEnv keywords."""
     params: dict[str, Any] = {}
     try:
-        from etnapatrol.dynamics import PatrolParams
+        from etnapatrol.problem.dynamics import PatrolParams
 
         params.update(_dataclass_types(PatrolParams))
     except ImportError:
         pass
     try:
-        from etnapatrol.env import PatrolEnv
+        from etnapatrol.problem.env import PatrolEnv
 
         signature = inspect.signature(PatrolEnv.__init__)
         try:
@@ -212,12 +212,12 @@ def _error(command: str, exc: BaseException | str) -> int:
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
-    from etnapatrol.training import CheckpointError, RunLockedError
+    from etnapatrol.runs.store import CheckpointError, RunLockedError
 
     errors: list[type[BaseException]] = [ValueError, TypeError, KeyError, FileNotFoundError, CheckpointError,
                                          RunLockedError]
     try:
-        from etnapatrol.maps import MapError
+        from etnapatrol.problem.maps import MapError
 
         errors.append(MapError)
     except ImportError:
@@ -227,7 +227,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 def open_run(run: str, runs_dir: str) -> Any:
     """``Run.open``, plus ``latest``: the run most recently started under ``runs_dir``."""
-    from etnapatrol.training import CONFIG_FILE, Run
+    from etnapatrol.runs.store import CONFIG_FILE, Run
 
     if str(run) == "latest" and not (Path(run) / CONFIG_FILE).exists():
         folders = [p for p in Path(runs_dir).glob(f"*/{CONFIG_FILE}")] if Path(runs_dir).is_dir() else []
@@ -249,7 +249,8 @@ def load_run_agent(run: Any, which: str, env: Any) -> Any:
 
 
 def _build_run_config(args: argparse.Namespace) -> Any:
-    from etnapatrol.training import BUDGETS, Budget, RunConfig, get_budget
+    from etnapatrol.runs.budgets import BUDGETS, Budget, get_budget
+    from etnapatrol.runs.config import RunConfig
 
     agent_overrides, env_params = parse_set_options(args.set or [])
     if args.budget not in BUDGETS:
@@ -271,7 +272,7 @@ def _build_run_config(args: argparse.Namespace) -> Any:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from etnapatrol.training import prepare, train
+    from etnapatrol.runs.training import prepare, train
 
     user_errors = _user_errors()
     out = Path(args.out)
@@ -317,7 +318,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _interrupted_message(run_config: Any, args: argparse.Namespace) -> str:
     """One line after Ctrl-C: where the run can resume from, or that nothing was saved yet."""
-    from etnapatrol.training import CHECKPOINT_FILE, apply_device
+    from etnapatrol.runs.store import CHECKPOINT_FILE
+    from etnapatrol.runs.training import apply_device
 
     run_dir = Path(args.out) / apply_device(run_config, args.device).run_hash()
     checkpoint = run_dir / CHECKPOINT_FILE
@@ -336,43 +338,45 @@ _METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"),
 
 
 def _as_policy(agent: Any) -> Any:
-    """The agent if it speaks the PatrolPolicy protocol, else a greedy adapter around predict()."""
+    """The agent, if it speaks the PatrolPolicy protocol (reset, act)."""
     if callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None)):
         return agent
-    try:
-        from etnapatrol.evaluation import AgentPolicy  # type: ignore[attr-defined]
-
-        return AgentPolicy(agent)
-    except ImportError:
-        pass
     raise TypeError("the agent does not implement the PatrolPolicy protocol (reset, act)")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from etnapatrol.evaluation import evaluate_policy
-    from etnapatrol.training import Run
+    from etnapatrol.measures.evaluation import evaluate_policy
 
     user_errors = _user_errors()
     try:
-        run = open_run(args.run, args.dir)
-        env = run.make_env()
-        agent = load_run_agent(run, args.which, env)
-        policy = _as_policy(agent)
+        if Path(args.run).suffix == ".pt" and Path(args.run).is_file():  # a kept policy (results/weights)
+            from etnapatrol.study import load_kept_policy
+
+            policy, env = load_kept_policy(args.run)
+            config, run_hash, which = policy.run_config, policy.run_hash, f"kept ({Path(args.run).name})"
+        else:
+            run = open_run(args.run, args.dir)
+            env = run.make_env()
+            policy = _as_policy(load_run_agent(run, args.which, env))
+            config, run_hash, which = run.config, run.hash, f"{args.which} weights"
+            policy.training_epsilon = config.final_epsilon()
     except user_errors as exc:
         return _error("evaluate", exc)
-    result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked)
+    result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked,
+                             protocol=args.protocol, epsilon=args.epsilon, start=args.start)
     summary = result.summary()
     if getattr(policy, "masks_illegal", False):
         mask = "on (legal moves only: the agent's own, mask_illegal)"
     else:
         mask = "on (legal moves only)" if args.masked else "off (illegal moves possible)"
-    from etnapatrol.dynamics import PatrolParams
+    from etnapatrol.problem.dynamics import PatrolParams
 
     moves, thesis_moves = env.params.max_steps, PatrolParams().max_steps
-    print(f"run {run.hash} ({run.config.describe()}), {args.which} weights")
+    print(f"run {run_hash} ({config.describe()}), {which}")
     print(f"  {args.episodes} episodes x {moves} moves, action mask {mask}"
           + ("" if moves == thesis_moves else
              f"; not comparable with {thesis_moves}-move episodes (the thesis', `etnapatrol baselines`')"))
+    print(f"  {_protocol_line(result.extra, config.final_epsilon())}")
     print(f"  {'metric':<14}{'mean':>10}{'std':>10}{'95% CI':>22}")
     for key, label in _METRICS:
         if key not in summary:
@@ -382,12 +386,34 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"  {label:<14}{s['mean']:>10.3f}{s['std']:>10.3f}{ci:>22}")
     if args.json:
         data = result.to_dict() if hasattr(result, "to_dict") else {"summary": summary}
-        data = {"run": run.hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
+        data = {"run": run_hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
         print(f"  written to {args.json}")
     env.close()
     return 0
+
+
+def _protocol_line(extra: dict, final_epsilon: float) -> str:
+    """What the test was: its protocol, its epsilon and where its episodes started."""
+    eps, protocol = float(extra["epsilon"]), str(extra["protocol"])
+    if eps == 0:
+        how = "greedy (every move the agent's own)"
+    else:
+        own = " (the run's final training epsilon, as the thesis' tests)" if eps == final_epsilon else ""
+        how = f"epsilon-greedy at epsilon {eps:g}{own}: a uniformly random move of the 8 with that probability"
+    starts = "the map's take-off cell" if extra["start"] == "takeoff" else "seeded random cells"
+    return f"protocol {protocol}: {how}; starts: {starts}"
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number: give a probability such as 0.1") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability: give a value from 0 to 1")
+    return value
 
 
 def _json_default(obj: Any) -> Any:
@@ -401,7 +427,7 @@ def _json_default(obj: Any) -> Any:
 
 
 def _cmd_runs_list(args: argparse.Namespace) -> int:
-    from etnapatrol.training import format_runs_table, list_runs
+    from etnapatrol.runs.store import format_runs_table, list_runs
 
     rows = list_runs(args.dir)
     if not rows:
@@ -413,7 +439,6 @@ def _cmd_runs_list(args: argparse.Namespace) -> int:
 
 def _cmd_runs_plot(args: argparse.Namespace) -> int:
     from etnapatrol import plotting
-    from etnapatrol.training import Run
 
     user_errors = _user_errors()
     try:
@@ -491,12 +516,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "evaluate",
         help="evaluate a trained run over N seeded episodes (kappa, T_mean, T_eff, illegal moves)",
     )
-    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, or latest")
+    p.add_argument("run", metavar="RUN", help="a run folder, a run hash (prefix) under --dir, latest, or a kept "
+                                             "policy file (results/weights/*.pt)")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--episodes", type=_positive_int, default=20, help="evaluation episodes (default: 20)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the episodes' starts (default: 0)")
     p.add_argument("--masked", action="store_true", help="choose among legal moves only (action mask)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="weights to evaluate (default: best)")
+    p.add_argument("--protocol", choices=("greedy", "thesis"), default="greedy",
+                   help="test protocol: greedy (every move the agent's own; default) or thesis (epsilon-greedy "
+                        "at the run's final training epsilon, as the thesis' own tests)")
+    p.add_argument("--epsilon", type=_probability, default=None, metavar="E",
+                   help="test epsilon-greedy at E instead (a random move of the 8 with probability E)")
+    p.add_argument("--start", choices=("random", "takeoff"), default=None,
+                   help="where episodes start: seeded random cells or the map's take-off cell "
+                        "(default: the run's own start rule)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
     _set_handler(p, _cmd_evaluate)
 

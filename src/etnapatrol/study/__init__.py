@@ -11,13 +11,13 @@ module has one job:
   :class:`FigureSpec`: a stable file name, the notebook that makes it, the caption and the
   thesis' own reported value where it gives one.
 - :mod:`~etnapatrol.study.records`: what each notebook made, in
-  ``results/records/<notebook>.json`` (which :mod:`etnapatrol.reproduce` merges into
+  ``results/records/<notebook>.json`` (which :mod:`etnapatrol.study.reproduce` merges into
   ``results/manifest.json``), and the thesis-vs-ours comparison of each record.
 - :mod:`~etnapatrol.study.run_records`: the compact record of each finished run under
   ``results/records/runs/<hash>/`` (its config, CSVs and the results of its weights the figures
   need), from which the figures render without ``runs/`` and which ``reproduce`` does not train again.
 - :mod:`~etnapatrol.study.experiments`: :data:`EXPERIMENTS` names every training run of the
-  study (:class:`Experiment`, one :class:`~etnapatrol.training.RunConfig` per seed);
+  study (:class:`Experiment`, one :class:`~etnapatrol.runs.config.RunConfig` per seed);
   :data:`NOTEBOOK_EXPERIMENTS` lists those each notebook needs, and :data:`SWEEPS` the
   one-parameter-at-a-time studies of thesis 5.4.
 - :mod:`~etnapatrol.study.context`: :func:`setup` opens a :class:`StudyContext` (budget, seeds,
@@ -29,15 +29,18 @@ module has one job:
 - :mod:`~etnapatrol.study.beyond`: notebook 06's analyses beyond the thesis (classical
   baselines, the stuck drone, the blind row, the reward laws, the training cost).
 - :mod:`~etnapatrol.study.sb3`: the Stable-Baselines3 comparison of notebook 06.
+- :mod:`~etnapatrol.study.trends`: the thesis' chapter-5 numbers and trends as tests over seeds.
+- :mod:`~etnapatrol.study.readings`: which reading of the thesis (text or appendix settings, test
+  protocol, start cell) comes closest to its numbers.
 
-Runs are shared between notebooks through the run cache (:func:`etnapatrol.training.train_many`):
+Runs are shared between notebooks through the run cache (:func:`etnapatrol.runs.executors.train_many`):
 the nominal DDQN of notebook 03 is the nominal point of every sweep of notebook 04, the tuned
 DDQN on Etna of 04 is the Etna side of 05 and seed 0 of 06.
 """
 
 from __future__ import annotations
 
-from . import analysis, beyond, context, experiments, figures, map_views, records, run_records, sb3
+from . import analysis, beyond, context, experiments, figures, map_views, readings, records, run_records, sb3, trends
 from .analysis import *  # noqa: F403
 from .beyond import *  # noqa: F403
 from .context import *  # noqa: F403
@@ -46,7 +49,9 @@ from .figures import *  # noqa: F403
 from .map_views import *  # noqa: F403
 from .records import *  # noqa: F403
 from .run_records import *  # noqa: F403
+from .readings import *  # noqa: F403
 from .sb3 import *  # noqa: F403
+from .trends import *  # noqa: F403
 
 __all__ = [*figures.__all__, *records.__all__, *run_records.__all__, *experiments.__all__, *context.__all__, *map_views.__all__,
-           *analysis.__all__, *beyond.__all__, *sb3.__all__]
+           *analysis.__all__, *beyond.__all__, *sb3.__all__, *trends.__all__, *readings.__all__]

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..metrics import LOWER_IS_BETTER
+from ..problem.metrics import LOWER_IS_BETTER
 from .experiments import REWARD_SWEEPS, SWEEPS, Sweep
 from .run_records import derived_arrays, derived_evaluation, derived_json
 
@@ -20,6 +20,7 @@ __all__ = [
     "best_test_numbers",
     "direction_numbers",
     "evaluate_runs",
+    "evaluation_parameters",
     "kappa_subtitles",
     "map_numbers",
     "mean_field",
@@ -52,25 +53,45 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 
 
+def evaluation_parameters(n_episodes: int = 20, *, seed: int = 0, which: str = "best", masked: bool = False,
+                          env_overrides: Mapping[str, Any] | None = None, protocol: str = "greedy",
+                          epsilon: float | None = None, start: str | None = None) -> dict[str, Any]:
+    """The key of a recorded evaluation (:func:`evaluate_runs`): the greedy protocol from the
+    env's own starts keeps the key it had before protocols existed, so its records still answer."""
+    parameters = {"n_episodes": int(n_episodes), "seed": int(seed), "which": which, "masked": bool(masked),
+                  "env_overrides": dict(env_overrides or {})}
+    if protocol != "greedy" or epsilon is not None:
+        parameters["protocol"] = protocol
+        parameters["epsilon"] = epsilon
+    if start is not None:
+        parameters["start"] = start
+    return parameters
+
+
 def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, which: str = "best",
                   masked: bool = False, label: str | None = None,
-                  env_overrides: Mapping[str, Any] | None = None) -> list[Any]:
+                  env_overrides: Mapping[str, Any] | None = None, protocol: str = "greedy",
+                  epsilon: float | None = None, start: str | None = None) -> list[Any]:
     """Evaluate each run's kept weights (``best``: the thesis' best-reward episode) over
-    ``n_episodes`` seeded episodes (SPEC §3); one EvaluationResult per run, named ``label``.
+    ``n_episodes`` seeded episodes (SPEC §3) under a test ``protocol`` (``greedy``; ``thesis``:
+    epsilon-greedy at the run's final training epsilon) from the ``start`` reading; one
+    EvaluationResult per run, named ``label``.
 
     A run with a record (the study's runs) answers from it when it holds this evaluation, and
     records it otherwise (:func:`~etnapatrol.study.run_records.derived`)."""
-    from ..evaluation import evaluate_policy
+    from ..measures.evaluation import evaluate_policy
 
     overrides = dict(env_overrides or {})
-    parameters = {"n_episodes": int(n_episodes), "seed": int(seed), "which": which, "masked": bool(masked),
-                  "env_overrides": overrides}
+    parameters = evaluation_parameters(n_episodes, seed=seed, which=which, masked=masked, env_overrides=overrides,
+                                       protocol=protocol, epsilon=epsilon, start=start)
     results = []
     for run in runs:
         def compute(run):
             env = run.make_env(**overrides)
-            policy = run.load_agent(which, env=env).policy(which)
-            return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked)
+            policy = getattr(run, "kept_policy", None) or run.load_agent(which, env=env).policy(which)
+            policy.training_epsilon = run.config.final_epsilon()
+            return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked,
+                                   protocol=protocol, epsilon=epsilon, start=start)
 
         result = derived_evaluation(run, parameters, compute)
         if label is not None:
@@ -86,7 +107,7 @@ def pooled_summary(results: Sequence[Any], metric: str) -> dict[str, float]:
     interval of the mean of the seed means (``seed_means``), the spread that a new training run
     would show; the bootstrap interval over all their episodes is kept as ``episode_ci_low`` /
     ``episode_ci_high``. With one seed it is the bootstrap interval over its episodes."""
-    from ..evaluation import seed_interval, summarize
+    from ..measures.evaluation import seed_interval, summarize
 
     values = np.concatenate([np.asarray(r.metrics[metric], dtype=float) for r in results])
     out = dict(summarize(values))
@@ -232,8 +253,8 @@ def map_numbers(patrol_map: Any) -> dict[str, Any]:
 def network_layers(obs: str = "rgb", size: float = 1.0, map: str = "etna") -> list[Any]:
     """The layers (``describe_network``) of the thesis network for an observation of ``map``
     (Figs. 5.2, 5.7, 5.25), built from the model code."""
-    from ..env import PatrolEnv
-    from ..networks import build_q_network, describe_network
+    from ..learning.networks import build_q_network, describe_network
+    from ..problem.env import PatrolEnv
 
     env = PatrolEnv(map=map, obs=obs)
     return describe_network(build_q_network("auto", env.observation_space.shape, 8, size=size))
@@ -243,7 +264,7 @@ def run_network_layers(run: Any) -> list[Any]:
     """The layers of a trained run's Q-network (read from its record when it holds them)."""
     import dataclasses
 
-    from ..networks import LayerInfo, describe_network
+    from ..learning.networks import LayerInfo, describe_network
 
     def compute(run) -> list[dict[str, Any]]:
         return [dataclasses.asdict(layer) for layer in describe_network(run.load_agent("best").q_net)]
@@ -268,7 +289,7 @@ def network_numbers(label: str, layers: Sequence[Any]) -> dict[str, Any]:
 def direction_numbers(actions: np.ndarray, patrol_map: Any) -> dict[str, Any]:
     """How the greedy directions of Fig. 5.4 spread: the share of the most frequent direction,
     the number of directions used and of cells whose greedy move leaves the area."""
-    from ..dynamics import ACTION_DELTAS, ACTION_NAMES
+    from ..problem.dynamics import ACTION_DELTAS, ACTION_NAMES
 
     cells = np.argwhere(actions >= 0)
     a = actions[cells[:, 0], cells[:, 1]]
@@ -328,7 +349,7 @@ def sweep_results(sweep: Sweep, runs: Mapping[str, Sequence[Any]], n_episodes: i
 
 def network_size_table(results: Mapping[str, Sequence[Any]] | None = None, map: str = "etna") -> Any:
     """Table 5.1 with our parameter counts (and our kappa, given the sweep's results)."""
-    from ..networks import layer_sizes
+    from ..learning.networks import layer_sizes
     from ..plotting import Table
 
     sweep = SWEEPS["network_size"]
@@ -351,9 +372,10 @@ def network_size_table(results: Mapping[str, Sequence[Any]] | None = None, map: 
 def tuned_table(budget: Any) -> Any:
     """Table 5.2: the tuned hyperparameters, thesis beside ours (the ``tuned`` preset) and the
     value the budget trains with (epsilon-decay scaled to the budget's episodes, SPEC §5)."""
-    from ..agent import DQNConfig
+    from ..learning.config import DQNConfig
     from ..plotting import Table
-    from ..training import get_budget, scale_agent_config
+    from ..runs.budgets import get_budget
+    from ..runs.config import scale_agent_config
 
     b = get_budget(budget)
     ours = DQNConfig.preset("tuned")
