@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-from etnapatrol.env import PatrolEnv
+from etnapatrol.problem.env import PatrolEnv
 from etnapatrol.fleet import FleetEnv, FleetVectorEnv
-from etnapatrol.maps import MapError, PatrolMap
+from etnapatrol.problem.maps import MapError, PatrolMap
 
 # One row of three cells of interest 255, 100, 255: drones at both ends can meet in the middle.
 ROW = PatrolMap.from_arrays(np.ones((1, 3), dtype=bool), np.array([[255.0, 100.0, 255.0]]), name="row",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from etnapatrol.fleet.export import fleet_paths, write_fleet
-from etnapatrol.maps import MapError, load_map
+from etnapatrol.problem.maps import MapError, load_map
 
 
 def test_two_drone_plans_geojson_and_png(tmp_path):

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from etnapatrol.agent import DQNAgent
+from etnapatrol.learning.agent import DQNAgent
 from etnapatrol.fleet import FleetEnv, SharedPolicy, evaluate_fleet
 from etnapatrol.fleet.learning import fleet_config, fleet_num_envs, make_fleet_learner, train_fleet
-from etnapatrol.maps import PatrolMap
+from etnapatrol.problem.maps import PatrolMap
 
 # 3 x 5 cells, the corners worth 255, the rest 64: two drones should cover it in 20 moves.
 TINY = PatrolMap.from_arrays(np.ones((3, 5), dtype=bool),

@@ -5,8 +5,8 @@ import pytest
 
 from etnapatrol.fleet import FleetEnv
 from etnapatrol.fleet.metrics import drone_path_metrics, fleet_metrics, joint_weighted_idleness
-from etnapatrol.maps import PatrolMap
-from etnapatrol.metrics import path_metrics
+from etnapatrol.problem.maps import PatrolMap
+from etnapatrol.problem.metrics import path_metrics
 
 # One row of four cells, interest 200, 100, 100, 200: weights w = R_abs0 / max = 1, .5, .5, 1.
 INTEREST = np.array([[200.0, 100.0, 100.0, 200.0]])

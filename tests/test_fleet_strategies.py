@@ -3,13 +3,14 @@
 import numpy as np
 import pytest
 
-from etnapatrol.baselines import TourPolicy, routing
-from etnapatrol.dynamics import neighbour_table
-from etnapatrol.env import PatrolEnv
+from etnapatrol.classical.baselines import TourPolicy
+from etnapatrol.classical.routing import routing
+from etnapatrol.problem.dynamics import neighbour_table
+from etnapatrol.problem.env import PatrolEnv
 from etnapatrol.fleet import FleetEnv, evaluate_fleet, make_fleet_strategy
 from etnapatrol.fleet.routing import balanced_regions, closed_tour, tour_length, walk
 from etnapatrol.fleet.strategies import CyclicFleet
-from etnapatrol.maps import PatrolMap
+from etnapatrol.problem.maps import PatrolMap
 
 # A 4 x 6 block: a Hamiltonian cycle exists (24 moves through 24 cells), the shortest possible tour.
 BLOCK = PatrolMap.from_arrays(np.ones((4, 6), dtype=bool), name="block", takeoff=(0, 0))

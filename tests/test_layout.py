@@ -27,6 +27,7 @@ FLOORS: list[set[str]] = [
     {"runs"},                    # budgets, run configs and hashes, run store, training, executors
     {"plotting"},                # every figure kind
     {"field"},                   # export to a ground station, manual flight
+    {"fleet"},                   # several drones: the fleet env, strategies, learning, export
     {"study"},                   # what the notebooks call, and the reproduction runner
     {"cli"},                     # the etnapatrol command
 ]

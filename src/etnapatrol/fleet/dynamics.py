@@ -39,12 +39,12 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from ..dynamics import (
+from ..problem.dynamics import (
     N_ACTIONS, _INTEREST, _P_DELTA, _P_SCALE, _LAST_VISIT, _P_DECAY, _P_DECAY_LEFT, _P_FLOOR, _P_ILLEGAL, _P_S_RESET,
     _POS, _PREV, _S_ANCHOR, _T, _T_ANCHOR, _ILLEGAL, _VISITS, _ego_obs_kernel, _log_visit,
     _move_reward, PatrolDynamics, PatrolParams,
 )
-from ..maps import PatrolMap
+from ..problem.maps import PatrolMap
 
 __all__ = ["FleetDynamics", "SAME_CELL_RULES", "SameCellRule"]
 

@@ -21,7 +21,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ..evaluation import EvaluationResult, summarize
+from ..measures.evaluation import EvaluationResult, summarize
 from .env import FleetEnv
 from .metrics import fleet_metrics
 from .strategies import make_fleet_strategy

@@ -21,8 +21,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..export import DEFAULT_ALTITUDE_M, PatrolPath, _geojson, _output, _write_text, write_plan, write_wpl
-from ..maps import load_map
+from ..field.export import DEFAULT_ALTITUDE_M, PatrolPath, _geojson, _output, _write_text, write_plan, write_wpl
+from ..problem.maps import load_map
 from .env import FleetEnv
 from .evaluation import SharedPolicy
 from .strategies import make_fleet_strategy

@@ -21,7 +21,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ..metrics import METRIC_NAMES, _weights, metrics_from_log, path_metrics, STUCK_MIN_MOVES
+from ..problem.metrics import METRIC_NAMES, _weights, metrics_from_log, path_metrics, STUCK_MIN_MOVES
 
 __all__ = ["DRONE_METRIC_NAMES", "FLEET_METRIC_NAMES", "drone_path_metrics", "fleet_metrics",
            "joint_weighted_idleness"]

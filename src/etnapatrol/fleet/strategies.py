@@ -32,9 +32,10 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..baselines import _SeededPolicy, routing
-from ..dynamics import _LAST_VISIT
-from ..planners import RevisitAwarePlanner
+from ..classical.baselines import _SeededPolicy
+from ..classical.routing import routing
+from ..problem.dynamics import _LAST_VISIT
+from ..classical.planners import RevisitAwarePlanner
 from .routing import balanced_regions, closed_tour, walk
 
 __all__ = ["FLEET_STRATEGIES", "CyclicFleet", "FleetPolicy", "GreedyFleet", "PartitionFleet",
