@@ -33,10 +33,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from pettingzoo import ParallelEnv
 
-from ..dynamics import ACTION_NAMES, N_ACTIONS, RUNNING_METRICS, PatrolDynamics
-from ..env import RELEVANCES, _check_choice, make_params
-from ..export import _check_start
-from ..maps import MapError, PatrolMap, load_map
+from ..problem.dynamics import ACTION_NAMES, N_ACTIONS, RUNNING_METRICS, PatrolDynamics
+from ..problem.env import RELEVANCES, _check_choice, make_params
+from ..field.export import _check_start
+from ..problem.maps import MapError, PatrolMap, load_map
 from .dynamics import FleetDynamics, SAME_CELL_RULES, SameCellRule
 
 __all__ = ["FleetEnv", "FleetVectorEnv", "agent_names", "check_starts"]
@@ -62,20 +62,6 @@ def check_starts(patrol_map: PatrolMap, starts: Sequence[Sequence[int]], n_drone
         raise MapError(f"--start names one cell twice ({[tuple(p) for p in pairs]}); give every drone a cell "
                        f"of its own")
     return np.array(cells, dtype=np.int64)
-
-
-def _nearest_cells(patrol_map: PatrolMap, first: int, n: int) -> np.ndarray:
-    """``first`` and the n - 1 flyable cells nearest to it (8-connected BFS, ties to the lowest index)."""
-    from ..dynamics import neighbour_table
-
-    neighbours = neighbour_table(patrol_map.grid)
-    order, seen, frontier = [first], {first}, [first]
-    while frontier and len(order) < n:
-        ring = sorted({int(c) for cell in frontier for c in neighbours[cell] if c >= 0 and c not in seen})
-        seen.update(ring)
-        order.extend(ring)
-        frontier = ring
-    return np.array(order[:n], dtype=np.int64)
 
 
 class _FleetCommon:
@@ -104,7 +90,7 @@ class _FleetCommon:
         self.n_drones = int(n_drones)
         self._fixed_starts = None if starts is None else check_starts(self.patrol_map, starts, self.n_drones)
         if self._fixed_starts is None and self.params.start == "takeoff":
-            self._fixed_starts = _nearest_cells(self.patrol_map, d.takeoff_cell, self.n_drones)
+            self._fixed_starts = d.draw_starts(np.random.default_rng(0), self.n_drones)  # no draw
         shape = d.observation_shape("ego")
         self._single_obs_space = spaces.Box(0.0, 1.0, shape=shape, dtype=np.float32)
         self._obs = np.zeros((num_envs, self.n_drones, *shape), dtype=np.float32)
@@ -116,12 +102,7 @@ class _FleetCommon:
         """Distinct start cells (D,): drone 0 as a single PatrolEnv draws it, the others among the rest."""
         if self._fixed_starts is not None:
             return self._fixed_starts
-        pool = self.dynamics.start_cells
-        chosen = [int(rng.integers(len(pool)))]
-        for _ in range(1, self.n_drones):
-            free = np.delete(np.arange(len(pool)), chosen)
-            chosen.append(int(free[rng.integers(len(free))]))
-        return pool[np.array(chosen)]
+        return self.dynamics.draw_starts(rng, self.n_drones)
 
     def _render_rgb(self, b: int, cell_px: int = 24) -> np.ndarray:
         """Thesis 5.1.1's image of env b with every drone red, upscaled to uint8 (H * px, W * px, 3)."""

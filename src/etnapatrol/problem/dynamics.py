@@ -422,6 +422,18 @@ def neighbour_table(grid: np.ndarray) -> np.ndarray:
     return np.where(legal, flat, -1).astype(np.int64)
 
 
+def nearest_cells(neighbours: np.ndarray, first: int, n: int) -> np.ndarray:
+    """``first`` and the n - 1 flyable cells nearest to it (8-connected BFS over the neighbour
+    table, ties to the lowest index): where a fleet takes off."""
+    order, seen, frontier = [int(first)], {int(first)}, [int(first)]
+    while frontier and len(order) < n:
+        ring = sorted({int(c) for cell in frontier for c in neighbours[cell] if c >= 0 and c not in seen})
+        seen.update(ring)
+        order.extend(ring)
+        frontier = ring
+    return np.array(order[:n], dtype=np.int64)
+
+
 class PatrolDynamics:
     """Batched state and dynamics of ``num_envs`` patrol episodes on one map (SPEC §2).
 
@@ -461,6 +473,20 @@ class PatrolDynamics:
         self.illegal = np.zeros(B, dtype=np.bool_)
         self._all = np.ones(B, dtype=np.bool_)
         self._metrics = np.zeros((B, len(RUNNING_METRICS)), dtype=np.float64)
+
+    def draw_starts(self, rng: np.random.Generator, n_drones: int = 1) -> np.ndarray:
+        """Distinct start cells (n_drones,) for one episode, shared by PatrolEnv and the fleet: the
+        take-off cell and its nearest cells under ``start="takeoff"`` (no draw), else drone 0 drawn
+        from ``start_cells`` with one ``rng.integers`` (a single drone's draw) and each further
+        drone among the cells left."""
+        if self.params.start == "takeoff":
+            return nearest_cells(self.neighbours, self.takeoff_cell, n_drones)
+        pool = self.start_cells
+        chosen = [int(rng.integers(len(pool)))]
+        for _ in range(1, n_drones):
+            free = np.delete(np.arange(len(pool)), chosen)
+            chosen.append(int(free[rng.integers(len(free))]))
+        return pool[np.array(chosen)]
 
     # -- dynamics ---------------------------------------------------------------------------
     def reset(self, envs: np.ndarray, starts: np.ndarray) -> None:

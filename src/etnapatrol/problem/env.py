@@ -64,9 +64,7 @@ class _PatrolCommon:
         self._obs = np.zeros((num_envs, *shape), dtype=np.float32)
 
     def _draw_start(self, rng: np.random.Generator) -> int:
-        if self.params.start == "takeoff":
-            return self.dynamics.takeoff_cell
-        return int(self.dynamics.start_cells[rng.integers(len(self.dynamics.start_cells))])
+        return int(self.dynamics.draw_starts(rng)[0])
 
     def _render_rgb(self, b: int, cell_px: int = 24) -> np.ndarray:
         """The rgb observation of env b as an upscaled uint8 (H * cell_px, W * cell_px, 3) image."""
