@@ -34,8 +34,11 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=20, help="episodes per policy (default: 20)")
     p.add_argument("--max-steps", type=int, default=300, help="moves per episode (default: 300)")
     p.add_argument("--seed", type=int, default=0, help="episode i starts from reset(seed=SEED+i)")
-    p.add_argument("--policies", default=",".join(BASELINES),
-                   help=f"comma-separated, from {', '.join(BASELINES)} (default: all)")
+    p.add_argument("--policies", default=None,
+                   help=f"comma-separated, from {', '.join(BASELINES)} (default: all); with --drones, the "
+                        f"fleet strategies (default: cyclic,partition,planner,greedy)")
+    p.add_argument("--drones", default=None, metavar="N[,N...]",
+                   help="the classical fleet table for N drones (issue 20), e.g. --drones 2 or --drones 1,2,3,4")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="set an environment parameter, as for `etnapatrol train --set` (repeatable), "
                         "e.g. --set recovery_rate=0.1")
@@ -77,9 +80,11 @@ def columns_of(result, requested: str | None) -> list[str]:
 
 
 def run(args) -> int:
+    if args.drones is not None:
+        return run_fleet(args)
     if args.episodes < 1:
         raise ValueError(f"--episodes {args.episodes}: evaluate at least one episode")
-    names = [n.strip() for n in args.policies.split(",") if n.strip()]
+    names = [n.strip() for n in (args.policies or ",".join(BASELINES)).split(",") if n.strip()]
     policies = [make_baseline(n) for n in names]  # unknown names fail here, before any work
     params = env_parameters(args.set)
     env = PatrolEnv(map=args.map, relevance=args.relevance, obs="position", max_steps=args.max_steps, **params)
@@ -111,4 +116,16 @@ def run(args) -> int:
         results["lower_bounds"] = bounds
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2, default=float)
+    return 0
+
+
+def run_fleet(args) -> int:
+    """``--drones N``: the classical fleet strategies (etnapatrol.fleet) on the interest relevance."""
+    from ..fleet.__main__ import DEFAULT_STRATEGIES, parse_drones, parse_strategies, print_fleet_table
+
+    if args.set or args.metrics or args.relevance != "interest":
+        raise UsageError("--drones: the fleet table takes --map, --policies, --episodes, --max-steps, --seed "
+                         "and --json only (interest relevance)")
+    print_fleet_table(args.map, parse_drones(args.drones), parse_strategies(args.policies or DEFAULT_STRATEGIES),
+                      episodes=args.episodes, max_steps=args.max_steps, seed=args.seed, json_path=args.json)
     return 0

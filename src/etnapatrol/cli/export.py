@@ -46,8 +46,12 @@ def register(subparsers) -> None:
     p.add_argument("--map", default=None,
                    help="map name or folder (default: the run's own map; etna for a --policy)")
     p.add_argument("--moves", type=int_at_least(1), default=300, help="moves to fly (default: 300)")
-    p.add_argument("--start", type=_cell, default=None, metavar="ROW,COL",
-                   help="start cell (default: the map's take-off cell)")
+    p.add_argument("--start", type=_cell, nargs="+", default=None, metavar="ROW,COL",
+                   help="start cell (default: the map's take-off cell); with --drones N, one a drone "
+                        "(default: the take-off cell and its nearest cells)")
+    p.add_argument("--drones", type=int_at_least(1), default=None, metavar="N",
+                   help="a fleet of N drones (a fleet run, or --policy cyclic|partition|planner|greedy|random): "
+                        "one .plan/.wpl a drone, or one GeoJSON, and a PNG of every path")
     p.add_argument("--seed", type=int_at_least(0), default=0,
                    help="episode seed: the random and greedy baselines' choices follow it (default: 0)")
     p.add_argument("--altitude", type=_positive_float, default=DEFAULT_ALTITUDE_M, metavar="M",
@@ -85,6 +89,13 @@ def run_export(args) -> int:
     if args.out.is_dir():
         raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
     fmt = _format(args)
+    if args.drones is not None:
+        from .fleet import export as export_fleet
+
+        return export_fleet(args, fmt)
+    if args.start is not None and len(args.start) > 1:
+        raise UserError(f"--start names {len(args.start)} cells for one drone; give one, or --drones {len(args.start)}")
+    args.start = args.start[0] if args.start else None
     if args.policy is not None:
         from ..classical import make_baseline
 

@@ -275,6 +275,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from etnapatrol.runs.training import prepare, train
 
     user_errors = _user_errors()
+    if args.drones is not None or args.preset == "fleet":
+        from .fleet import train as train_fleet
+
+        return train_fleet(args)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _error("train", f"--out {out} is a file; give a folder for the run folders (it is made if missing)")
@@ -348,6 +352,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etnapatrol.measures.evaluation import evaluate_policy
 
     user_errors = _user_errors()
+    from .fleet import evaluate as evaluate_fleet, is_fleet_run
+
+    if is_fleet_run(args.run):
+        return evaluate_fleet(args)
     try:
         if Path(args.run).suffix == ".pt" and Path(args.run).is_file():  # a kept policy (results/weights)
             from etnapatrol.study import load_kept_policy
@@ -499,6 +507,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=_positive_int, default=None, help="override the budget's episodes")
     p.add_argument("--max-steps", type=_positive_int, default=None, help="override the budget's moves per episode")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="run seed (default: 0)")
+    p.add_argument("--drones", type=_positive_int, default=None, metavar="N",
+                   help="train a fleet of N drones (one shared Double DQN, the fleet preset; issue 20)")
     p.add_argument("--out", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--num-envs", type=_positive_int, default=None,
                    help="parallel environments (default: the preset's, else 1)")

@@ -36,10 +36,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent import DQNAgent, DQNConfig
-from ..budgets import get_budget
-from ..metrics import LOWER_IS_BETTER
-from ..runconfig import preset_budget, preset_env, scale_agent_config
+from ..learning.agent import DQNAgent
+from ..learning.config import DQNConfig
+from ..runs.budgets import get_budget
+from ..problem.metrics import LOWER_IS_BETTER
+from ..runs.config import preset_budget, preset_env, scale_agent_config
 from .env import FleetEnv, FleetVectorEnv
 from .evaluation import SharedPolicy, evaluate_fleet
 
@@ -54,7 +55,7 @@ EVAL_SEED = 1_000_003
 def fleet_env_kwargs(**overrides: Any) -> dict[str, Any]:
     """The fleet env's parameters of the ``fleet`` preset: the patrol preset's (its ``obs`` is the
     fleet's only one), then ``overrides``."""
-    env = {k: v for k, v in preset_env("patrol").items() if k != "obs"}
+    env = {k: v for k, v in preset_env("fleet").items() if k != "obs"}
     return {**env, **overrides}
 
 
@@ -66,8 +67,8 @@ def fleet_num_envs(n_drones: int) -> int:
 def fleet_config(n_drones: int, budget: str = "quick", **overrides: Any) -> tuple[DQNConfig, int]:
     """``(agent config, drone-episodes)`` of the ``fleet`` preset for ``n_drones`` at ``budget``:
     the patrol preset scaled to the budget, epsilon's decay per drone-episode as the patrol run's."""
-    resolved = preset_budget("patrol", budget)
-    config = scale_agent_config(DQNConfig.preset("patrol"), resolved)
+    resolved = preset_budget("fleet", budget)
+    config = scale_agent_config(DQNConfig.preset("fleet"), resolved)
     config = dataclasses.replace(config, **overrides) if overrides else config
     return config.validate(), int(resolved.episodes)
 

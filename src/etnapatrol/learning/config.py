@@ -298,3 +298,6 @@ PRESETS: dict[str, dict[str, Any]] = {
                    replay_ratio=1.0, augment="mirrors", bootstrap_truncation=False,
                    mask_illegal=True, keep_best="evaluation", budget_overrides=False),
 }
+# The fleet (issue 20, etnapatrol.fleet.learning): the patrol agent read per drone, one network
+# shared by every drone of a FleetVectorEnv (`etnapatrol train --drones N`).
+PRESETS["fleet"] = dict(PRESETS["patrol"])

@@ -262,6 +262,7 @@ PRESET_RUN: dict[str, dict[str, Any]] = {
     "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5, "first_visit_reward": "max"},
                "num_envs": 8, "episodes": {"quick": 160}},
 }
+PRESET_RUN["fleet"] = PRESET_RUN["patrol"]  # per drone (etnapatrol.fleet.learning)
 
 
 def preset_budget(preset: str, budget: str | Budget) -> Budget:
