@@ -1,11 +1,11 @@
 """The patrol dynamics of a fleet: N drones on one map, sharing one S and one R_abs (issue 20).
 
-:class:`FleetDynamics` is :class:`etnapatrol.dynamics.PatrolDynamics` with several agents per
+:class:`FleetDynamics` is :class:`etnapatrol.problem.dynamics.PatrolDynamics` with several agents per
 environment. It owns the same arrays (``cells_i``, ``cells_f`` of every env, its ``env_i`` and
 ``env_f``: time, the joint visit log and the running metric sums) and adds one row per drone
 (cell, cell just left, illegal moves, steps in a shared cell). Its kernels are built from the
-single env's own pieces, :func:`~etnapatrol.dynamics._move_reward` (eq. 4.4),
-:func:`~etnapatrol.dynamics._log_visit` (eq. 4.6) and the lazy S of eq. 4.2, so the model is
+single env's own pieces, :func:`~etnapatrol.problem.dynamics._move_reward` (eq. 4.4),
+:func:`~etnapatrol.problem.dynamics._log_visit` (eq. 4.6) and the lazy S of eq. 4.2, so the model is
 written once; with one drone a fleet makes exactly the single env's arithmetic, in the same
 order (the N = 1 identity of the tests).
 

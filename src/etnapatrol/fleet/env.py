@@ -8,7 +8,7 @@
 * :class:`FleetVectorEnv` is the same fleet, ``num_envs`` episodes at once, as a Gymnasium
   ``VectorEnv`` with one row per (episode, drone): the shape a shared-parameter learner wants
   (every drone's transition enters one replay memory, every drone acts on its own view), so
-  that :class:`etnapatrol.agent.DQNAgent` trains a fleet unchanged.
+  that :class:`etnapatrol.learning.agent.DQNAgent` trains a fleet unchanged.
 
 Both wrap :class:`etnapatrol.fleet.dynamics.FleetDynamics`: the single env's dynamics with
 several drones sharing one S and one R_abs. Each drone observes the single env's ``ego`` view
@@ -139,7 +139,7 @@ class FleetEnv(_FleetCommon, ParallelEnv):
         starts: every drone's start cell ``[(row, col), ...]``, or None for ``start``'s rule.
         connectors: ``"interest"`` or ``"transit"`` (maps with connector cells, the Alps).
         render_mode: ``"rgb_array"`` or None.
-        **params: any field of :class:`etnapatrol.dynamics.PatrolParams` (``max_steps``,
+        **params: any field of :class:`etnapatrol.problem.dynamics.PatrolParams` (``max_steps``,
             ``start``, ``reward``, ``first_visit_reward``, ...); ``obs`` may only be ``"ego"``.
 
     ``infos[agent]`` holds the fleet's running ``kappa``, ``t_mean``, ``t_eff``, ``coverage`` and

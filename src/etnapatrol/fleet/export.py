@@ -2,10 +2,10 @@
 
 :func:`fleet_paths` flies a fleet policy (a classical strategy by name, or a shared network) from
 the take-off cell and its nearest cells, or from given start cells, and returns one
-:class:`etnapatrol.export.PatrolPath` a drone. :func:`write_fleet` writes them:
+:class:`etnapatrol.field.export.PatrolPath` a drone. :func:`write_fleet` writes them:
 
 - ``plan``: one QGroundControl ``.plan`` a drone (``<stem>-drone1.plan``, ...), each written by
-  :func:`etnapatrol.export.write_plan` (home at that drone's start cell);
+  :func:`etnapatrol.field.export.write_plan` (home at that drone's start cell);
 - ``wpl``: one MAVLink ``QGC WPL 110`` file a drone, likewise;
 - ``geojson``: one RFC 7946 FeatureCollection with one LineString a drone (properties: drone,
   colour, policy, moves, start);

@@ -2,7 +2,7 @@
 
 The Ypacarai multi-agent DDQN of the thesis' ancestor line trains one network for every vehicle:
 each vehicle acts greedily on its own view (decentralized acting) and every vehicle's transition
-enters one replay memory (centralized replay). Here that is :class:`etnapatrol.agent.DQNAgent`
+enters one replay memory (centralized replay). Here that is :class:`etnapatrol.learning.agent.DQNAgent`
 unchanged on a :class:`~etnapatrol.fleet.env.FleetVectorEnv`, whose rows are the drones of
 ``num_envs`` fleet episodes: the agent cannot tell a drone from an env.
 
@@ -141,7 +141,7 @@ def train_fleet(folder: str | os.PathLike, map: Any = "etna", n_drones: int = 2,
 
     ``episodes``: drone-episodes to train (default: the preset's at ``budget``). A folder with a
     ``checkpoint.pt`` resumes from it (the collector restarts its episodes from the restored RNGs,
-    as a resumed vector-env run of :func:`etnapatrol.training.train` does).
+    as a resumed vector-env run of :func:`etnapatrol.runs.training.train` does).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -3,13 +3,13 @@
 A fleet shares one visit log (:class:`~etnapatrol.fleet.dynamics.FleetDynamics`): a cell is
 visited when any drone enters it, and one cell entered by several drones in one step is one
 visit. So kappa (eq. 4.5), T_mean and T_eff (eq. 4.7), coverage and idleness are
-:func:`etnapatrol.metrics.metrics_from_log` of that log, unchanged; the weighted idleness is
-:func:`etnapatrol.metrics.path_metrics`' definition with "last visited" meaning "by any drone"
+:func:`etnapatrol.problem.metrics.metrics_from_log` of that log, unchanged; the weighted idleness is
+:func:`etnapatrol.problem.metrics.path_metrics`' definition with "last visited" meaning "by any drone"
 (:func:`joint_weighted_idleness`). With N drones the ideal is an idleness N times lower than one
 drone's.
 
 Per drone, the path figures that catch a stuck drone (``reversal_share``, ``longest_loop``,
-``stuck_steps``: :func:`etnapatrol.metrics.path_metrics` of each drone's own path), its illegal
+``stuck_steps``: :func:`etnapatrol.problem.metrics.path_metrics` of each drone's own path), its illegal
 moves and the steps it ended in a cell shared with another drone. An episode's fleet value of
 these is the sum over drones (``stuck_steps``, ``illegal_moves``, ``shared_steps``), the largest
 (``longest_loop``) or the mean (``reversal_share``).
@@ -34,7 +34,7 @@ FLEET_METRIC_NAMES = METRIC_NAMES + ("weighted_idleness", "reversal_share", "lon
 
 
 def joint_weighted_idleness(paths: np.ndarray, interest0: np.ndarray, metric_mask: np.ndarray) -> np.ndarray:
-    """The weighted idleness of :func:`etnapatrol.metrics.path_metrics` over a fleet's joint visits.
+    """The weighted idleness of :func:`etnapatrol.problem.metrics.path_metrics` over a fleet's joint visits.
 
     ``paths`` is (B, D, T + 1, 2): every drone's (row, col) at the start and after each move. The
     idleness of cell c at move t is the moves since any drone was last on it (the horizon T while
@@ -61,7 +61,7 @@ def joint_weighted_idleness(paths: np.ndarray, interest0: np.ndarray, metric_mas
 
 def drone_path_metrics(paths: np.ndarray, interest0: np.ndarray, metric_mask: np.ndarray,
                        stuck_min_moves: int = STUCK_MIN_MOVES) -> dict[str, np.ndarray]:
-    """:func:`etnapatrol.metrics.path_metrics` of every drone's own path: name -> (B, D)
+    """:func:`etnapatrol.problem.metrics.path_metrics` of every drone's own path: name -> (B, D)
     (``reversal_share``, ``longest_loop``, ``stuck_steps``, and ``own_weighted_idleness``, the
     idleness of the cells as this drone alone visits them)."""
     paths = np.asarray(paths, dtype=np.int64)

@@ -1,7 +1,7 @@
 """Tours and balanced routes over a map's cells with OR-Tools' routing solver (issue 20).
 
 The classical fleet strategies need two solved problems, both on the shortest-path distances
-between cells (8-connected moves, :func:`etnapatrol.baselines.routing`):
+between cells (8-connected moves, :func:`etnapatrol.classical.routing.routing`):
 
 * :func:`closed_tour` - the shortest closed tour through a set of cells (a TSP: one vehicle,
   the first cell its depot);
