@@ -74,8 +74,8 @@ RED_HSV = ["--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255"]
     (["--hsv-lower", "100,100,100", "--hsv-upper", "130,255,255"], "select no pixel"),
     (RED_HSV + ["--hsv-lower", "170,100,100"], "give as many --hsv-lower as --hsv-upper"),
     (RED_HSV + ["--takeoff", "0,2"], r"take-off cell \(0, 2\) is not on the area"),
-    (RED_HSV + ["--fill-threshold", "2"], "fill_threshold must be in"),
-    (RED_HSV + ["--median", "4"], "median_ksize must be an odd integer"),
+    (RED_HSV + ["--fill-threshold", "2"], "--fill-threshold must be in"),
+    (RED_HSV + ["--median", "4"], "--median must be an odd integer"),
     (RED_HSV + ["--roi", "0,0,100,100"], "roi 0,0,100,100 is not inside the 60 x 40 pixel image"),
 ])
 def test_gridmap_bad_input_exits_2_with_one_message(tmp_path, capsys, extra, message):

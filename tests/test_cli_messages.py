@@ -62,13 +62,16 @@ def test_a_corrupt_checkpoint_names_the_file_and_restart(capsys, run_copy, damag
     assert code == 0 and (run_dir / "done.json").exists()
 
 
-def test_a_truncated_done_json_names_the_file(capsys, run_copy):
+@pytest.mark.parametrize("name", ["done.json", "config.json"])
+def test_a_truncated_done_or_config_json_names_the_file(capsys, run_copy, name):
+    """A finished run whose config.json is cut short is refused too, not reported "3/3 finished"."""
     out_dir, run_dir = run_copy
-    done = run_dir / "done.json"
-    done.write_text(done.read_text()[:10])
+    damaged = run_dir / name
+    damaged.write_text(damaged.read_text()[:10])
     code, out, err = run_cli(capsys, "train", *TINY, "--out", out_dir)
     line = one_line_error(err, "train")
-    assert code == 2 and str(done) in line and "truncated" in line and "--restart" in line
+    assert code == 2 and str(damaged) in line and "truncated" in line and "--restart" in line
+    assert "finished" not in out
 
 
 def test_a_finished_run_with_a_truncated_agent_file_is_not_returned_as_done(capsys, run_copy):
@@ -167,3 +170,70 @@ def test_evaluate_prints_episodes_moves_and_the_mask_in_its_header(capsys, run_c
     assert "2 episodes x 15 moves, action mask on" in header and "not comparable with 300-move" in header
     code, out, err = run_cli(capsys, "evaluate", run_dir, "--episodes", "2", "--which", "last")
     assert "2 episodes x 15 moves, action mask off" in out.splitlines()[1]
+
+
+# Issue 19's list of inputs that ended in a traceback, a silent change or a wall of text: each one
+# now says what is wrong in one line, with exit status 2, before any work is done.
+
+@pytest.mark.parametrize("argv", [
+    ["export", "--policy", "tour", "--map", "etna", "--moves", "5", "-o", "{blocked}/x.plan"],
+    ["gridmap", "{image}", "--metres-per-pixel", "1", "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255",
+     "-o", "{blocked}/area"],
+    ["train", *TINY, "--out", "{blocked}/runs"],
+    ["evaluate", "{run}", "--episodes", "1", "--json", "{blocked}/x.json"],
+    ["runs", "plot", "{run}", "-o", "{blocked}/x.png"],
+    ["baselines", "--episodes", "1", "--json", "{blocked}/x.json"],
+    ["maps", "show", "etna", "--png", "{blocked}/x.png"],
+])
+def test_an_unwritable_output_is_one_line_before_any_work(capsys, tmp_path, finished_run, argv):
+    blocked = tmp_path / "a_file"          # a file where a folder should be: unwritable even as root
+    blocked.write_text("mine")
+    image = tmp_path / "area.png"
+    cv2.imwrite(str(image), np.full((20, 20, 3), (0, 0, 255), np.uint8))
+    values = {"blocked": blocked, "image": image, "run": finished_run}
+    argv = [a.format(**values) for a in argv]
+    code, out, err = run_cli(capsys, *argv)
+    command = "runs" if argv[0] == "runs" else argv[0]
+    line = one_line_error(err, command)
+    assert code == 2 and str(blocked) in line and out == ""
+
+
+def test_a_missing_output_folder_is_not_made(capsys, tmp_path):
+    target = tmp_path / "nonexistent" / "dir" / "x.plan"
+    code, out, err = run_cli(capsys, "export", "--policy", "tour", "--map", "etna", "-o", target)
+    line = one_line_error(err, "export")
+    assert code == 2 and "does not exist" in line and "mkdir -p" in line
+    assert not (tmp_path / "nonexistent").exists()
+
+
+@pytest.mark.parametrize("anchor", ["95,8", "-91,8", "37,181", "37,-180.5", "nan,8"])
+def test_gridmap_refuses_an_anchor_off_the_earth(capsys, tmp_path, anchor):
+    with pytest.raises(SystemExit) as stop:
+        main(["gridmap", str(tmp_path / "x.png"), "-o", str(tmp_path / "m"), "--metres-per-pixel", "1",
+              "--hsv-lower", "0,0,0", "--hsv-upper", "1,1,1", f"--anchor={anchor}"])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and len(err.strip().splitlines()) == 1 and "-90..90" in err
+    assert not (tmp_path / "m").exists()
+
+
+def test_gridmap_messages_name_the_flags_not_the_keywords(capsys, tmp_path):
+    image = tmp_path / "area.png"
+    cv2.imwrite(str(image), np.full((20, 20, 3), (0, 0, 255), np.uint8))
+    code, out, err = run_cli(capsys, "gridmap", image, "-o", tmp_path / "m", "--metres-per-pixel", "1",
+                             "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255", "--median", "4")
+    line = one_line_error(err, "gridmap")
+    assert code == 2 and "--median" in line and "median_ksize" not in line
+    code, out, err = run_cli(capsys, "gridmap", image, "-o", tmp_path / "m",
+                             "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255")
+    line = one_line_error(err, "gridmap")
+    assert code == 2 and "--width-m" in line and "map_width_m" not in line and line.count("--width-m") == 1
+
+
+def test_the_set_suggestion_fits_one_screen_line(capsys, tmp_path):
+    code, out, err = run_cli(capsys, "train", *TINY, "--set", "lerning_rate=1e-4", "--out", tmp_path)
+    line = one_line_error(err, "train")
+    assert code == 2 and "did you mean learning_rate" in line and "--set list" in line and len(line) <= 160
+    with pytest.raises(SystemExit) as stop:
+        main(["train", "--set", "list"])
+    listed = capsys.readouterr().out
+    assert stop.value.code == 0 and "learning_rate" in listed and "recovery_rate" in listed

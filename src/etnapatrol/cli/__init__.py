@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
 # Command groups, in the order ``etnapatrol --help`` lists them.
 GROUPS = ("maps", "baselines", "play", "train", "export", "reproduce")
@@ -51,6 +53,46 @@ def int_at_least(minimum: int):
         return value
 
     return parse
+
+
+def output_file(path, flag: str) -> Path:
+    """Check, before any work, that ``path`` (given with ``flag``) can be written: its folder exists
+    and is writable, and it is not itself a folder. The folder is never made here: a typo in a path
+    must not leave new folders behind (only ``train --out``, ``gridmap -o`` and the run folders are
+    made, as their help says)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{flag} {path} is a folder; give a file name, e.g. {path / ('out' + (path.suffix or '.json'))}")
+    folder = path.parent
+    if not folder.exists():
+        raise UserError(f"{flag} {path}: folder {folder} does not exist; make it first (mkdir -p {folder})")
+    if not folder.is_dir():
+        raise UserError(f"{flag} {path}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UserError(f"{flag} {path}: cannot write there (permission denied); give another path")
+    return path
+
+
+def output_folder(path, flag: str) -> Path:
+    """Check that the folder ``path`` (given with ``flag``) can be made or written: its nearest
+    existing ancestor is a writable folder."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {path} is a file; give a folder")
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UserError(f"{flag} {path}: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK):
+        raise UserError(f"{flag} {path}: cannot write in {existing} (permission denied); give another folder")
+    return path
+
+
+def os_error_line(exc: OSError) -> str:
+    """An operating-system error as one line naming the file, not a traceback."""
+    name = exc.filename if exc.filename is not None else ""
+    return f"cannot use {name}: {exc.strerror or exc}" if name else one_line(exc)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -110,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UserError, MapError, ValueError, TypeError, FileNotFoundError) as exc:
         # Library boundaries raise these with messages written for the user.
         print(f"etnapatrol {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an unwritable target found only while writing: still one line
+        print(f"etnapatrol {args.command}: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"etnapatrol {args.command}: interrupted", file=sys.stderr)

@@ -17,6 +17,7 @@ from ..classical import BASELINES, make_baseline
 from ..measures.evaluation import evaluate_policy
 from ..measures.optimum import lower_bounds
 from ..problem.env import PatrolEnv
+from . import output_file
 from .train import UsageError, parse_set_options
 
 COLUMNS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
@@ -77,6 +78,8 @@ def columns_of(result, requested: str | None) -> list[str]:
 
 
 def run(args) -> int:
+    if args.json:
+        output_file(args.json, "--json")
     if args.episodes < 1:
         raise ValueError(f"--episodes {args.episodes}: evaluate at least one episode")
     names = [n.strip() for n in args.policies.split(",") if n.strip()]

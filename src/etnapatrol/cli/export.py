@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import UserError, comma_ints, int_at_least
+from . import UserError, comma_ints, int_at_least, output_file
 
 
 _cell = comma_ints(2, "ROW,COL (two integers, e.g. 14,7)")
@@ -84,6 +84,7 @@ def run_export(args) -> int:
                         "`etnapatrol export --policy tour --map etna -o tour.plan`")
     if args.out.is_dir():
         raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
+    output_file(args.out, "-o")
     fmt = _format(args)
     if args.policy is not None:
         from ..classical import make_baseline

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from ..problem.maps import COMPONENT_CHOICES, MapError, PatrolMap, list_maps, load_map, maps_dir
-from . import comma_ints
+from . import comma_ints, output_file, output_folder
 
 
 _triple = comma_ints(3, "H,S,V (three integers, e.g. 0,120,150)")
@@ -20,6 +21,9 @@ def _latlon(text: str) -> tuple[float, float]:
         lat, lon = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON (two numbers, e.g. 37.78,14.955)") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{text!r}: latitude must lie in -90..90 and longitude in -180..180 "
+                                         f"(degrees, WGS84), e.g. 37.78,14.955")
     return lat, lon
 
 
@@ -87,11 +91,24 @@ def register(subparsers) -> None:
     ms.set_defaults(handler=run_show)
 
 
+# make_map's keyword names, as the flags of `etnapatrol gridmap` that set them
+_FLAGS = {"median_ksize": "--median", "fill_threshold": "--fill-threshold", "metres_per_pixel": "--metres-per-pixel",
+          "map_width_m": "--width-m", "map_height_m": "--height-m", "cell_size_m": "--cell-size", "roi": "--roi",
+          "takeoff": "--takeoff", "anchor": "--anchor"}
+
+
+def flag_names(message: str) -> str:
+    """A library message with make_map's keyword names replaced by the flags the user typed."""
+    message = re.sub(r" \((?:CLI: )?--[a-z-]+(?: and --[a-z-]+)?\)", "", message)  # the flags said twice
+    return re.sub(r"\b(" + "|".join(_FLAGS) + r")\b", lambda m: _FLAGS[m.group(1)], message)
+
+
 def run_gridmap(args) -> int:
     from ..problem.gridmap import InterestClass, make_map
 
     if args.out.exists() and not args.out.is_dir():
         raise MapError(f"{args.out} is a file, not a map folder; give a new folder with -o")
+    output_folder(args.out, "-o")
     if args.out.is_dir() and any(args.out.iterdir()) and not args.force:
         raise MapError(f"map folder {args.out} already exists; give a new folder with -o, or add --force "
                        f"to overwrite it (runs cached on that map then no longer match it)")
@@ -109,13 +126,16 @@ def run_gridmap(args) -> int:
                 raise MapError(f"--interest-class {lower} {upper} {level}: give two H,S,V triples and an "
                                f"integer level, e.g. --interest-class 0,100,100 10,255,255 255") from None
             classes.append(InterestClass(f"level {value} ({lower} .. {upper})", value, bounds))
-    m = make_map(args.image, args.out, cell_size_m=args.cell_size, map_width_m=args.width_m,
-                 map_height_m=args.height_m, metres_per_pixel=args.metres_per_pixel,
-                 hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), interest_classes=classes,
-                 fill_threshold=args.fill_threshold,
-                 median_ksize=args.median, roi=args.roi, takeoff=args.takeoff, anchor=args.anchor,
-                 name=args.name, preview=not args.no_preview, components=args.components, frame=args.frame,
-                 extra_metadata={"provenance": f"made by `etnapatrol gridmap` from {args.image.name}"})
+    try:
+        m = make_map(args.image, args.out, cell_size_m=args.cell_size, map_width_m=args.width_m,
+                     map_height_m=args.height_m, metres_per_pixel=args.metres_per_pixel,
+                     hsv_ranges=list(zip(args.hsv_lower, args.hsv_upper)), interest_classes=classes,
+                     fill_threshold=args.fill_threshold,
+                     median_ksize=args.median, roi=args.roi, takeoff=args.takeoff, anchor=args.anchor,
+                     name=args.name, preview=not args.no_preview, components=args.components, frame=args.frame,
+                     extra_metadata={"provenance": f"made by `etnapatrol gridmap` from {args.image.name}"})
+    except MapError as exc:
+        raise MapError(flag_names(str(exc))) from None
     print(f"wrote {args.out}: {m.shape[0]} rows x {m.shape[1]} columns of {m.cell_size_m:g} m, "
           f"{m.n_flyable} flyable cells, take-off {m.takeoff}"
           + ("" if args.no_preview else f"; preview {args.out / 'preview.png'}"))
@@ -199,6 +219,8 @@ def format_map(m: PatrolMap) -> str:
 
 
 def run_show(args) -> int:
+    if args.png:
+        output_file(args.png, "--png")
     m = load_map(args.map, connectors=args.connectors, components=args.components)
     print(format_map(m))
     if args.png:

@@ -25,7 +25,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from . import int_at_least, one_line
+from . import int_at_least, one_line, output_file, output_folder
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
@@ -172,6 +172,10 @@ def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]
     agent: dict[str, Any] = {}
     env: dict[str, Any] = {}
     for item in items:
+        if item.strip() == "list":  # the names, one group a line, instead of in every error message
+            print("agent (DQNConfig) fields: " + ", ".join(sorted(agent_types)))
+            print("environment parameters: " + ", ".join(sorted(env_types)))
+            raise SystemExit(0)
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
@@ -188,10 +192,8 @@ def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]
             )
             close = difflib.get_close_matches(key, known, n=3, cutoff=0.6)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
-            raise UsageError(
-                f"--set {key}: unknown parameter{hint} Agent (DQNConfig) fields: {', '.join(sorted(agent_types))}. "
-                f"Environment parameters: {', '.join(sorted(env_types))}."
-            )
+            # One screen line: the close names, and where the full list is (`--set list`).
+            raise UsageError(f"--set {key}: unknown parameter{hint} (`--set list` names all {len(known)})")
         if scope is None and in_agent and in_env:
             raise UsageError(f"--set {key}: both an agent and an environment parameter; write agent.{key}= or env.{key}=")
         if scope == "agent" or (scope is None and in_agent):
@@ -278,6 +280,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _error("train", f"--out {out} is a file; give a folder for the run folders (it is made if missing)")
+    output_folder(out, "--out")
     try:
         run_config = _build_run_config(args)
         # Build env and agent once: an impossible value fails here, before any training.
@@ -347,6 +350,8 @@ def _as_policy(agent: Any) -> Any:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etnapatrol.measures.evaluation import evaluate_policy
 
+    if args.json:
+        output_file(args.json, "--json")
     user_errors = _user_errors()
     try:
         if Path(args.run).suffix == ".pt" and Path(args.run).is_file():  # a kept policy (results/weights)
@@ -387,7 +392,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         data = result.to_dict() if hasattr(result, "to_dict") else {"summary": summary}
         data = {"run": run_hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
         print(f"  written to {args.json}")
     env.close()
@@ -440,6 +444,8 @@ def _cmd_runs_list(args: argparse.Namespace) -> int:
 def _cmd_runs_plot(args: argparse.Namespace) -> int:
     from etnapatrol import plotting
 
+    if args.output:
+        output_file(args.output, "-o")
     user_errors = _user_errors()
     try:
         run = open_run(args.run, args.dir)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import time
@@ -288,6 +289,7 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
             _start_fresh(run_dir, run_config, run_hash)
             rows, filtered, wall_offset = 0, None, 0.0
         else:
+            _check_config_json(run, run_hash)
             state = load_checkpoint(checkpoint_path, run_hash)
             try:
                 agent.restore_checkpoint(state["agent"])
@@ -340,7 +342,9 @@ def _close_env(env: Any) -> None:
 
 
 def _check_done(run: Run, run_hash: str) -> None:
-    """A finished run is returned from the cache only if its done.json and agent.pt are whole."""
+    """A finished run is returned from the cache only if its config.json, done.json and agent.pt
+    are whole."""
+    _check_config_json(run, run_hash)
     info = run.done_info or {}
     if info.get("run_hash") not in (None, run_hash):
         raise CheckpointError(
@@ -363,6 +367,24 @@ def _check_done(run: Run, run_hash: str) -> None:
             problem = f"is truncated or not a torch file ({one_line(exc)})"
     if problem:
         raise CheckpointError(f"run {run_hash} is finished but its weights {agent_path} {problem}; "
+                              f"{RESTART_FIX.replace('delete it', 'delete the run folder')}")
+
+
+def _check_config_json(run: Run, run_hash: str) -> None:
+    """A run folder's config.json must be a whole JSON object naming this run: a truncated one
+    (a crash, a bad copy) is refused, not reported as finished."""
+    file = run.path / CONFIG_FILE
+    try:
+        info = json.loads(file.read_text())
+    except FileNotFoundError:
+        problem = "is missing"
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        problem = f"is unreadable or truncated ({one_line(exc)})"
+    else:
+        problem = None if isinstance(info, dict) and info.get("run_hash") in (None, run_hash) else (
+            f"does not name run {run_hash}")
+    if problem:
+        raise CheckpointError(f"run {run_hash}: {file} {problem}; "
                               f"{RESTART_FIX.replace('delete it', 'delete the run folder')}")
 
 
