@@ -3,6 +3,7 @@ file or the input, the problem and the command-line fix; exit status 2; no trace
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import cv2
@@ -237,3 +238,44 @@ def test_the_set_suggestion_fits_one_screen_line(capsys, tmp_path):
         main(["train", "--set", "list"])
     listed = capsys.readouterr().out
     assert stop.value.code == 0 and "learning_rate" in listed and "recovery_rate" in listed
+
+
+def test_a_run_carries_its_map_and_refuses_a_changed_one(capsys, tmp_path, monkeypatch):
+    """A run trained on a map given by a relative name is evaluated and exported from another
+    folder (config.json keeps the map's absolute folder beside the hashed config); once the map is
+    remade with other cells, both refuse in one line unless --map-changed ok."""
+    work = tmp_path / "A"
+    work.mkdir()
+    image = work / "area.png"
+    img = np.full((60, 60, 3), 255, np.uint8)
+    img[0:60, 0:40] = (0, 0, 255)
+    cv2.imwrite(str(image), img)
+    gridmap = ["gridmap", "area.png", "--cell-size", "10", "--metres-per-pixel", "1", "--median", "1",
+               "--hsv-lower", "0,100,100", "--hsv-upper", "10,255,255", "--no-preview", "--anchor", "37.7,15.0"]
+    monkeypatch.chdir(work)
+    assert run_cli(capsys, *gridmap, "-o", "area")[0] == 0
+    tiny = [a if a != "etna" else "area" for a in TINY]
+    assert run_cli(capsys, "train", *tiny, "--out", "runs")[0] == 0
+    (run_dir,) = (work / "runs").iterdir()
+    hashed = json.loads((run_dir / "config.json").read_text())
+    assert hashed["run"]["env"]["map"] == "area" and hashed["map_folder"] == str((work / "area").resolve())
+
+    elsewhere = tmp_path / "B"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    code, out, err = run_cli(capsys, "evaluate", "latest", "--dir", work / "runs", "--episodes", "1")
+    assert code == 0, err
+    assert run_cli(capsys, "export", "latest", "--dir", work / "runs", "--moves", "5", "-o", "x.plan")[0] == 0
+
+    img[0:60, 30:40] = 255  # the area loses a column of cells
+    cv2.imwrite(str(image), img)
+    monkeypatch.chdir(work)
+    assert run_cli(capsys, *gridmap, "-o", "area", "--force")[0] == 0
+    monkeypatch.chdir(elsewhere)
+    for command, extra in (("evaluate", ["--episodes", "1"]), ("export", ["--moves", "5", "-o", "y.plan"])):
+        code, out, err = run_cli(capsys, command, "latest", "--dir", work / "runs", *extra)
+        line = one_line_error(err, command)
+        assert code == 2 and "has changed" in line and "--map-changed ok" in line
+    code, out, err = run_cli(capsys, "evaluate", "latest", "--dir", work / "runs", "--episodes", "1",
+                             "--map-changed", "ok")
+    assert code == 0 and "has changed" not in err

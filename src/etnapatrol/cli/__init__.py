@@ -89,6 +89,13 @@ def output_folder(path, flag: str) -> Path:
     return path
 
 
+def add_map_changed(parser: argparse.ArgumentParser) -> None:
+    """``--map-changed refuse|ok``: what to do with a run whose map on disk has changed since it trained."""
+    parser.add_argument("--map-changed", choices=("refuse", "ok"), default="refuse",
+                        help="a run whose map has changed on disk since it trained (its digest differs): "
+                             "refuse (default) or ok (use the changed map)")
+
+
 def os_error_line(exc: OSError) -> str:
     """An operating-system error as one line naming the file, not a traceback."""
     name = exc.filename if exc.filename is not None else ""

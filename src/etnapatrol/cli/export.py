@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from . import UserError, comma_ints, int_at_least, output_file
+from . import UserError, add_map_changed, comma_ints, int_at_least, output_file
 
 
 _cell = comma_ints(2, "ROW,COL (two integers, e.g. 14,7)")
@@ -43,6 +43,7 @@ def register(subparsers) -> None:
                         "`etnapatrol baselines` knows")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
+    add_map_changed(p)
     p.add_argument("--map", default=None,
                    help="map name or folder (default: the run's own map; etna for a --policy)")
     p.add_argument("--moves", type=int_at_least(1), default=300, help="moves to fly (default: 300)")
@@ -113,6 +114,8 @@ def _run_path(args):
         run = open_run(args.run, args.dir)
     except FileNotFoundError as exc:
         raise UserError(f"{exc}; or export a baseline with --policy NAME") from None
+    if args.map is None:
+        run.check_map(allow_changed=args.map_changed == "ok")
     env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start")}
     patrol_map = load_map(args.map if args.map is not None else run.config.env.get("map", "etna"))
     map_frame(patrol_map)

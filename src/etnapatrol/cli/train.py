@@ -25,7 +25,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from . import int_at_least, one_line, output_file, output_folder
+from . import add_map_changed, int_at_least, one_line, output_file, output_folder
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
@@ -361,6 +361,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             config, run_hash, which = policy.run_config, policy.run_hash, f"kept ({Path(args.run).name})"
         else:
             run = open_run(args.run, args.dir)
+            run.check_map(allow_changed=args.map_changed == "ok")
             env = run.make_env()
             policy = _as_policy(load_run_agent(run, args.which, env))
             config, run_hash, which = run.config, run.hash, f"{args.which} weights"
@@ -538,6 +539,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="where episodes start: seeded random cells or the map's take-off cell "
                         "(default: the run's own start rule)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
+    add_map_changed(p)
     _set_handler(p, _cmd_evaluate)
 
     runs = subparsers.add_parser("runs", help="list the training runs, plot one")

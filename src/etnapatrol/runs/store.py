@@ -43,10 +43,12 @@ __all__ = [
     "list_runs",
     "load_checkpoint",
     "LOCK_FILE",
+    "MapChangedError",
     "now",
     "one_line",
     "package_versions",
     "read_episodes",
+    "recorded_map_folder",
     "RESTART_FIX",
     "Run",
     "run_lock",
@@ -127,6 +129,10 @@ def one_line(exc: BaseException, limit: int = 160) -> str:
 
 class CheckpointError(RuntimeError):
     """A run folder's checkpoint cannot be used to resume (unreadable, or not this run's)."""
+
+
+class MapChangedError(ValueError):
+    """The map on disk is no longer the one a run trained on (its digest differs)."""
 
 
 class RunLockedError(RuntimeError):
@@ -250,9 +256,25 @@ class Run:
 
     def __init__(self, path: str | os.PathLike, config: RunConfig | None = None):
         self.path = Path(path)
+        self.recorded_map_digest: str | None = None
         if config is None:
-            config = RunConfig.from_dict(_read_config_json(self.path)["run"])
+            info = _read_config_json(self.path)
+            config = RunConfig.from_dict(info["run"])
+            self.recorded_map_digest = info.get("map_digest")
+            config = _with_recorded_map(config, info.get("map_folder"))
         self.config = config
+
+    def check_map(self, allow_changed: bool = False) -> None:
+        """Raise :class:`MapChangedError` when the run's map on disk no longer has the digest
+        recorded when the run started (``allow_changed``: use it anyway)."""
+        if self.recorded_map_digest is None or allow_changed:
+            return
+        now = self.config.hash_payload()["map_digest"]
+        if now != self.recorded_map_digest:
+            raise MapChangedError(
+                f"run {self.hash}: its map {self.config.env.get('map', 'etna')} has changed since the run "
+                f"trained (digest {self.recorded_map_digest}, now {now}); train again on it, or add "
+                f"--map-changed ok to use the changed map anyway")
 
     @classmethod
     def open(cls, run: str | os.PathLike, runs_dir: str | os.PathLike = "runs") -> Run:
@@ -352,6 +374,28 @@ class Run:
 
     def __repr__(self) -> str:
         return f"Run({str(self.path)!r}, {self.config.describe()}, status={self.status})"
+
+
+def recorded_map_folder(map_value: Any) -> str | None:
+    """The absolute folder of a run's map, kept in config.json beside the hashed config (so the
+    run's hash does not change) and used when the map's name does not resolve from the working folder."""
+    if not isinstance(map_value, (str, os.PathLike)):
+        return None
+    from ..problem.maps import load_map
+
+    folder = load_map(map_value).folder
+    return None if folder is None else str(Path(folder).resolve())
+
+
+def _with_recorded_map(config: RunConfig, folder: str | None) -> RunConfig:
+    from ..problem.maps import maps_dir
+
+    value = config.env.get("map", "etna")
+    if not folder or not isinstance(value, str) or Path(value).is_dir() or (maps_dir() / value).is_dir():
+        return config
+    if Path(folder).name != Path(value).name:  # the hash names the map by its folder's name
+        return config
+    return config.replace(env={**config.env, "map": folder})
 
 
 def _read_config_json(path: Path) -> dict[str, Any]:

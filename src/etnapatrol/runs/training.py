@@ -41,7 +41,8 @@ from .configjson import jsonable
 from .store import (
     AGENT_FILE, CHECKPOINT_FILE, CHECKPOINT_FORMAT, CONFIG_FILE, CheckpointError, DONE_FILE,
     EPISODES_FILE, EPISODE_COLUMNS, EVALUATIONS_FILE, RESTART_FIX, Run, format_value, git_commit,
-    load_checkpoint, now, one_line, package_versions, read_episodes, run_lock, truncate_episodes,
+    load_checkpoint, now, one_line, package_versions, read_episodes, recorded_map_folder, run_lock,
+    truncate_episodes,
     write_episodes_header,
 )
 from .progress import episode_note, make_bar, progress_enabled
@@ -403,6 +404,8 @@ def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
             "agent_config_scaled": jsonable(dataclasses.asdict(run_config.agent_config()), "agent"),
             "env_kwargs": jsonable(run_config.env_kwargs(), "env"),
             "map_digest": run_config.hash_payload()["map_digest"],
+            # beside the hashed config, not in it: the run's hash stays what it was
+            "map_folder": recorded_map_folder(run_config.env.get("map", "etna")),
             "versions": package_versions(),
             "git": git_commit(),
             "created": now(),
