@@ -279,3 +279,23 @@ def test_a_run_carries_its_map_and_refuses_a_changed_one(capsys, tmp_path, monke
     code, out, err = run_cli(capsys, "evaluate", "latest", "--dir", work / "runs", "--episodes", "1",
                              "--map-changed", "ok")
     assert code == 0 and "has changed" not in err
+
+
+def test_export_prints_the_missions_length_and_flight_time(capsys, tmp_path):
+    code, out, err = run_cli(capsys, "export", "--policy", "tour", "--map", "etna", "--moves", "10",
+                             "--speed", "10", "-o", tmp_path / "t.plan")
+    assert code == 0, err
+    mission = out.splitlines()[-1]
+    assert mission.startswith("mission: ") and "km" in mission and "at 10 m/s" in mission and "masked" in mission
+
+
+def test_a_paths_length_is_its_geodesic_length_on_the_earth():
+    import pyproj
+
+    from etnapatrol.classical import make_baseline
+    from etnapatrol.field.export import patrol_path
+
+    path = patrol_path(make_baseline("tour"), "etna", moves=300)
+    lonlat = path.lonlat(path.cells)
+    geodesic = pyproj.Geod(ellps="WGS84").line_length(lonlat[:, 0], lonlat[:, 1])
+    assert path.length_m == pytest.approx(geodesic, rel=1e-3)

@@ -53,6 +53,8 @@ def register(subparsers) -> None:
                    help="episode seed: the random and greedy baselines' choices follow it (default: 0)")
     p.add_argument("--altitude", type=_positive_float, default=DEFAULT_ALTITUDE_M, metavar="M",
                    help=f"flight altitude above the take-off point, metres (default: {DEFAULT_ALTITUDE_M:g})")
+    p.add_argument("--speed", type=_positive_float, default=15.0, metavar="M/S",
+                   help="cruise speed in metres per second, for the flight time printed (default: 15)")
     p.add_argument("--hold", type=float, default=0.0, metavar="S", help="hold time at each waypoint, seconds "
                                                                          "(default: 0)")
     p.add_argument("--format", choices=tuple(FORMATS), default=None,
@@ -101,6 +103,10 @@ def run_export(args) -> int:
     print(f"wrote {args.out} ({fmt}): {path.policy} on {path.patrol_map.name}, {path.moves} moves from "
           f"{path.start}, {len(steps)} waypoints, {path.illegal_moves} illegal moves"
           + (f", {args.altitude:g} m above take-off" if fmt in ("plan", "wpl") else ""))
+    minutes = (path.length_m / args.speed + args.hold * len(steps)) / 60
+    print(f"mission: {path.length_m / 1000:.1f} km, {minutes:.0f} min at {args.speed:g} m/s"
+          + (f" with {args.hold:g} s holds" if args.hold else "")
+          + "; moves out of the area were masked (the policy chose among legal moves only)")
     return 0
 
 

@@ -71,6 +71,12 @@ class PatrolPath:
     def start(self) -> tuple[int, int]:
         return int(self.cells[0, 0]), int(self.cells[0, 1])
 
+    @property
+    def length_m(self) -> float:
+        """The flown distance in metres: each move between cell centres (diagonals sqrt(2) cells)."""
+        steps = np.diff(self.cells.astype(float), axis=0)
+        return float(np.hypot(steps[:, 0], steps[:, 1]).sum() * self.patrol_map.cell_size_m)
+
     def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
         """(steps, cells) of the mission: the start, then each step that changes the cell."""
         changed = np.ones(len(self.cells), dtype=bool)
