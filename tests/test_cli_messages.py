@@ -299,3 +299,31 @@ def test_a_paths_length_is_its_geodesic_length_on_the_earth():
     lonlat = path.lonlat(path.cells)
     geodesic = pyproj.Geod(ellps="WGS84").line_length(lonlat[:, 0], lonlat[:, 1])
     assert path.length_m == pytest.approx(geodesic, rel=1e-3)
+
+
+def test_export_warns_when_the_path_is_stuck(capsys, tmp_path, monkeypatch):
+    from etnapatrol.classical import baselines
+
+    class BackAndForth(baselines.PatrolPolicy):
+        name = "back-and-forth"
+
+        def act(self, obs, env, action_mask=None):
+            legal = np.flatnonzero(action_mask)
+            self.flip = not getattr(self, "flip", False)
+            return int(legal[0] if self.flip else legal[-1])
+
+    monkeypatch.setattr("etnapatrol.classical.make_baseline", lambda name: BackAndForth())
+    code, out, err = run_cli(capsys, "export", "--policy", "x", "--map", "etna", "--moves", "40",
+                             "-o", tmp_path / "s.plan")
+    assert code == 0 and "warning: the path is stuck" in err
+    monkeypatch.undo()
+    code, out, err = run_cli(capsys, "export", "--policy", "tour", "--map", "etna", "--moves", "40",
+                             "-o", tmp_path / "t.plan")
+    assert code == 0 and "stuck" not in err
+
+
+def test_export_warns_when_the_run_is_not_finished(capsys, run_copy, tmp_path):
+    out_dir, run_dir = run_copy
+    (run_dir / "done.json").unlink()
+    code, out, err = run_cli(capsys, "export", run_dir, "--moves", "5", "-o", tmp_path / "p.plan")
+    assert code == 0 and f"warning: run {run_dir.name} is not finished" in err

@@ -8,6 +8,7 @@ WPL file or a PNG (:mod:`etnapatrol.field.export`).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from . import UserError, add_map_changed, comma_ints, int_at_least, output_file
@@ -107,7 +108,24 @@ def run_export(args) -> int:
     print(f"mission: {path.length_m / 1000:.1f} km, {minutes:.0f} min at {args.speed:g} m/s"
           + (f" with {args.hold:g} s holds" if args.hold else "")
           + "; moves out of the area were masked (the policy chose among legal moves only)")
+    stuck = _stuck_warning(path)
+    if stuck:
+        print(f"etnapatrol export: warning: {stuck}", file=sys.stderr)
     return 0
+
+
+def _stuck_warning(path) -> str | None:
+    """A warning when the path spends a tenth of its moves or more going back and forth on two
+    cells (``stuck_steps``, :func:`etnapatrol.problem.metrics.path_metrics`), else None."""
+    from ..problem.metrics import path_metrics
+
+    m = path.patrol_map
+    measures = path_metrics(path.cells[None], m.interest, m.metric_mask)
+    stuck = int(measures["stuck_steps"][0])
+    if stuck < max(1, path.moves // 10):
+        return None
+    return (f"the path is stuck: {stuck} of its {path.moves} moves go back and forth on two cells "
+            f"(longest {int(measures['longest_loop'][0])} moves); not a patrol worth flying")
 
 
 def _run_path(args):
@@ -122,6 +140,9 @@ def _run_path(args):
         raise UserError(f"{exc}; or export a baseline with --policy NAME") from None
     if args.map is None:
         run.check_map(allow_changed=args.map_changed == "ok")
+    if not run.is_done:
+        print(f"etnapatrol export: warning: run {run.hash} is not finished ({run.status}): its weights "
+              f"are not those of a trained agent", file=sys.stderr)
     env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start")}
     patrol_map = load_map(args.map if args.map is not None else run.config.env.get("map", "etna"))
     map_frame(patrol_map)
