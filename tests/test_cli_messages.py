@@ -287,6 +287,7 @@ def test_export_prints_the_missions_length_and_flight_time(capsys, tmp_path):
     assert code == 0, err
     mission = out.splitlines()[-1]
     assert mission.startswith("mission: ") and "km" in mission and "at 10 m/s" in mission and "masked" in mission
+    assert json.loads((tmp_path / "t.plan").read_text())["mission"]["cruiseSpeed"] == 10
 
 
 def test_a_paths_length_is_its_geodesic_length_on_the_earth():

@@ -55,7 +55,8 @@ def register(subparsers) -> None:
     p.add_argument("--altitude", type=_positive_float, default=DEFAULT_ALTITUDE_M, metavar="M",
                    help=f"flight altitude above the take-off point, metres (default: {DEFAULT_ALTITUDE_M:g})")
     p.add_argument("--speed", type=_positive_float, default=15.0, metavar="M/S",
-                   help="cruise speed in metres per second, for the flight time printed (default: 15)")
+                   help="cruise speed in metres per second: the .plan's cruiseSpeed and the flight time printed "
+                        "(default: 15)")
     p.add_argument("--hold", type=float, default=0.0, metavar="S", help="hold time at each waypoint, seconds "
                                                                          "(default: 0)")
     p.add_argument("--format", choices=tuple(FORMATS), default=None,
@@ -99,7 +100,7 @@ def run_export(args) -> int:
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
         path = _run_path(args)
-    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold)
+    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold, speed_m_s=args.speed)
     steps, _cells = path.waypoints()
     print(f"wrote {args.out} ({fmt}): {path.policy} on {path.patrol_map.name}, {path.moves} moves from "
           f"{path.start}, {len(steps)} waypoints, {path.illegal_moves} illegal moves"

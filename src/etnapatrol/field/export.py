@@ -176,7 +176,7 @@ def write_geojson(path: PatrolPath, file: str | os.PathLike) -> Path:
     return _write_text(file, json.dumps(_geojson(path), indent=1) + "\n")
 
 
-def _plan(path: PatrolPath, altitude_m: float, hold_s: float) -> dict[str, Any]:
+def _plan(path: PatrolPath, altitude_m: float, hold_s: float, speed_m_s: float = 15.0) -> dict[str, Any]:
     _steps, cells = path.waypoints()
     coords = path.lonlat(cells)
     home_lon, home_lat = path.lonlat(cells[:1])[0]
@@ -186,7 +186,7 @@ def _plan(path: PatrolPath, altitude_m: float, hold_s: float) -> dict[str, Any]:
               "params": [hold_s, 0, 0, None, float(lat), float(lon), altitude_m], "type": "SimpleItem"}
              for i, (lon, lat) in enumerate(coords)]
     return {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
-            "mission": {"version": 2, "firmwareType": 12, "vehicleType": 2, "cruiseSpeed": 15,
+            "mission": {"version": 2, "firmwareType": 12, "vehicleType": 2, "cruiseSpeed": speed_m_s,
                         "hoverSpeed": 5, "plannedHomePosition": [float(home_lat), float(home_lon), 0],
                         "items": items},
             "geoFence": {"circles": [], "polygons": [], "version": 2},
@@ -194,7 +194,7 @@ def _plan(path: PatrolPath, altitude_m: float, hold_s: float) -> dict[str, Any]:
 
 
 def write_plan(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float = DEFAULT_ALTITUDE_M,
-               hold_s: float = 0.0) -> Path:
+               hold_s: float = 0.0, speed_m_s: float = 15.0) -> Path:
     """A QGroundControl mission (``.plan``, mission version 2) of the path's waypoints.
 
     Firmware PX4 (12) and a multirotor (2); every item a MAV_CMD_NAV_WAYPOINT at ``altitude_m``
@@ -202,7 +202,10 @@ def write_plan(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float =
     (relative). The yaw param is written as JSON null, as QGroundControl writes NaN.
     """
     _check_flight(altitude_m, hold_s)
-    return _write_text(file, json.dumps(_plan(path, float(altitude_m), float(hold_s)), indent=4) + "\n")
+    if not (np.isfinite(speed_m_s) and speed_m_s > 0):
+        raise ValueError(f"--speed {speed_m_s!r}: give a cruise speed in metres per second > 0")
+    plan = _plan(path, float(altitude_m), float(hold_s), float(speed_m_s))
+    return _write_text(file, json.dumps(plan, indent=4) + "\n")
 
 
 def write_wpl(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float = DEFAULT_ALTITUDE_M,
@@ -295,11 +298,14 @@ FORMATS: dict[str, tuple[Callable[..., Path], str]] = {
 
 
 def write_patrol(path: PatrolPath, file: str | os.PathLike, format: str, *,
-                 altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0) -> Path:
-    """Write ``path`` in ``format`` (a key of :data:`FORMATS`); returns the file."""
+                 altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0, speed_m_s: float = 15.0) -> Path:
+    """Write ``path`` in ``format`` (a key of :data:`FORMATS`); returns the file. ``speed_m_s`` is
+    the .plan's cruise speed."""
     if format not in FORMATS:
         raise ValueError(f"unknown export format {format!r}; choose one of {', '.join(FORMATS)}")
     writer, _suffix = FORMATS[format]
-    if format in ("plan", "wpl"):
+    if format == "plan":
+        return writer(path, file, altitude_m=altitude_m, hold_s=hold_s, speed_m_s=speed_m_s)
+    if format == "wpl":
         return writer(path, file, altitude_m=altitude_m, hold_s=hold_s)
     return writer(path, file)
