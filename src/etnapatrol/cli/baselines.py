@@ -17,6 +17,7 @@ from ..classical import BASELINES, make_baseline
 from ..measures.evaluation import evaluate_policy
 from ..measures.optimum import lower_bounds
 from ..problem.env import PatrolEnv
+from . import output_file
 from .train import UsageError, parse_set_options
 
 COLUMNS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
@@ -80,6 +81,8 @@ def columns_of(result, requested: str | None) -> list[str]:
 
 
 def run(args) -> int:
+    if args.json:
+        output_file(args.json, "--json")
     if args.drones is not None:
         return run_fleet(args)
     if args.episodes < 1:

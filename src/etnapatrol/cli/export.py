@@ -8,9 +8,10 @@ WPL file or a PNG (:mod:`etnapatrol.field.export`).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from . import UserError, comma_ints, int_at_least
+from . import UserError, add_map_changed, comma_ints, int_at_least, output_file
 
 
 _cell = comma_ints(2, "ROW,COL (two integers, e.g. 14,7)")
@@ -43,6 +44,7 @@ def register(subparsers) -> None:
                         "`etnapatrol baselines` knows")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
+    add_map_changed(p)
     p.add_argument("--map", default=None,
                    help="map name or folder (default: the run's own map; etna for a --policy)")
     p.add_argument("--moves", type=int_at_least(1), default=300, help="moves to fly (default: 300)")
@@ -56,6 +58,9 @@ def register(subparsers) -> None:
                    help="episode seed: the random and greedy baselines' choices follow it (default: 0)")
     p.add_argument("--altitude", type=_positive_float, default=DEFAULT_ALTITUDE_M, metavar="M",
                    help=f"flight altitude above the take-off point, metres (default: {DEFAULT_ALTITUDE_M:g})")
+    p.add_argument("--speed", type=_positive_float, default=15.0, metavar="M/S",
+                   help="cruise speed in metres per second: the .plan's cruiseSpeed and the flight time printed "
+                        "(default: 15)")
     p.add_argument("--hold", type=float, default=0.0, metavar="S", help="hold time at each waypoint, seconds "
                                                                          "(default: 0)")
     p.add_argument("--format", choices=tuple(FORMATS), default=None,
@@ -88,6 +93,7 @@ def run_export(args) -> int:
                         "`etnapatrol export --policy tour --map etna -o tour.plan`")
     if args.out.is_dir():
         raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
+    output_file(args.out, "-o")
     fmt = _format(args)
     if args.drones is not None:
         from .fleet import export as export_fleet
@@ -105,12 +111,33 @@ def run_export(args) -> int:
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
         path = _run_path(args)
-    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold)
+    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold, speed_m_s=args.speed)
     steps, _cells = path.waypoints()
     print(f"wrote {args.out} ({fmt}): {path.policy} on {path.patrol_map.name}, {path.moves} moves from "
           f"{path.start}, {len(steps)} waypoints, {path.illegal_moves} illegal moves"
           + (f", {args.altitude:g} m above take-off" if fmt in ("plan", "wpl") else ""))
+    minutes = (path.length_m / args.speed + args.hold * len(steps)) / 60
+    print(f"mission: {path.length_m / 1000:.1f} km, {minutes:.0f} min at {args.speed:g} m/s"
+          + (f" with {args.hold:g} s holds" if args.hold else "")
+          + "; moves out of the area were masked (the policy chose among legal moves only)")
+    stuck = _stuck_warning(path)
+    if stuck:
+        print(f"etnapatrol export: warning: {stuck}", file=sys.stderr)
     return 0
+
+
+def _stuck_warning(path) -> str | None:
+    """A warning when the path spends a tenth of its moves or more going back and forth on two
+    cells (``stuck_steps``, :func:`etnapatrol.problem.metrics.path_metrics`), else None."""
+    from ..problem.metrics import path_metrics
+
+    m = path.patrol_map
+    measures = path_metrics(path.cells[None], m.interest, m.metric_mask)
+    stuck = int(measures["stuck_steps"][0])
+    if stuck < max(1, path.moves // 10):
+        return None
+    return (f"the path is stuck: {stuck} of its {path.moves} moves go back and forth on two cells "
+            f"(longest {int(measures['longest_loop'][0])} moves); not a patrol worth flying")
 
 
 def _run_path(args):
@@ -123,6 +150,11 @@ def _run_path(args):
         run = open_run(args.run, args.dir)
     except FileNotFoundError as exc:
         raise UserError(f"{exc}; or export a baseline with --policy NAME") from None
+    if args.map is None:
+        run.check_map(allow_changed=args.map_changed == "ok")
+    if not run.is_done:
+        print(f"etnapatrol export: warning: run {run.hash} is not finished ({run.status}): its weights "
+              f"are not those of a trained agent", file=sys.stderr)
     env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start")}
     patrol_map = load_map(args.map if args.map is not None else run.config.env.get("map", "etna"))
     map_frame(patrol_map)

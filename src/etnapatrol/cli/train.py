@@ -25,7 +25,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal
 
-from . import int_at_least, one_line
+from . import add_map_changed, int_at_least, one_line, output_file, output_folder
 
 __all__ = ["register", "parse_set_options", "UsageError"]
 
@@ -172,6 +172,10 @@ def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]
     agent: dict[str, Any] = {}
     env: dict[str, Any] = {}
     for item in items:
+        if item.strip() == "list":  # the names, one group a line, instead of in every error message
+            print("agent (DQNConfig) fields: " + ", ".join(sorted(agent_types)))
+            print("environment parameters: " + ", ".join(sorted(env_types)))
+            raise SystemExit(0)
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
@@ -188,10 +192,8 @@ def parse_set_options(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]
             )
             close = difflib.get_close_matches(key, known, n=3, cutoff=0.6)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
-            raise UsageError(
-                f"--set {key}: unknown parameter{hint} Agent (DQNConfig) fields: {', '.join(sorted(agent_types))}. "
-                f"Environment parameters: {', '.join(sorted(env_types))}."
-            )
+            # One screen line: the close names, and where the full list is (`--set list`).
+            raise UsageError(f"--set {key}: unknown parameter{hint} (`--set list` names all {len(known)})")
         if scope is None and in_agent and in_env:
             raise UsageError(f"--set {key}: both an agent and an environment parameter; write agent.{key}= or env.{key}=")
         if scope == "agent" or (scope is None and in_agent):
@@ -282,6 +284,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _error("train", f"--out {out} is a file; give a folder for the run folders (it is made if missing)")
+    output_folder(out, "--out")
     try:
         run_config = _build_run_config(args)
         # Build env and agent once: an impossible value fails here, before any training.
@@ -351,6 +354,8 @@ def _as_policy(agent: Any) -> Any:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from etnapatrol.measures.evaluation import evaluate_policy
 
+    if args.json:
+        output_file(args.json, "--json")
     user_errors = _user_errors()
     from .fleet import evaluate as evaluate_fleet, is_fleet_run
 
@@ -364,6 +369,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             config, run_hash, which = policy.run_config, policy.run_hash, f"kept ({Path(args.run).name})"
         else:
             run = open_run(args.run, args.dir)
+            run.check_map(allow_changed=args.map_changed == "ok")
             env = run.make_env()
             policy = _as_policy(load_run_agent(run, args.which, env))
             config, run_hash, which = run.config, run.hash, f"{args.which} weights"
@@ -395,7 +401,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         data = result.to_dict() if hasattr(result, "to_dict") else {"summary": summary}
         data = {"run": run_hash, "which": args.which, "masked": result.masked, "seed": args.seed, **data}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
         print(f"  written to {args.json}")
     env.close()
@@ -448,6 +453,8 @@ def _cmd_runs_list(args: argparse.Namespace) -> int:
 def _cmd_runs_plot(args: argparse.Namespace) -> int:
     from etnapatrol import plotting
 
+    if args.output:
+        output_file(args.output, "-o")
     user_errors = _user_errors()
     try:
         run = open_run(args.run, args.dir)
@@ -542,6 +549,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="where episodes start: seeded random cells or the map's take-off cell "
                         "(default: the run's own start rule)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
+    add_map_changed(p)
     _set_handler(p, _cmd_evaluate)
 
     runs = subparsers.add_parser("runs", help="list the training runs, plot one")

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import time
@@ -40,7 +41,8 @@ from .configjson import jsonable
 from .store import (
     AGENT_FILE, CHECKPOINT_FILE, CHECKPOINT_FORMAT, CONFIG_FILE, CheckpointError, DONE_FILE,
     EPISODES_FILE, EPISODE_COLUMNS, EVALUATIONS_FILE, RESTART_FIX, Run, format_value, git_commit,
-    load_checkpoint, now, one_line, package_versions, read_episodes, run_lock, truncate_episodes,
+    load_checkpoint, now, one_line, package_versions, read_episodes, recorded_map_folder, run_lock,
+    truncate_episodes,
     write_episodes_header,
 )
 from .progress import episode_note, make_bar, progress_enabled
@@ -288,6 +290,7 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
             _start_fresh(run_dir, run_config, run_hash)
             rows, filtered, wall_offset = 0, None, 0.0
         else:
+            _check_config_json(run, run_hash)
             state = load_checkpoint(checkpoint_path, run_hash)
             try:
                 agent.restore_checkpoint(state["agent"])
@@ -340,7 +343,9 @@ def _close_env(env: Any) -> None:
 
 
 def _check_done(run: Run, run_hash: str) -> None:
-    """A finished run is returned from the cache only if its done.json and agent.pt are whole."""
+    """A finished run is returned from the cache only if its config.json, done.json and agent.pt
+    are whole."""
+    _check_config_json(run, run_hash)
     info = run.done_info or {}
     if info.get("run_hash") not in (None, run_hash):
         raise CheckpointError(
@@ -366,6 +371,24 @@ def _check_done(run: Run, run_hash: str) -> None:
                               f"{RESTART_FIX.replace('delete it', 'delete the run folder')}")
 
 
+def _check_config_json(run: Run, run_hash: str) -> None:
+    """A run folder's config.json must be a whole JSON object naming this run: a truncated one
+    (a crash, a bad copy) is refused, not reported as finished."""
+    file = run.path / CONFIG_FILE
+    try:
+        info = json.loads(file.read_text())
+    except FileNotFoundError:
+        problem = "is missing"
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        problem = f"is unreadable or truncated ({one_line(exc)})"
+    else:
+        problem = None if isinstance(info, dict) and info.get("run_hash") in (None, run_hash) else (
+            f"does not name run {run_hash}")
+    if problem:
+        raise CheckpointError(f"run {run_hash}: {file} {problem}; "
+                              f"{RESTART_FIX.replace('delete it', 'delete the run folder')}")
+
+
 def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
     for name in (CHECKPOINT_FILE, DONE_FILE, EPISODES_FILE, AGENT_FILE, EVALUATIONS_FILE):
         with contextlib.suppress(FileNotFoundError):
@@ -381,6 +404,8 @@ def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
             "agent_config_scaled": jsonable(dataclasses.asdict(run_config.agent_config()), "agent"),
             "env_kwargs": jsonable(run_config.env_kwargs(), "env"),
             "map_digest": run_config.hash_payload()["map_digest"],
+            # beside the hashed config, not in it: the run's hash stays what it was
+            "map_folder": recorded_map_folder(run_config.env.get("map", "etna")),
             "versions": package_versions(),
             "git": git_commit(),
             "created": now(),
