@@ -63,7 +63,7 @@ def evaluation_parameters(n_episodes: int = 20, *, seed: int = 0, which: str = "
     if protocol != "greedy" or epsilon is not None:
         parameters["protocol"] = protocol
         parameters["epsilon"] = epsilon
-    if start is not None:
+    if start not in (None, "random"):  # the study's runs start at random cells: "random" is their own rule
         parameters["start"] = start
     return parameters
 
