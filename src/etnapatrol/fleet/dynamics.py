@@ -41,7 +41,7 @@ from numba import njit
 
 from ..problem.dynamics import (
     N_ACTIONS, _INTEREST, _P_DELTA, _P_SCALE, _LAST_VISIT, _P_DECAY, _P_DECAY_LEFT, _P_FLOOR, _P_ILLEGAL, _P_S_RESET,
-    _POS, _PREV, _S_ANCHOR, _T, _T_ANCHOR, _ILLEGAL, _VISITS, _ego_obs_kernel, _log_visit,
+    _POS, _PREV, _S_ANCHOR, _T, _T_ANCHOR, _ILLEGAL, _VISITS, _ego_obs_kernel, _log_visit, _visit_at_reset,
     _move_reward, PatrolDynamics, PatrolParams,
 )
 from ..problem.maps import PatrolMap
@@ -87,10 +87,7 @@ def _place_kernel(envs, starts, cells_i, cells_f, env_i, env_f, drones, rabs0, w
             drones[b, k, _D_SHARED] = 0
             if k == 0 or cells_i[b, _VISITS, s] > 0:
                 continue
-            cells_f[b, _S_ANCHOR, s] = p[_P_S_RESET]
-            interest = cells_f[b, _INTEREST, s] - p[_P_DECAY] * rabs0[s]
-            cells_f[b, _INTEREST, s] = max(interest, 0.0) if p[_P_FLOOR] > 0 else interest
-            _log_visit(cells_i, env_i, env_f, b, s, 0, rabs0, weight, metric, n_metric)
+            _visit_at_reset(cells_i, cells_f, env_i, env_f, b, s, rabs0, weight, metric, n_metric, p)
 
 
 @njit(cache=True)

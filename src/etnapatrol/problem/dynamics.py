@@ -257,10 +257,17 @@ def _reset_kernel(envs, starts, cells_i, cells_f, env_i, env_f, rabs0, weight, m
         env_i[b, _POS] = s
         env_i[b, _PREV] = -1
         env_i[b, _FULL_COVERAGE_STEP] = -1
-        cells_f[b, _S_ANCHOR, s] = p[_P_S_RESET]
-        interest = cells_f[b, _INTEREST, s] - p[_P_DECAY] * rabs0[s]
-        cells_f[b, _INTEREST, s] = max(interest, 0.0) if p[_P_FLOOR] > 0 else interest
-        _log_visit(cells_i, env_i, env_f, b, s, 0, rabs0, weight, metric, n_metric)
+        _visit_at_reset(cells_i, cells_f, env_i, env_f, b, s, rabs0, weight, metric, n_metric, p)
+
+
+@njit(cache=True)
+def _visit_at_reset(cells_i, cells_f, env_i, env_f, b, s, rabs0, weight, metric, n_metric, p):
+    """The start cell's visit at t = 0 (SPEC §2 reset): S there = s_reset, one visit decay of
+    R_abs, logged. Shared by the single env's reset and the fleet's (one copy of the model)."""
+    cells_f[b, _S_ANCHOR, s] = p[_P_S_RESET]
+    interest = cells_f[b, _INTEREST, s] - p[_P_DECAY] * rabs0[s]
+    cells_f[b, _INTEREST, s] = max(interest, 0.0) if p[_P_FLOOR] > 0 else interest
+    _log_visit(cells_i, env_i, env_f, b, s, 0, rabs0, weight, metric, n_metric)
 
 
 @njit(cache=True)
