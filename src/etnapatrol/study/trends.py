@@ -27,6 +27,7 @@ __all__ = [
     "Trend",
     "TABLE_BUDGETS",
     "TABLE_PROTOCOLS",
+    "best_recorded",
     "claim_rows",
     "format_thesis_table",
     "per_seed",
@@ -268,11 +269,33 @@ def recorded_evaluations(results_dir: Any, experiment: str, budget: str, seeds: 
     return out
 
 
+def best_recorded(results_dir: Any, experiments: Sequence[str], seeds: Sequence[int], *, protocol: str = "greedy",
+                  start: str | None = None, min_seeds: int = 3) -> tuple[str | None, dict[str, list[Any]]]:
+    """(budget, experiment -> its recorded evaluations) at the largest budget of
+    :data:`TABLE_BUDGETS` where every one of ``experiments`` has at least ``min_seeds`` seeds
+    recorded (an interval over seeds), else where the fewest of them has the most: a study budget
+    with one seed recorded does not hide a thesis budget with three. (None, {}) where no budget
+    has them all."""
+    found = []
+    for budget in TABLE_BUDGETS:
+        evaluations = {name: recorded_evaluations(results_dir, name, budget, seeds, protocol=protocol, start=start)
+                       for name in experiments}
+        n = min(len(v) for v in evaluations.values())
+        if n >= min_seeds:
+            return budget, evaluations
+        if n:
+            found.append((n, budget, evaluations))
+    if not found:
+        return None, {}
+    n, budget, evaluations = max(found, key=lambda f: f[0])  # max keeps the first (larger budget) on a tie
+    return budget, evaluations
+
+
 def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claims: Sequence[Claim] = THESIS_CLAIMS,
                  start: str | None = None) -> list[dict]:
     """Every chapter-5 claim beside ours under each of :data:`TABLE_PROTOCOLS` (``row["ours"][protocol]``),
-    read from the run records under ``results_dir`` at the largest of :data:`TABLE_BUDGETS` that
-    has the claim's runs recorded under that protocol (a cell says its budget and its seeds)."""
+    read from the run records under ``results_dir`` at the budget :func:`best_recorded` picks
+    (a cell says its budget and its seeds)."""
     rows = []
     for c in claims:
         row: dict[str, Any] = {"figure": c.figure, "quantity": c.quantity, "thesis": c.thesis, "bound": c.bound,
@@ -280,14 +303,11 @@ def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claim
         for protocol in TABLE_PROTOCOLS:
             found: dict[str, Any] = {"budget": None, "n_seeds": 0, "mean": float("nan"), "ci_low": float("nan"),
                                      "ci_high": float("nan"), "seed_values": [], "verdict": "not measured"}
-            for budget in TABLE_BUDGETS:
-                evaluations = {name: recorded_evaluations(results_dir, name, budget, seeds, protocol=protocol,
-                                                          start=start)
-                               for name in {c.experiment, c.ratio_to} - {None}}
-                if all(evaluations.values()):
-                    (found,) = claim_rows(evaluations, [c])
-                    found["budget"] = budget
-                    break
+            budget, evaluations = best_recorded(results_dir, [n for n in (c.experiment, c.ratio_to) if n], seeds,
+                                                protocol=protocol, start=start)
+            if budget is not None:
+                (found,) = claim_rows(evaluations, [c])
+                found["budget"] = budget
             row["ours"][protocol] = found
         rows.append(row)
     return rows
