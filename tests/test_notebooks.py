@@ -34,8 +34,23 @@ def _read(name: str):
 # ---------------------------------------------------------------------------------- hygiene
 
 
+#: Notebooks beside the study's: the fleet (issue 20), not yet run by `etnapatrol reproduce`.
+OTHER_NOTEBOOKS = ("07_fleet",)
+
+
 def test_the_notebooks_are_the_study_notebooks():
-    assert sorted(p.stem for p in NOTEBOOKS_DIR.glob("*.ipynb")) == sorted(study.NOTEBOOKS)
+    assert sorted(p.stem for p in NOTEBOOKS_DIR.glob("*.ipynb")) == sorted(study.NOTEBOOKS + OTHER_NOTEBOOKS)
+
+
+@pytest.mark.parametrize("name", OTHER_NOTEBOOKS)
+def test_other_notebooks_are_stripped_and_parameterized(name):
+    nb = _read(name)
+    nbformat.validate(nb)
+    for cell in nb.cells:
+        if cell.cell_type == "code":
+            assert cell.outputs == [] and cell.execution_count is None, f"{name}: outputs not stripped"
+    tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1, f"{name}: exactly one cell must be tagged 'parameters'"
 
 
 @pytest.mark.parametrize("name", study.NOTEBOOKS)
