@@ -156,9 +156,10 @@ def test_merit_numbers_by_hand():
     assert s["n_seeds"] == 2 and s["seed_ci_low"] == pytest.approx(0.6) == s["seed_ci_high"]
     assert (s["ci_low"], s["ci_high"]) == (s["seed_ci_low"], s["seed_ci_high"])
     assert s["episode_ci_low"] < 0.6 < s["episode_ci_high"]
-    # seeds 0.5 and 0.7: t(0.975, 1) * std / sqrt(2) = 12.706 * 0.1414 / 1.414 = 1.2706
+    # seeds 0.5 and 0.7: the percentile bootstrap over the two seed means stays within [0.5, 0.7]
+    # (a Student-t interval would be 0.6 -/+ 1.27: [-0.67, 1.87], outside kappa's range)
     s = study.pooled_summary([_result([0.5], [1]), _result([0.7], [1])], "kappa")
-    assert s["ci_low"] == pytest.approx(0.6 - 1.2706, abs=1e-3) and s["ci_high"] == pytest.approx(0.6 + 1.2706, abs=1e-3)
+    assert 0.5 <= s["ci_low"] < 0.6 < s["ci_high"] <= 0.7
     ratio = study.transfer_numbers([_result([0.8], [100])], [_result([0.8], [115])])["Alps / Etna T_eff"]
     assert ratio == pytest.approx(1.15)
 
