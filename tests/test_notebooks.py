@@ -42,8 +42,9 @@ def test_the_notebooks_are_the_study_notebooks():
     assert sorted(p.stem for p in NOTEBOOKS_DIR.glob("*.ipynb")) == sorted(study.NOTEBOOKS + OTHER_NOTEBOOKS)
 
 
-@pytest.mark.parametrize("name", OTHER_NOTEBOOKS)
-def test_other_notebooks_are_stripped_and_parameterized(name):
+def _stripped_with_one_parameters_cell(name: str):
+    """The notebook, checked valid, without outputs and with one cell tagged 'parameters';
+    returns (notebook, index of that cell)."""
     nb = _read(name)
     nbformat.validate(nb)
     for cell in nb.cells:
@@ -51,17 +52,17 @@ def test_other_notebooks_are_stripped_and_parameterized(name):
             assert cell.outputs == [] and cell.execution_count is None, f"{name}: outputs not stripped"
     tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
     assert len(tagged) == 1, f"{name}: exactly one cell must be tagged 'parameters'"
+    return nb, tagged
+
+
+@pytest.mark.parametrize("name", OTHER_NOTEBOOKS)
+def test_other_notebooks_are_stripped_and_parameterized(name):
+    _stripped_with_one_parameters_cell(name)
 
 
 @pytest.mark.parametrize("name", study.NOTEBOOKS)
 def test_hygiene(name):
-    nb = _read(name)
-    nbformat.validate(nb)
-    for cell in nb.cells:
-        if cell.cell_type == "code":
-            assert cell.outputs == [] and cell.execution_count is None, f"{name}: outputs not stripped"
-    tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
-    assert len(tagged) == 1, f"{name}: exactly one cell must be tagged 'parameters'"
+    nb, tagged = _stripped_with_one_parameters_cell(name)
     first_code = next(i for i, c in enumerate(nb.cells) if c.cell_type == "code")
     assert tagged[0] == first_code, f"{name}: the parameters cell must be the first code cell"
     values = {}
