@@ -167,8 +167,11 @@ BUDGETS: dict[str, Budget] = {
 #: steps, a fifth of the thesis'), fp32. No bf16: on a CPU without bf16 instructions (this
 #: project's machine on 2026-12-18, an AMD EPYC without AVX-512 or AMX) a bf16 run of the tuned
 #: DDQN trained at 7 moves a second against about 100 in fp32 beside it (`lscpu` names the flags:
-#: look for avx512_bf16 or amx_bf16 before choosing bf16 anywhere).
+#: look for avx512_bf16 or amx_bf16 before choosing bf16 anywhere). S0: half of S1 (300 episodes,
+#: 45,000 gradient steps), the candidate for the issue's 15 minutes a run on one core, tried after
+#: S1's first three seeds matched.
 STUDY_CANDIDATES: dict[str, Budget] = {
+    "S0": Budget("study", episodes=300, max_steps=300, agent_overrides={"replay_ratio": 0.5}),
     "S1": Budget("study", episodes=600, max_steps=300, agent_overrides={"replay_ratio": 0.5}),
     "S2": Budget("study", episodes=900, max_steps=300, agent_overrides={"replay_ratio": 0.5}),
 }
