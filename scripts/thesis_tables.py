@@ -24,7 +24,13 @@ OUT = RESULTS / "thesis_vs_ours.md"
 
 from etnapatrol.study import experiments as ex  # noqa: E402
 from etnapatrol.study.readings import PROTOCOL_READINGS, START_READINGS, closest_reading, reading_rows  # noqa: E402
-from etnapatrol.study.trends import best_recorded, format_thesis_table, thesis_table, trend_rows  # noqa: E402
+from etnapatrol.study.trends import (  # noqa: E402
+    best_recorded,
+    classical_references,
+    format_thesis_table,
+    thesis_table,
+    trend_rows,
+)
 
 SEEDS = (0, 1, 2, 3, 4)
 
@@ -122,6 +128,41 @@ def _recorded(results: Path, config, protocol: str, start: str):
         return []
 
 
+def classical_section() -> list[str]:
+    """Every classical policy on the two maps under the agents' test: the bar a learned agent
+    must clear, which the thesis' figures do not show."""
+    from etnapatrol.classical import BASELINES
+    from etnapatrol.measures.evaluation import seed_interval
+    from etnapatrol.study.trends import per_seed
+
+    names = list(BASELINES)
+    metrics = ("kappa", "t_eff", "weighted_idleness")
+    lines = ["## The classical bar", "",
+             "Each classical policy on the thesis' maps (interest relevance, 300 moves), under the agents' test: "
+             "5 groups of 20 episodes from seeded random starts (evaluation seeds 0-4), mean [95% bootstrap "
+             "interval over the groups]. `greedy` is greedy on the thesis' reward law. A learned agent that "
+             "does not beat the random walk has learned no patrol; one below greedy has learned less than "
+             "a one-step lookahead.", "",
+             "| map | policy | " + " | ".join(metrics) + " |", "|---|---|" + "---|" * len(metrics)]
+    for experiment, label in (("tuned_etna", "Etna"), ("tuned_alps", "Alps")):
+        refs = classical_references([c for c in _claims() if c.experiment == experiment], names)
+        for name in names:
+            cells = []
+            for metric in metrics:
+                values = per_seed(refs[name][experiment], metric)
+                low, high = seed_interval(values)
+                cells.append(f"{_num(values.mean())} [{_num(low)}, {_num(high)}]")
+            lines.append(f"| {label} | {name} | " + " | ".join(cells) + " |")
+    lines.append("")
+    return lines
+
+
+def _claims():
+    from etnapatrol.study.trends import THESIS_CLAIMS
+
+    return THESIS_CLAIMS
+
+
 def progress_section(results: Path) -> list[str]:
     from etnapatrol.study.run_records import list_records
     from etnapatrol.study.reproduce import plan
@@ -157,7 +198,10 @@ def render(results: Path = RESULTS) -> str:
              "three seeds recorded, else the one with the most, under the thesis' own test protocol (epsilon-greedy at the run's final training epsilon) "
              "and the strict greedy one. Verdict: reproduced when the thesis' value lies in our interval (for a "
              "bound, our interval lies under it); else ours lower / higher.", "",
-             format_thesis_table(thesis_table(results, SEEDS))]
+             "The last column is the random walk and the greedy policy under the same test and read the same "
+             "way (5 groups of 20 episodes standing for 5 seeds; the classical bar below).", "",
+             format_thesis_table(thesis_table(results, SEEDS), classical_references())]
+    lines += classical_section()
     lines += trends_section(results)
     lines += reading_section(results)
     lines += progress_section(results)

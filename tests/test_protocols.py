@@ -227,3 +227,26 @@ def test_one_seed_gives_no_interval_and_no_verdict():
     assert row["verdict"] == "not distinguishable (one seed: no interval)"
     rows = {r["quantity"]: r for r in claim_rows({"tuned_etna": one})}
     assert rows["tuned DDQN, Etna: kappa (mean)"]["verdict"] == "ours lower, one seed: no interval"
+
+
+def test_classical_references_fly_each_claims_own_environment():
+    from etnapatrol.classical import make_baseline
+    from etnapatrol.study.experiments import EXPERIMENTS
+    from etnapatrol.study.trends import THESIS_CLAIMS, claim_rows, classical_references
+
+    claims = [c for c in THESIS_CLAIMS if c.experiment in ("dqn_position", "tuned_alps") and not c.ratio_to]
+    refs = classical_references(claims, ("random", "greedy"), n_groups=2, n_episodes=3, budget="smoke")
+    assert set(refs) == {"random", "greedy"} and set(refs["greedy"]) == {"dqn_position", "tuned_alps"}
+    # a group is what the same baseline gives on the experiment's env with that evaluation seed
+    env = EXPERIMENTS["tuned_alps"].run_config("smoke", 0).make_env(obs="position")
+    assert env.patrol_map.name == "alps" and env._max_steps == 30
+    again = evaluate_policy(make_baseline("greedy"), env, n_episodes=3, seed=1)
+    np.testing.assert_array_equal(refs["greedy"]["tuned_alps"][1].metrics["kappa"], again.metrics["kappa"])
+    # position's homogeneous law and the Alps' interest law are different tests of greedy
+    assert not np.array_equal(refs["greedy"]["dqn_position"][0].metrics["kappa"],
+                              refs["greedy"]["tuned_alps"][0].metrics["kappa"])
+    # a claim reads the groups as it reads seeds: the mean of each group's statistic
+    rows = {r["quantity"]: r for r in claim_rows(refs["random"], claims)}
+    best = rows["tuned DDQN, Alps: best test kappa"]
+    expected = np.mean([np.max(g.metrics["kappa"]) for g in refs["random"]["tuned_alps"]])
+    assert best["n_seeds"] == 2 and best["mean"] == pytest.approx(expected)

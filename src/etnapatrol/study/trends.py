@@ -29,6 +29,8 @@ __all__ = [
     "TABLE_PROTOCOLS",
     "best_recorded",
     "claim_rows",
+    "classical_references",
+    "REFERENCE_POLICIES",
     "format_thesis_table",
     "per_seed",
     "recorded_evaluations",
@@ -313,17 +315,66 @@ def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claim
     return rows
 
 
-def format_thesis_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The rows of :func:`thesis_table` as a markdown table."""
+#: The classical policies every claim is read against: what a learned agent must at least beat
+#: (the thesis' figures show none). ``greedy`` is greedy on the experiment's own reward law.
+REFERENCE_POLICIES: tuple[str, ...] = ("random", "greedy")
+
+
+def classical_references(claims: Sequence[Claim] = THESIS_CLAIMS, names: Sequence[str] = REFERENCE_POLICIES, *,
+                         n_groups: int = 5, n_episodes: int = 20, budget: str = "study") -> dict[str, dict[str, list]]:
+    """policy name -> experiment -> ``n_groups`` evaluations of ``n_episodes`` each.
+
+    Each classical policy flies the environment of each claim's experiment (its map, relevance
+    and reward law, ``budget``'s episode length; the state representation does not matter to a
+    baseline) under the same test as the agents' (seeded random starts), in ``n_groups`` groups
+    of 20 episodes with evaluation seeds ``0..n_groups-1``: a group stands where an agent's
+    training seed stands, so :func:`claim_rows` reads a "best of 20 tests" claim the same way
+    for both, and its interval is over the groups.
+    """
+    from ..classical import make_baseline
+    from ..measures.evaluation import evaluate_policy
+    from .experiments import EXPERIMENTS
+
+    experiments = sorted({n for c in claims for n in (c.experiment, c.ratio_to) if n})
+    by_env: dict[str, dict[str, list]] = {}
+    out: dict[str, dict[str, list]] = {name: {} for name in names}
+    for experiment in experiments:
+        env_kwargs = dict(EXPERIMENTS[experiment].run_config(budget, 0).env_kwargs(), obs="position")
+        key = repr(sorted(env_kwargs.items()))
+        if key not in by_env:
+            from ..problem.env import PatrolEnv
+
+            env = PatrolEnv(**env_kwargs)
+            by_env[key] = {name: [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=g)
+                                  for g in range(n_groups)] for name in names}
+        for name in names:
+            out[name][experiment] = by_env[key][name]
+    return out
+
+
+def format_thesis_table(rows: Sequence[Mapping[str, Any]],
+                        references: Mapping[str, Mapping[str, Sequence[Any]]] | None = None) -> str:
+    """The rows of :func:`thesis_table` as a markdown table; ``references`` (from
+    :func:`classical_references`) adds a column with each classical policy's value of the claim."""
     def ours(cell: Mapping[str, Any]) -> str:
         if cell["verdict"] == "not measured":
             return "not measured"
         return (f"{cell['mean']:.3g} [{cell['ci_low']:.3g}, {cell['ci_high']:.3g}], "
                 f"{cell['n_seeds']} seed{'s' if cell['n_seeds'] != 1 else ''} at {cell['budget']}: {cell['verdict']}")
 
-    lines = ["| figure | quantity | thesis | ours, thesis protocol | ours, greedy |", "|---|---|---|---|---|"]
+    names = list(references or {})
+    by_claim = {name: {(r["figure"], r["quantity"]): r for r in claim_rows(references[name])} for name in names}
+    header = "| figure | quantity | thesis | ours, thesis protocol | ours, greedy |"
+    rule = "|---|---|---|---|---|"
+    if names:
+        header += f" {' / '.join('random walk' if n == 'random' else n for n in names)}, same test |"
+        rule += "---|"
+    lines = [header, rule]
     for r in rows:
         thesis = f"{'< ' if r['bound'] == '<' else ''}{r['thesis']:g}"
-        lines.append(f"| {r['figure']} | {r['quantity']} | {thesis} | {ours(r['ours']['thesis'])} "
-                     f"| {ours(r['ours']['greedy'])} |")
+        line = (f"| {r['figure']} | {r['quantity']} | {thesis} | {ours(r['ours']['thesis'])} "
+                f"| {ours(r['ours']['greedy'])} |")
+        if names:
+            line += " " + " / ".join(f"{by_claim[n][(r['figure'], r['quantity'])]['mean']:.3g}" for n in names) + " |"
+        lines.append(line)
     return "\n".join(lines) + "\n"
