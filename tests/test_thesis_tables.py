@@ -18,3 +18,14 @@ def test_the_committed_table_is_the_records():
     committed = (ROOT / "results" / "thesis_vs_ours.md").read_text()
     assert _script().render() == committed, (
         "results/thesis_vs_ours.md is not what the records give: run `python scripts/thesis_tables.py`")
+
+
+def test_the_figures_use_the_reading_measured_closest():
+    from etnapatrol.study.readings import CHOSEN_READING, closest_reading
+
+    script = _script()
+    rows, _ = script.reading_table(script.RESULTS)
+    best = closest_reading(rows)
+    assert {k: best[k] for k in CHOSEN_READING} == CHOSEN_READING, (
+        f"the records now measure {best['setting']} / {best['protocol']} / {best['start']} closest: "
+        "set etnapatrol.study.readings.CHOSEN_READING to it and regenerate the figures")

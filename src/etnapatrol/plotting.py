@@ -484,7 +484,8 @@ MERIT_LABELS = {"kappa": "kappa (eq. 4.5)", "t_eff": "T_eff (moves, eq. 4.7)", "
 
 def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t_eff"), *,
                title: str | None = None, thesis: Mapping[str, Mapping[str, float]] | None = None,
-               xlabel: str | None = None, references: Mapping[str, Any] | None = None) -> Figure:
+               xlabel: str | None = None, references: Mapping[str, Any] | None = None,
+               strict: Mapping[str, Any] | None = None, protocol: str | None = None) -> Figure:
     """Figures of merit (5.12, 5.18, 5.20, 5.33 ...): one panel per metric, a bar per label at the
     mean with its 95% interval: over the seeds where a label has several (the percentile bootstrap
     over the seed means, each seed's mean a dot), else the bootstrap interval over its episodes.
@@ -493,9 +494,14 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
     summary dict ``{metric: {"mean", "ci_low", "ci_high"}}``. ``thesis``: label -> {metric:
     value} drawn as black diamonds. ``references``: label -> the same kinds of results for the
     classical policies a reader compares with (a random walk, greedy), drawn as a horizontal line
-    across each panel at their mean, in their own colour.
+    across each panel at their mean, in their own colour. ``strict``: label -> the same agents
+    under a second, stricter test (the greedy protocol beside the thesis' own), drawn as a
+    hatched bar to the right of each label's bar; ``protocol`` names the first test in the title.
     """
     labels = list(results)
+    strict = dict(strict or {})
+    offset = 0.19 if strict else 0.0
+    bar_width = 0.36 if strict else 0.7
     width = max(4.0, 0.9 * len(labels) + 1.8)
     if width * len(metrics) > 15:  # many bars: one panel per row
         fig, axes = new_figure(len(metrics), 1, figsize=(min(width, 15.0), 3.4 * len(metrics)), squeeze=False)
@@ -506,18 +512,25 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
         ax = axes[0, j]
         for i, label in enumerate(labels):
             s = _summary(results[label], metric)
-            mean = s["mean"]
-            err = np.array([[max(mean - s["ci_low"], 0.0)], [max(s["ci_high"] - mean, 0.0)]])
-            ax.bar(i, mean, color=policy_colour(label), alpha=0.85, width=0.7)
-            ax.errorbar(i, mean, yerr=err, color="black", capsize=4, lw=1.2)
-            if "seed_means" in s:
-                dots = np.asarray(s["seed_means"])
-                ax.plot(np.full(dots.shape, i) + np.linspace(-0.18, 0.18, dots.size), dots, "o", ms=3,
-                        color="black", alpha=0.6, label="seed means" if i == 0 else None)
-            ax.annotate(f"{mean:.2f}" if metric in ("kappa", "coverage") else f"{mean:.1f}", (i, mean),
-                        ha="left", va="bottom", fontsize=7, xytext=(4, 2), textcoords="offset points")
+            bars = [(i - offset, s, {"color": policy_colour(label), "alpha": 0.85})]
+            if label in strict:
+                bars.append((i + offset, _summary(strict[label], metric),
+                             {"facecolor": "white", "edgecolor": policy_colour(label), "hatch": "///",
+                              "label": "the agent, greedy test" if i == 0 else None}))
+            for x, b, style in bars:
+                m = b["mean"]
+                ax.bar(x, m, width=bar_width, **style)
+                ax.errorbar(x, m, yerr=np.array([[max(m - b["ci_low"], 0.0)], [max(b["ci_high"] - m, 0.0)]]),
+                            color="black", capsize=3 if strict else 4, lw=1.2)
+                if "seed_means" in b:
+                    dots = np.asarray(b["seed_means"])
+                    spread = bar_width * 0.26
+                    ax.plot(np.full(dots.shape, x) + np.linspace(-spread, spread, dots.size), dots, "o", ms=3,
+                            color="black", alpha=0.6, label="seed means" if i == 0 and x == i - offset else None)
+                ax.annotate(f"{m:.2f}" if metric in ("kappa", "coverage") else f"{m:.1f}", (x, m),
+                            ha="left", va="bottom", fontsize=7, xytext=(2, 2), textcoords="offset points")
             if thesis and label in thesis and metric in thesis[label]:
-                ax.plot(i, thesis[label][metric], marker="D", color="black", linestyle="none",
+                ax.plot(i - offset, thesis[label][metric], marker="D", color="black", linestyle="none",
                         label="thesis" if i == 0 or not ax.get_legend_handles_labels()[1] else None)
         for ref_label, ref in (references or {}).items():
             r = _summary(ref, metric)
@@ -536,8 +549,14 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
         if ax.get_legend_handles_labels()[1]:
             ax.legend(fontsize=7)
     several = any(isinstance(r, (list, tuple)) and len(r) > 1 for r in results.values())
-    fig.suptitle(title or ("mean with its 95% interval over seeds (dots: the seed means)" if several
-                           else "mean with its 95% bootstrap interval over episodes"), fontsize=9)
+    default = ("mean with its 95% interval over seeds (dots: the seed means)" if several
+               else "mean with its 95% bootstrap interval over episodes")
+    if protocol:
+        default = f"{protocol}" + ("; hatched: the same agents under the greedy test" if strict else "") + \
+            f"\n{default}"
+    if references:
+        default += "; dashed: " + ", ".join(references) + " under the same test"
+    fig.suptitle(title or default, fontsize=9)
     return fig
 
 

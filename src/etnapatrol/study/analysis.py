@@ -38,6 +38,9 @@ __all__ = [
     "reward_sweep_runs",
     "run_network_layers",
     "run_preferred_directions",
+    "seeds_by_label",
+    "stuck_caption",
+    "sweep_arms",
     "sweep_results",
     "sweep_runs",
     "table_column",
@@ -223,6 +226,49 @@ def best_test(run: Any, result: Any, metric: str = "kappa", which: str = "best")
                          rgb=data["rgb"])
 
 
+def _trailing_cells(path: np.ndarray, n_cells: int) -> tuple[list[tuple[int, int]], int]:
+    """The last ``n_cells`` distinct cells of ``path`` (T + 1, 2) and the moves spent on them at its end."""
+    cells: list[tuple[int, int]] = []
+    start = path.shape[0] - 1
+    for t in range(path.shape[0] - 1, -1, -1):
+        cell = (int(path[t, 0]), int(path[t, 1]))
+        if cell not in cells:
+            if len(cells) == n_cells:
+                break
+            cells.append(cell)
+        start = t
+    return cells, path.shape[0] - 1 - start
+
+
+def stuck_caption(result: Any, metric: str = "kappa") -> str | None:
+    """The caption a best-test figure needs when its drone is stuck (``None`` when it is not):
+    the best episode of ``result`` (as :func:`best_test` picks it) ends on at most two cells
+    for :data:`~etnapatrol.problem.metrics.STUCK_MIN_MOVES` moves or more, or a quarter of its
+    moves or more are illegal (the drone stays where it is). The thesis' figures do not say it;
+    a reader of the heat map must not take a stuck drone for a patrol."""
+    from ..problem.metrics import STUCK_MIN_MOVES
+
+    i = result.best_episode(metric)
+    path = np.asarray(result.paths[i])
+    moves = path.shape[0] - 1
+    illegal = int(result.metrics["illegal_moves"][i])
+    cells, tail = _trailing_cells(path, 1)  # stuck in one cell...
+    if tail < STUCK_MIN_MOVES:
+        cells, tail = _trailing_cells(path, 2)  # ...or looping over two
+    if tail < STUCK_MIN_MOVES and 4 * illegal < moves:
+        return None
+    where = " and ".join(f"(row {r}, col {c})" for r, c in sorted(cells))
+    where = f"{'cells' if len(cells) > 1 else 'the cell'} {where}"
+    parts = []
+    if tail >= STUCK_MIN_MOVES:
+        parts.append(f"its last {tail} of {moves} moves stay on {where}")
+    if 4 * illegal >= moves:
+        parts.append(f"{illegal} of its {moves} moves are illegal (the drone stays in its cell)")
+    return (f"The drone of this test is stuck: {'; '.join(parts)}. Its kappa and T_eff count the cells "
+            f"it covered before; the weighted idleness ({float(result.metrics['weighted_idleness'][i]):.0f} moves) "
+            "does not forgive the stop.")
+
+
 def preferred_directions(policy: Any, patrol_map: Any) -> np.ndarray:
     """Greedy action at every flyable cell of a position-observation policy (Fig. 5.4), (H, W)
     int with -1 outside the area; the observation is (row/(H-1), col/(W-1)) (SPEC §2)."""
@@ -331,19 +377,45 @@ def kappa_subtitles(results: Mapping[str, Any]) -> dict[str, str]:
 
 def sweep_runs(sweep: Sweep, runs: Mapping[str, Sequence[Any]]) -> dict[str, Sequence[Any]]:
     """label -> runs of each point of a sweep, in the thesis' order (nominal marked)."""
-    return {_point_label(sweep, v): runs[name] for v, name in sweep.points}
+    return {_point_label(sweep, v, runs[name]): runs[name] for v, name in sweep.points}
 
 
-def _point_label(sweep: Sweep, value: Any) -> str:
+def _point_label(sweep: Sweep, value: Any, point_runs: Sequence[Any] | None = None) -> str:
+    """A sweep point's label: the thesis' value (nominal marked); an epsilon-decay that the
+    budget rescaled to its episodes (:meth:`~etnapatrol.runs.budgets.Budget.scaled_decay`) also
+    names the decay its runs trained with, so the label never passes one for the other."""
     text = f"{value:g}" if isinstance(value, float) else str(value)
     if sweep.parameter == "network_size":
         text = f"x{value:g}"
-    return f"{sweep.title} {text}" + (" (nom.)" if value == sweep.nominal else "")
+    label = f"{sweep.title} {text}" + (" (nom.)" if value == sweep.nominal else "")
+    if sweep.parameter == "epsilon_decay" and point_runs:
+        trained = float(point_runs[0].config.agent_config().epsilon_decay)
+        if not np.isclose(trained, float(value)):
+            label += f", rescaled: {trained:.2g}"
+    return label
+
+
+def seeds_by_label(runs: Mapping[str, Sequence[Any]]) -> list[int] | dict[str, list[int]]:
+    """The training seeds behind a figure of ``runs`` (label -> runs): one list when every label
+    has the same seeds, else label -> its seeds (a sweep's points are trained over fewer seeds
+    than its nominal arm), so that a record never names seeds a label was not trained with."""
+    by = {label: sorted(int(r.config.seed) for r in rs) for label, rs in runs.items()}
+    first = next(iter(by.values()), [])
+    return first if all(v == first for v in by.values()) else by
+
+
+def sweep_arms(sweep: Sweep, runs: Mapping[str, Sequence[Any]], results: Mapping[str, Sequence[Any]]
+               ) -> dict[str, tuple[str, Sequence[Any], Sequence[Any]]]:
+    """label -> (experiment, its runs, their results) of each point of a sweep: the arms of
+    :func:`~etnapatrol.study.readings.merit_comparison`."""
+    return {_point_label(sweep, v, runs[name]): (name, runs[name], results[_point_label(sweep, v, runs[name])])
+            for v, name in sweep.points}
 
 
 def sweep_results(sweep: Sweep, runs: Mapping[str, Sequence[Any]], n_episodes: int) -> dict[str, list[Any]]:
     """label -> evaluation results of each point of a sweep (``n_episodes`` each, per seed)."""
-    return {_point_label(sweep, v): evaluate_runs(runs[name], n_episodes, label=_point_label(sweep, v))
+    return {_point_label(sweep, v, runs[name]): evaluate_runs(runs[name], n_episodes,
+                                                               label=_point_label(sweep, v, runs[name]))
             for v, name in sweep.points}
 
 

@@ -17,6 +17,7 @@ from .experiments import REWARD_LAWS, reward_law_experiments
 
 __all__ = [
     "BASELINE_NAMES",
+    "classical_on_agents_laws",
     "MERIT_METRICS",
     "STUCK_METRICS",
     "StuckPolicy",
@@ -56,6 +57,34 @@ def evaluate_baselines(map: str, n_episodes: int, *, relevance: str = "interest"
 
     env = PatrolEnv(map=map, relevance=relevance, obs="position", max_steps=max_steps, **env_params)
     return {name: evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=seed) for name in names}
+
+
+#: The environment parameters that are not a reward law (a run's map, state and episode length).
+_NOT_LAW = ("map", "obs", "relevance", "max_steps")
+
+
+def classical_on_agents_laws(classical: Mapping[str, Mapping[str, Any]], runs: Mapping[str, Sequence[Any]],
+                             labels: Mapping[str, str], n_episodes: int, max_steps: int = 300, *,
+                             names: Sequence[str] = ("greedy",)) -> dict[str, dict[str, Any]]:
+    """``classical`` (map -> the baselines on the thesis' law) with each of ``names`` flown again
+    on the reward law of every agent of ``labels`` (label -> experiment name, ``<name>_<map>``)
+    whose law is not the thesis': ``"greedy on <label>'s law"``. A comparison with an agent then
+    shows the classical policy on the law the agent learned, not only on another one."""
+    from ..classical import make_baseline
+    from ..measures.evaluation import evaluate_policy
+    from ..problem.env import PatrolEnv
+
+    out = {m: dict(v) for m, v in classical.items()}
+    for map_name in out:
+        for label, name in labels.items():
+            env_kwargs = runs[f"{name}_{map_name}"][0].config.env_kwargs()
+            if not {k: v for k, v in env_kwargs.items() if k not in _NOT_LAW}:
+                continue  # the thesis' law: the baselines above already fly it
+            env = PatrolEnv(**{**env_kwargs, "obs": "position", "max_steps": max_steps})
+            for baseline in names:
+                out[map_name][f"{baseline} on {label}'s law"] = evaluate_policy(make_baseline(baseline), env,
+                                                                               n_episodes=n_episodes)
+    return out
 
 
 class StuckPolicy:

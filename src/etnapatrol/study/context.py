@@ -192,7 +192,8 @@ class StudyContext:
         return run
 
     def publish(self, fig_id: str, figure: Any = None, *, ours: Mapping[str, Any] | None = None,
-                note: str | None = None, table: Any = None, seeds: Sequence[int] | None = None) -> "Published":
+                note: str | None = None, table: Any = None,
+                seeds: Sequence[int] | Mapping[str, Sequence[int]] | None = None) -> "Published":
         """Save ``figure`` (a matplotlib Figure) or ``table`` (a :class:`~etnapatrol.plotting.Table`)
         under the registry name of ``fig_id``, record it with ``ours`` beside the thesis' numbers,
         and return an object that shows both in Jupyter."""
@@ -219,7 +220,7 @@ class StudyContext:
         else:
             image = plotting.save_figure(figure, root / "figures" / spec.file)
         entry = record_figure(fig_id, root, ours=ours, budget=self.budget,
-                              seeds=list(self.seeds if seeds is None else seeds), note=note)
+                              seeds=list(self.seeds) if seeds is None else seeds, note=note)
         return Published(spec, entry, image, table, self.results_dir)
 
     def keep_weights(self, name: str, runs: Sequence[Any], which: str = "best") -> list[Path]:

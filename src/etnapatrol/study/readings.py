@@ -11,6 +11,7 @@ the smallest. Every number is computed from the evaluations given, never stored 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -18,11 +19,17 @@ import numpy as np
 from .trends import THESIS_CLAIMS, Claim, claim_rows
 
 __all__ = [
+    "CHOSEN_READING",
     "PROTOCOL_READINGS",
     "READING_CLAIMS",
     "SETTINGS",
     "START_READINGS",
     "closest_reading",
+    "evaluate_reading",
+    "MeritComparison",
+    "merit_comparison",
+    "reference_results",
+    "thesis_marks",
     "reading_evaluations",
     "reading_rows",
     "tuned_run_config",
@@ -39,6 +46,12 @@ SETTINGS: dict[str, dict[str, Any]] = {
 PROTOCOL_READINGS: tuple[str, ...] = ("thesis", "greedy")
 #: The start readings crossed: the env's random flyable cells, the map's take-off cell.
 START_READINGS: tuple[str, ...] = ("random", "takeoff")
+
+#: The reading the study's thesis figures use: the combination of settings, protocol and start
+#: that the reading table of results/thesis_vs_ours.md measures closest to the thesis' numbers
+#: (tests/test_thesis_tables.py fails when the records name another). The greedy test is drawn
+#: beside it in every merit figure as the strict one.
+CHOSEN_READING: dict[str, str] = {"setting": "text", "protocol": "thesis", "start": "takeoff"}
 
 #: The thesis' numbers of its tuned DDQN on Etna, the ones a reading is scored on.
 READING_CLAIMS: tuple[Claim, ...] = tuple(c for c in THESIS_CLAIMS if c.experiment == "tuned_etna")
@@ -88,3 +101,122 @@ def closest_reading(rows: Sequence[Mapping[str, Any]]) -> Mapping[str, Any]:
     if not measured:
         raise ValueError("no reading has been measured: evaluate the tuned DDQN's runs first")
     return min(measured, key=lambda r: r["distance"])
+
+
+def evaluate_reading(runs: Sequence[Any], n_episodes: int = 20, *, label: str | None = None,
+                     protocol: str | None = None, start: str | None = None) -> list[Any] | None:
+    """The runs under the study's chosen reading (:data:`CHOSEN_READING`'s protocol and start,
+    or those given): one EvaluationResult per run, or ``None`` where a run's record lacks this
+    evaluation and has no weights to compute it from. It never trains a run again for it (the
+    figure then says the reading is not recorded for these runs): the strict greedy evaluation
+    stays the one a notebook needs."""
+    from .analysis import evaluate_runs
+    from .run_records import RecordMissingError
+
+    protocol = protocol or CHOSEN_READING["protocol"]
+    start = start or CHOSEN_READING["start"]
+    out = []
+    for run in runs:
+        source = getattr(run, "weights_source", None)
+        if source is not None:
+            run.weights_source = None
+        try:
+            out.extend(evaluate_runs([run], n_episodes, label=label, protocol=protocol, start=start))
+        except RecordMissingError:
+            return None
+        finally:
+            if source is not None:
+                run.weights_source = source
+    return out
+
+
+#: The classical policies drawn as reference lines in every merit figure (on the agent's law).
+REFERENCE_LABELS: dict[str, str] = {"random walk": "random", "greedy policy": "greedy"}
+
+
+def reference_results(runs: Sequence[Any], n_episodes: int = 20, *, start: str | None = None,
+                      names: Mapping[str, str] = REFERENCE_LABELS) -> dict[str, list[Any]]:
+    """The classical reference lines of a merit figure: each policy of ``names`` (label ->
+    baseline) flown on the environment of ``runs[0]`` (its map, relevance and reward law, so
+    greedy is greedy on the agent's own law) from the chosen reading's ``start``, one group of
+    ``n_episodes`` per run (evaluation seeds 0, 1, ...: a group stands where a seed stands)."""
+    from ..classical import make_baseline
+    from ..measures.evaluation import evaluate_policy
+
+    start = start or CHOSEN_READING["start"]
+    env = runs[0].config.make_env(obs="position")
+    out = {}
+    for label, name in names.items():
+        results = [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=g, start=start)
+                   for g in range(max(1, len(runs)))]
+        for r in results:
+            r.policy = label
+        out[label] = results
+    return out
+
+
+def thesis_marks(labels: Mapping[str, str], figure: str | None = None) -> dict[str, dict[str, float]]:
+    """label -> {metric: the thesis' mean} for a merit figure whose bars are ``labels`` (label ->
+    study experiment): the claims of :data:`~etnapatrol.study.trends.THESIS_CLAIMS` that are a
+    mean over the thesis' 20 tests (bounds, best tests and ratios are not a bar's height);
+    ``figure`` keeps the claims of that figure and the conclusion's."""
+    out: dict[str, dict[str, float]] = {}
+    for label, experiment in labels.items():
+        for c in THESIS_CLAIMS:
+            if c.experiment != experiment or c.statistic != "mean" or c.bound != "=" or c.ratio_to:
+                continue
+            if figure is not None and c.figure not in (figure, "conclusion"):
+                continue
+            out.setdefault(label, {}).setdefault(c.metric, c.thesis)
+    return out
+
+
+@dataclass
+class MeritComparison:
+    """What a thesis merit figure shows: ``bars`` are the keyword arguments of
+    :func:`~etnapatrol.plotting.merit_bars` (the agents under the chosen reading, the greedy test
+    hatched beside them, the classical reference lines on the agents' own law, the thesis' marks),
+    ``numbers`` the same as the figure record's "ours"."""
+
+    bars: dict[str, Any]
+    numbers: dict[str, Any] = field(default_factory=dict)
+    reading_recorded: bool = True
+
+
+def merit_comparison(arms: Mapping[str, tuple[str, Sequence[Any], Sequence[Any]]], n_episodes: int, *,
+                     metrics: Sequence[str] = ("kappa", "t_eff"), references: bool = True,
+                     xlabel: str | None = None) -> MeritComparison:
+    """A thesis merit figure's content. ``arms``: label -> (study experiment, its runs, their
+    greedy evaluations). Under the chosen reading when every arm's runs have it (recorded, or
+    weights to compute it), with the greedy test as the strict one beside it; else the greedy
+    test alone, and the title says that the thesis' protocol is not recorded for these runs."""
+    from .analysis import merit_numbers
+
+    greedy = {label: list(g) for label, (_, _, g) in arms.items()}
+    reading = {label: evaluate_reading(runs, n_episodes, label=label) for label, (_, runs, _) in arms.items()}
+    recorded = all(v is not None for v in reading.values())
+    protocol, start = CHOSEN_READING["protocol"], CHOSEN_READING["start"]
+    if recorded:
+        results, strict = reading, greedy
+        title_protocol = (f"bars: the {protocol} protocol (epsilon-greedy at each run's final training epsilon), "
+                          f"{start} starts")
+    else:
+        results, strict, start = greedy, None, "random"
+        title_protocol = (f"bars: the greedy test, random starts (the {protocol} protocol is not recorded "
+                          "for these runs)")
+    refs: dict[str, list[Any]] = {}
+    if references:
+        by_map: dict[str, Sequence[Any]] = {}
+        for _, runs, _ in arms.values():
+            by_map.setdefault(str(runs[0].config.env_kwargs().get("map")), runs)
+        for map_key, runs in by_map.items():
+            for label, values in reference_results(runs, n_episodes, start=start).items():
+                refs[label if len(by_map) == 1 else f"{label}, {map_key}"] = values
+    numbers = merit_numbers(results, metrics)
+    if strict:
+        numbers.update(merit_numbers({f"{k}, greedy test": v for k, v in strict.items()}, metrics))
+    numbers.update(merit_numbers(refs, metrics))
+    bars = {"results": results, "metrics": tuple(metrics), "strict": strict, "references": refs,
+            "thesis": thesis_marks({label: e for label, (e, _, _) in arms.items()}), "protocol": title_protocol,
+            "xlabel": xlabel}
+    return MeritComparison(bars=bars, numbers=numbers, reading_recorded=recorded)

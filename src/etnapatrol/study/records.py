@@ -67,9 +67,12 @@ def read_records(results_dir: str | os.PathLike, notebook: str | None = None) ->
 
 
 def record_figure(fig_id: str, results_dir: str | os.PathLike, *, ours: Mapping[str, Any] | None = None,
-                  budget: str, seeds: Sequence[int], note: str | None = None) -> dict[str, Any]:
+                  budget: str, seeds: Sequence[int] | Mapping[str, Sequence[int]], note: str | None = None
+                  ) -> dict[str, Any]:
     """Add (or replace) figure ``fig_id`` in ``<results_dir>/records/<notebook>.json``, with its
-    file, the thesis' value and ours; returns the record."""
+    file, the thesis' value and ours; returns the record. ``seeds``: the training seeds behind
+    the figure, or label -> seeds where its arms were trained over different seeds (a sweep's
+    points over fewer seeds than its nominal arm)."""
     spec = figure_spec(fig_id)
     files = [str(p.relative_to(Path(results_dir))) for p in spec.paths(results_dir)]
     entry = {
@@ -79,7 +82,8 @@ def record_figure(fig_id: str, results_dir: str | os.PathLike, *, ours: Mapping[
         "notebook": spec.notebook,
         "caption": spec.caption,
         "budget": budget,
-        "seeds": [int(s) for s in seeds],
+        "seeds": ({str(k): [int(s) for s in v] for k, v in seeds.items()} if isinstance(seeds, Mapping)
+                  else [int(s) for s in seeds]),
         "thesis_value": spec.thesis_value,
         "thesis": jsonable(dict(spec.thesis_numbers)),
         "ours": jsonable(dict(ours or {})),

@@ -294,10 +294,11 @@ def best_recorded(results_dir: Any, experiments: Sequence[str], seeds: Sequence[
 
 
 def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claims: Sequence[Claim] = THESIS_CLAIMS,
-                 start: str | None = None) -> list[dict]:
+                 start: str | Mapping[str, str | None] | None = None) -> list[dict]:
     """Every chapter-5 claim beside ours under each of :data:`TABLE_PROTOCOLS` (``row["ours"][protocol]``),
     read from the run records under ``results_dir`` at the budget :func:`best_recorded` picks
-    (a cell says its budget and its seeds)."""
+    (a cell says its budget and its seeds). ``start``: the start reading of every protocol, or
+    protocol -> its start reading."""
     rows = []
     for c in claims:
         row: dict[str, Any] = {"figure": c.figure, "quantity": c.quantity, "thesis": c.thesis, "bound": c.bound,
@@ -306,7 +307,8 @@ def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claim
             found: dict[str, Any] = {"budget": None, "n_seeds": 0, "mean": float("nan"), "ci_low": float("nan"),
                                      "ci_high": float("nan"), "seed_values": [], "verdict": "not measured"}
             budget, evaluations = best_recorded(results_dir, [n for n in (c.experiment, c.ratio_to) if n], seeds,
-                                                protocol=protocol, start=start)
+                                                protocol=protocol,
+                                                start=start.get(protocol) if isinstance(start, Mapping) else start)
             if budget is not None:
                 (found,) = claim_rows(evaluations, [c])
                 found["budget"] = budget
@@ -353,9 +355,12 @@ def classical_references(claims: Sequence[Claim] = THESIS_CLAIMS, names: Sequenc
 
 
 def format_thesis_table(rows: Sequence[Mapping[str, Any]],
-                        references: Mapping[str, Mapping[str, Sequence[Any]]] | None = None) -> str:
+                        references: Mapping[str, Mapping[str, Sequence[Any]]] | None = None,
+                        start: Mapping[str, str | None] | None = None) -> str:
     """The rows of :func:`thesis_table` as a markdown table; ``references`` (from
-    :func:`classical_references`) adds a column with each classical policy's value of the claim."""
+    :func:`classical_references`) adds a column with each classical policy's value of the claim;
+    ``start`` (protocol -> start reading, as given to :func:`thesis_table`) names each column's."""
+    starts = {p: f", {s or 'random'} starts" for p, s in (start or {}).items()}
     def ours(cell: Mapping[str, Any]) -> str:
         if cell["verdict"] == "not measured":
             return "not measured"
@@ -364,10 +369,10 @@ def format_thesis_table(rows: Sequence[Mapping[str, Any]],
 
     names = list(references or {})
     by_claim = {name: {(r["figure"], r["quantity"]): r for r in claim_rows(references[name])} for name in names}
-    header = "| figure | quantity | thesis | ours, thesis protocol | ours, greedy |"
+    header = f"| figure | quantity | thesis | ours, thesis protocol{starts.get('thesis', '')} | ours, greedy{starts.get('greedy', '')} |"
     rule = "|---|---|---|---|---|"
     if names:
-        header += f" {' / '.join('random walk' if n == 'random' else n for n in names)}, same test |"
+        header += f" {' / '.join('random walk' if n == 'random' else n for n in names)}, random starts |"
         rule += "---|"
     lines = [header, rule]
     for r in rows:
