@@ -23,7 +23,7 @@ RESULTS = ROOT / "results"
 OUT = RESULTS / "thesis_vs_ours.md"
 
 from etnapatrol.study import experiments as ex  # noqa: E402
-from etnapatrol.study.readings import PROTOCOL_READINGS, START_READINGS, closest_reading, reading_rows  # noqa: E402
+from etnapatrol.study.readings import CHOSEN_READING, PROTOCOL_READINGS, START_READINGS, closest_reading, reading_rows  # noqa: E402
 from etnapatrol.study.trends import (  # noqa: E402
     best_recorded,
     classical_references,
@@ -33,6 +33,9 @@ from etnapatrol.study.trends import (  # noqa: E402
 )
 
 SEEDS = (0, 1, 2, 3, 4)
+#: The table's start reading under each protocol: the chosen reading's under the thesis' test,
+#: random cells under the strict greedy one.
+TABLE_STARTS = {"thesis": CHOSEN_READING["start"], "greedy": "random"}
 
 
 def _num(x: float) -> str:
@@ -78,6 +81,28 @@ def reading_section(results: Path) -> list[str]:
              "| settings | protocol | start | seeds | distance | " + " | ".join(
                  c["quantity"] for c in _claim_names()) + " |",
              "|---|---|---|---|---|" + "---|" * len(_claim_names())]
+    rows, missing = reading_table(results)
+    for r in rows:
+        cells = [f"{_num(c['mean'])} [{_num(c['ci_low'])}, {_num(c['ci_high'])}]" for c in r["claims"]]
+        lines.append(f"| {r['setting']} | {r['protocol']} | {r['start']} | {r['n_seeds']} | {r['distance']:.3f} | "
+                     + " | ".join(cells) + " |")
+    lines.append("")
+    if rows:
+        best = closest_reading(rows)
+        lines.append(f"Closest so far: **{best['setting']} settings, `{best['protocol']}` protocol, "
+                     f"`{best['start']}` starts** (distance {best['distance']:.3f}, {best['n_seeds']} seeds). "
+                     "The study's thesis figures use the reading `etnapatrol.study.CHOSEN_READING` names: "
+                     f"{CHOSEN_READING['setting']} settings, `{CHOSEN_READING['protocol']}` protocol, "
+                     f"`{CHOSEN_READING['start']}` starts (a test checks that it is the closest measured), "
+                     "with the greedy test beside it as the strict one.")
+    if missing:
+        lines.append(f"Not measured yet (no recorded thesis-budget run with that evaluation): {', '.join(missing)}.")
+    lines.append("")
+    return lines
+
+
+def reading_table(results: Path) -> tuple[list[dict], list[str]]:
+    """The reading rows measured on the recorded thesis-budget runs, and the readings not measured."""
     from etnapatrol.study.readings import SETTINGS, tuned_run_config
 
     evaluations = {}
@@ -92,20 +117,8 @@ def reading_section(results: Path) -> list[str]:
                 by[(p, s)] = results_
         evaluations[setting] = by
     rows = [r for r in reading_rows(evaluations) if r["n_seeds"]]
-    for r in rows:
-        cells = [f"{_num(c['mean'])} [{_num(c['ci_low'])}, {_num(c['ci_high'])}]" for c in r["claims"]]
-        lines.append(f"| {r['setting']} | {r['protocol']} | {r['start']} | {r['n_seeds']} | {r['distance']:.3f} | "
-                     + " | ".join(cells) + " |")
     missing = [f"{setting} / {p} / {s}" for setting, by in evaluations.items() for (p, s), v in by.items() if not v]
-    lines.append("")
-    if rows:
-        best = closest_reading(rows)
-        lines.append(f"Closest so far: **{best['setting']} settings, `{best['protocol']}` protocol, "
-                     f"`{best['start']}` starts** (distance {best['distance']:.3f}, {best['n_seeds']} seeds).")
-    if missing:
-        lines.append(f"Not measured yet (no recorded thesis-budget run with that evaluation): {', '.join(missing)}.")
-    lines.append("")
-    return lines
+    return rows, missing
 
 
 def _claim_names():
@@ -171,22 +184,45 @@ def progress_section(results: Path) -> list[str]:
     lines = ["## Where the study stands", "",
              "Runs recorded under `results/records/runs/`, by budget, and the wall time each took (from its "
              "`done.json`; two runs side by side on this project's 2-core machine unless noted).", "",
-             "| budget | recorded runs | seeds | wall time a run (min-max) |", "|---|---|---|---|"]
-    for budget in ("thesis", "study", "quick"):
-        rows = [r for r in records if r["budget"] == budget]
-        times = [json.loads((results / "records" / "runs" / r["hash"] / "done.json").read_text()).get("wall_time")
-                 for r in rows]
+             "| budget | recorded runs | presets | seeds | wall time a run (min-max) |", "|---|---|---|---|---|"]
+    from etnapatrol.runs.budgets import BUDGETS, STUDY_CANDIDATES
+
+    schedules = [("thesis", BUDGETS["thesis"].episodes, "thesis")]
+    schedules += [(f"study {name}" + (" (chosen)" if b == BUDGETS["study"] else ""), b.episodes, "study")
+                  for name, b in STUDY_CANDIDATES.items()]
+    schedules += [("quick", BUDGETS["quick"].episodes, "quick")]
+    chosen_times = []
+    for label, episodes, budget in schedules:
+        rows = [r for r in records if r["budget"] == budget and r["episodes"] == episodes]
+        if not rows:
+            continue
+        times = [_wall_time(results, r["hash"]) for r in rows]
         times = [t for t in times if t]
+        if budget == "study" and episodes == BUDGETS["study"].episodes:
+            chosen_times = times
         seeds = sorted({r["seed"] for r in rows})
         span = f"{min(times) / 60:.1f}-{max(times) / 60:.1f} min" if times else "-"
-        lines.append(f"| {budget} | {len(rows)} | {seeds} | {span} |")
+        presets = sorted({r["preset"] for r in rows})
+        counts = ", ".join(f"{p} x{sum(r['preset'] == p for r in rows)}" for p in presets)
+        lines.append(f"| {label} ({episodes} episodes) | {len(rows)} | {counts} | {seeds} | {span} |")
     names = [n for n in ex.NOTEBOOK_EXPERIMENTS if n not in ("01_gridmap", "06_beyond")]
     rows = plan("study", only=names, results_dir=results, runs_dir=ROOT / "runs")
-    todo = [r for r in rows if not r["recorded"]]
+    todo = {r["hash"] for r in rows if not r["recorded"]}
     unique = {r["hash"] for r in rows}
-    lines += ["", f"`etnapatrol reproduce --budget study` (notebooks 02-05) plans {len(unique)} runs; "
-              f"{len(unique) - len({r['hash'] for r in todo})} are recorded, {len({r['hash'] for r in todo})} remain.", ""]
+    lines += ["", f"`etnapatrol reproduce --budget study` (notebooks 02-05) plans {len(unique)} runs at "
+              f"{BUDGETS['study']}; {len(unique) - len(todo)} are recorded, {len(todo)} remain."]
+    if chosen_times and todo:
+        mean = float(np.mean(chosen_times))
+        lines.append(f"At the {mean / 60:.0f} minutes a run the recorded ones took (mean of {len(chosen_times)}), "
+                     f"the remaining {len(todo)} take about {len(todo) * mean / 3600:.0f} core-hours: "
+                     f"{len(todo) * mean / 3600 / 2:.0f} hours with two side by side on this machine's 2 cores "
+                     "(an estimate: runs of other arms differ in network size and batch).")
+    lines.append("")
     return lines
+
+
+def _wall_time(results: Path, run_hash: str) -> float | None:
+    return json.loads((results / "records" / "runs" / run_hash / "done.json").read_text()).get("wall_time")
 
 
 def render(results: Path = RESULTS) -> str:
@@ -196,11 +232,12 @@ def render(results: Path = RESULTS) -> str:
              "Ours: the mean over training seeds [95% percentile-bootstrap interval over the seed means], from "
              "20 test episodes a seed, best weights, at the largest budget (study, thesis, quick) with at least "
              "three seeds recorded, else the one with the most, under the thesis' own test protocol (epsilon-greedy at the run's final training epsilon) "
-             "and the strict greedy one. Verdict: reproduced when the thesis' value lies in our interval (for a "
+             "from the chosen reading's starts, and under the strict greedy test from random starts. Verdict: reproduced when the thesis' value lies in our interval (for a "
              "bound, our interval lies under it); else ours lower / higher.", "",
-             "The last column is the random walk and the greedy policy under the same test and read the same "
-             "way (5 groups of 20 episodes standing for 5 seeds; the classical bar below).", "",
-             format_thesis_table(thesis_table(results, SEEDS), classical_references())]
+             "The last column is the random walk and the greedy policy under the greedy column's test (random "
+             "starts) and read the same way (5 groups of 20 episodes standing for 5 seeds; the classical bar below).", "",
+             format_thesis_table(thesis_table(results, SEEDS, start=TABLE_STARTS), classical_references(),
+                                 start=TABLE_STARTS)]
     lines += classical_section()
     lines += trends_section(results)
     lines += reading_section(results)
@@ -208,7 +245,34 @@ def render(results: Path = RESULTS) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
+README = ROOT / "README.md"
+README_START = "<!-- thesis-table:start: generated by scripts/thesis_tables.py from the run records -->"
+README_END = "<!-- thesis-table:end -->"
+
+
+def readme_block(text: str) -> str:
+    """The README's copy of the thesis-vs-ours table: the first table of ``text`` (the rendered
+    results/thesis_vs_ours.md) with the paragraph that says how to read it."""
+    body = text.split("\n\n")
+    intro = next(p for p in body if p.startswith("Ours: "))
+    table = next(p for p in body if p.startswith("| figure | quantity |"))
+    return f"{intro}\n\n{table.rstrip()}\n\nThe classical bar, the trends as tests, the reading decision " \
+           "and what the study has left: [results/thesis_vs_ours.md](results/thesis_vs_ours.md).\n"
+
+
+def with_readme_block(readme: str, text: str) -> str:
+    """``readme`` with the block between its thesis-table markers replaced by :func:`readme_block`."""
+    if README_START not in readme or README_END not in readme:
+        raise SystemExit(f"README.md lacks the markers {README_START!r} ... {README_END!r}")
+    head, rest = readme.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    return f"{head}{README_START}\n{readme_block(text)}{README_END}{tail}"
+
+
 if __name__ == "__main__":
     text = render()
     OUT.write_text(text)
+    readme = README.read_text(encoding="utf-8")
+    if README_START in readme:
+        README.write_text(with_readme_block(readme, text), encoding="utf-8")
     sys.stdout.write(text)
