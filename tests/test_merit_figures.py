@@ -122,3 +122,22 @@ def test_a_figure_names_the_seeds_each_arm_was_trained_with(tmp_path):
     assert mixed == {"nominal": [0, 1, 2, 3, 4], "batch 32": [0]}
     entry = study.record_figure("5.20", tmp_path, ours={}, budget="smoke", seeds=mixed)
     assert entry["seeds"] == mixed
+
+
+def test_sweep_labels_do_not_run_into_each_other():
+    ticks = plotting._tick_labels(["epsilon-decay 0.002, rescaled: 0.037", "epsilon-decay 0.0007 (nom.), rescaled: 0.013"],
+                                  "epsilon-decay")
+    assert ticks[0].startswith("0.002") and all(len(line) <= 16 for t in ticks for line in t.split("\n"))
+    assert plotting._tick_labels(["DQN"], None) == ["DQN"]
+
+
+def test_each_maps_references_lie_over_its_own_bar():
+    from matplotlib.collections import LineCollection
+
+    etna = evaluate_policy(make_baseline("random"), PatrolEnv(map="etna", max_steps=30), n_episodes=2)
+    alps = evaluate_policy(make_baseline("random"), PatrolEnv(map="alps", max_steps=30), n_episodes=2)
+    fig = plotting.merit_bars({"Etna": etna, "Alps": alps}, references={"random walk, Etna": etna,
+                                                                        "random walk, Alps": alps})
+    segments = [c for c in fig.axes[0].collections if isinstance(c, LineCollection) and c.get_linestyle()[0][1]]
+    spans = sorted(tuple(np.round(seg[:, 0], 2)) for c in segments for seg in c.get_segments())
+    assert spans == [(-0.48, 0.48), (0.52, 1.48)]

@@ -482,6 +482,20 @@ MERIT_LABELS = {"kappa": "kappa (eq. 4.5)", "t_eff": "T_eff (moves, eq. 4.7)", "
                 "weighted_idleness": "weighted idleness (moves)"}
 
 
+def _tick_labels(labels: Sequence[str], xlabel: str | None = None, width: int = 16) -> list[str]:
+    """Bar labels that do not run into each other: the axis' own title dropped from the front of
+    each (``"epsilon-decay 0.002"`` under the x label ``epsilon-decay``), then wrapped at ``width``."""
+    import textwrap
+
+    out = []
+    for label in labels:
+        text = str(label)
+        if xlabel and text.startswith(xlabel + " "):
+            text = text[len(xlabel) + 1:]
+        out.append(textwrap.fill(text, width, break_on_hyphens=False))
+    return out
+
+
 def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t_eff"), *,
                title: str | None = None, thesis: Mapping[str, Mapping[str, float]] | None = None,
                xlabel: str | None = None, references: Mapping[str, Any] | None = None,
@@ -534,12 +548,17 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
                         label="thesis" if i == 0 or not ax.get_legend_handles_labels()[1] else None)
         for ref_label, ref in (references or {}).items():
             r = _summary(ref, metric)
-            ax.axhline(r["mean"], color=policy_colour(ref_label), ls="--", lw=1.2,
-                       label=f"{ref_label} {r['mean']:.2f}" if metric in ("kappa", "coverage")
-                       else f"{ref_label} {r['mean']:.1f}")
+            text = f"{ref_label} {r['mean']:.2f}" if metric in ("kappa", "coverage") else f"{ref_label} {r['mean']:.1f}"
+            own = [i for i, label in enumerate(labels) if str(ref_label).endswith(f", {label}")]
+            if own:  # a reference of one bar's own map: a segment over that bar only
+                for i in own:
+                    ax.hlines(r["mean"], i - 0.48, i + 0.48, color=policy_colour(ref_label), ls="--", lw=1.4,
+                              label=text)
+            else:
+                ax.axhline(r["mean"], color=policy_colour(ref_label), ls="--", lw=1.2, label=text)
         ax.set_xticks(range(len(labels)))
-        ax.set_xticklabels(labels, rotation=20 if len(labels) > 3 else 0, ha="right" if len(labels) > 3 else "center",
-                           fontsize=8)
+        ax.set_xticklabels(_tick_labels(labels, xlabel), rotation=20 if len(labels) > 3 else 0,
+                           ha="right" if len(labels) > 3 else "center", fontsize=8)
         ax.set_ylabel(MERIT_LABELS.get(metric, metric))
         if metric in ("kappa", "coverage"):
             ax.set_ylim(0, 1.05)
@@ -555,7 +574,8 @@ def merit_bars(results: Mapping[str, Any], metrics: Sequence[str] = ("kappa", "t
         default = f"{protocol}" + ("; hatched: the same agents under the greedy test" if strict else "") + \
             f"\n{default}"
     if references:
-        default += "; dashed: " + ", ".join(references) + " under the same test"
+        names = list(dict.fromkeys(str(k).split(", ")[0] for k in references))
+        default += "; dashed: " + " and ".join(names) + " under the same test"
     fig.suptitle(title or default, fontsize=9)
     return fig
 

@@ -206,12 +206,13 @@ def merit_comparison(arms: Mapping[str, tuple[str, Sequence[Any], Sequence[Any]]
                           "for these runs)")
     refs: dict[str, list[Any]] = {}
     if references:
-        by_map: dict[str, Sequence[Any]] = {}
-        for _, runs, _ in arms.values():
-            by_map.setdefault(str(runs[0].config.env_kwargs().get("map")), runs)
-        for map_key, runs in by_map.items():
+        by_map: dict[str, tuple[str, Sequence[Any]]] = {}  # map -> (the first bar on it, its runs)
+        for bar, (_, runs, _) in arms.items():
+            by_map.setdefault(str(runs[0].config.env_kwargs().get("map")), (bar, runs))
+        for bar, runs in by_map.values():
             for label, values in reference_results(runs, n_episodes, start=start).items():
-                refs[label if len(by_map) == 1 else f"{label}, {map_key}"] = values
+                # one map: lines across the panel; several: each map's lines over its own bar
+                refs[label if len(by_map) == 1 else f"{label}, {bar}"] = values
     numbers = merit_numbers(results, metrics)
     if strict:
         numbers.update(merit_numbers({f"{k}, greedy test": v for k, v in strict.items()}, metrics))
