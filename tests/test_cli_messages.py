@@ -323,6 +323,65 @@ def test_export_warns_when_the_path_is_stuck(capsys, tmp_path, monkeypatch):
     assert code == 0 and "stuck" not in err
 
 
+def test_export_warns_when_the_path_goes_round_a_few_cells(capsys, tmp_path, monkeypatch):
+    from etnapatrol.classical import baselines
+    from etnapatrol.problem.dynamics import ACTION_NAMES
+    from etnapatrol.problem.metrics import path_metrics
+
+    class Square(baselines.PatrolPolicy):
+        """Three straight moves, then round a 2 x 2 square of cells (E, S, W, N) for good."""
+        name = "square"
+
+        def reset(self, env):
+            self.t = 0
+
+        def act(self, obs, env, action_mask=None):
+            self.t += 1
+            return ACTION_NAMES.index("S" if self.t <= 3 else "ESWN"[self.t % 4])
+
+    monkeypatch.setattr("etnapatrol.classical.make_baseline", lambda name: Square())
+    code, out, err = run_cli(capsys, "export", "--policy", "x", "--map", "etna", "--start", "4,6",
+                             "--moves", "60", "-o", tmp_path / "s.plan")
+    # the two-cell measure misses it: the loop spans four cells
+    from etnapatrol.field.export import patrol_path
+    path = patrol_path(Square(), "etna", moves=60, start=(4, 6))
+    assert path.illegal_moves == 0 and len({tuple(c) for c in path.cells[3:]}) == 4
+    assert path_metrics(path.cells[None], path.patrol_map.interest, path.patrol_map.metric_mask)["stuck_steps"][0] == 0
+    line = one_line_warning(err, "export")
+    assert code == 0 and "the path is stuck: 57 of its 60 moves (from step 3) go round the same 4 cells" in line
+
+
+def one_line_warning(err: str, command: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"etnapatrol {command}: warning: ")
+    return lines[0]
+
+
+def test_export_says_how_often_it_masked_an_agents_move(capsys, run_copy, tmp_path):
+    from etnapatrol.cli.train import load_run_agent
+    from etnapatrol.runs.store import Run
+
+    out_dir, run_dir = run_copy
+    code, out, err = run_cli(capsys, "export", run_dir, "--moves", "40", "-o", tmp_path / "p.plan")
+    assert code == 0, err
+    mission = out.splitlines()[-1]
+    # counted again by hand: the steps where the agent's own greedy move (no mask) is illegal
+    run = Run(run_dir)
+    env = run.make_env(max_steps=40, start="takeoff")
+    agent = load_run_agent(run, "best", env)
+    obs, _ = env.reset(seed=0)
+    illegal_wanted = 0
+    for _ in range(40):
+        mask = env.unwrapped.action_masks()
+        illegal_wanted += int(not mask[int(agent.predict(obs, True)[0])])
+        obs, *_ = env.step(int(agent.predict(obs, True, mask)[0]))
+    if illegal_wanted:
+        assert f"masked {illegal_wanted} of the agent's 40 moves" in mission
+    else:
+        assert "the agent never chose a move out of the area" in mission
+
+
 def test_export_warns_when_the_run_is_not_finished(capsys, run_copy, tmp_path):
     out_dir, run_dir = run_copy
     (run_dir / "done.json").unlink()

@@ -1,6 +1,8 @@
 """Patrol export (etnapatrol.field.export, `etnapatrol export`): files read back with their own
-formats' parsers (json for GeoJSON and .plan, pymavlink's loader for WPL) give the cell centres to
-a metre, for a baseline and a trained run, on Etna and on a map made with `gridmap --anchor`."""
+formats' parsers (json for GeoJSON, QGroundControl's rules for .plan (tests/qgc_plan.py),
+pymavlink's loader for WPL) give the cell centres to a metre, for a baseline and a trained run,
+on Etna and on a map made with `gridmap --anchor`; a .plan is a mission: take-off, waypoints,
+return to launch or land, inside a geofence around the reachable cells."""
 
 from __future__ import annotations
 
@@ -10,11 +12,15 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from matplotlib.path import Path as Polygon
 from pyproj import Geod
+from qgc_plan import PlanRejected, read_plan
 
 from etnapatrol.classical import make_baseline
 from etnapatrol.cli import main
-from etnapatrol.field.export import FORMATS, patrol_path, write_geojson, write_plan, write_png, write_wpl
+from etnapatrol.field.export import (
+    FORMATS, fence_polygon, patrol_path, write_geojson, write_plan, write_png, write_wpl,
+)
 from etnapatrol.problem.maps import (
     MapError, PatrolMap, cell_centres_lonlat, latlon_to_metres, load_map, lonlat_to_cell, map_frame,
 )
@@ -121,35 +127,112 @@ def test_geojson_round_trip(etna, tour_path, tmp_path):
 
 
 def test_plan_round_trip(etna, tour_path, tmp_path):
-    plan = json.loads(write_plan(tour_path, tmp_path / "p.plan", altitude_m=60, hold_s=2).read_text())
-    assert (plan["fileType"], plan["version"], plan["groundStation"]) == ("Plan", 1, "QGroundControl")
-    mission = plan["mission"]
-    assert mission["version"] == 2 and len(mission["items"]) == 201     # a tour changes cell every move
-    assert {(i["type"], i["command"], i["frame"], i["Altitude"]) for i in mission["items"]} == {
-        ("SimpleItem", 16, 3, 60)}
-    params = np.array([i["params"][4:7] for i in mission["items"]], dtype=float)
-    assert (params[:, 2] == 60).all() and {i["params"][0] for i in mission["items"]} == {2}
-    lon, lat = centres(etna, tour_path.cells)
-    assert metres_between(params[:, 1], params[:, 0], lon, lat).max() < 1.0      # lat, lon in params 5, 6
-    home_lat, home_lon, _alt = mission["plannedHomePosition"]
+    plan = read_plan(write_plan(tour_path, tmp_path / "p.plan", altitude_m=60, hold_s=2, speed_m_s=12))
+    takeoff, *waypoints, rtl = plan["items"]
+    assert len(waypoints) == 201                                        # a tour changes cell every move
+    assert [i["doJumpId"] for i in plan["items"]] == list(range(1, 204))
+    assert all(i["autoContinue"] for i in plan["items"]) and plan["cruise_speed"] == 12
+    home_lat, home_lon, home_alt = plan["home"]
     (tlon,), (tlat,) = centres(etna, [etna.takeoff])
-    assert metres_between(home_lon, home_lat, tlon, tlat) < 1.0
-    assert [i["doJumpId"] for i in mission["items"]] == list(range(1, 202))
+    assert metres_between(home_lon, home_lat, tlon, tlat) < 1.0 and home_alt == 0
+    # take-off (MAV_CMD_NAV_TAKEOFF) over home, up to the altitude above home (frame 3)
+    assert (takeoff["command"], takeoff["frame"], takeoff["params"][6]) == (22, 3, 60)
+    assert metres_between(takeoff["params"][5], takeoff["params"][4], home_lon, home_lat) < 1.0
+    # waypoints (MAV_CMD_NAV_WAYPOINT): lat, lon in params 5, 6; hold in param 1
+    assert {(i["command"], i["frame"], i["params"][6], i["params"][0]) for i in waypoints} == {(16, 3, 60, 2)}
+    params = np.array([i["params"][4:6] for i in waypoints])
+    lon, lat = centres(etna, tour_path.cells)
+    assert metres_between(params[:, 1], params[:, 0], lon, lat).max() < 1.0
+    # return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH) takes no position (frame 2, MAV_FRAME_MISSION)
+    assert (rtl["command"], rtl["frame"]) == (20, 2)
+
+
+def test_a_plan_can_end_in_a_landing_where_the_patrol_ends(etna, tour_path, tmp_path):
+    plan = read_plan(write_plan(tour_path, tmp_path / "p.plan", end="land"))
+    land = plan["items"][-1]
+    (elon,), (elat,) = centres(etna, tour_path.cells[-1:])
+    assert (land["command"], land["frame"], land["params"][6]) == (21, 3, 0)   # MAV_CMD_NAV_LAND
+    assert metres_between(land["params"][5], land["params"][4], elon, elat) < 1.0
+    with pytest.raises(ValueError, match="--end 'hover': choose rtl or land"):
+        write_plan(tour_path, tmp_path / "q.plan", end="hover")
+
+
+@pytest.mark.parametrize("name", ["etna", "alps"])
+def test_the_geofence_holds_every_reachable_cell_and_no_more_than_their_hull(name, tmp_path):
+    m = load_map(name)
+    path = patrol_path(make_baseline("tour"), m, moves=20)
+    plan = read_plan(write_plan(path, tmp_path / "p.plan"))
+    (fence,) = plan["polygons"]
+    assert fence["inclusion"] is True and plan["circles"] == [] and plan["rally_points"] == []
+    lat, lon = np.array(fence["polygon"]).T
+    # each vertex is a corner of a cell (half-way between cell centres), to a metre
+    rows, cols = lonlat_to_cell(m, lon, lat)
+    assert np.abs(rows - np.rint(rows - 0.5) - 0.5).max() * m.cell_size_m < 1.0
+    assert np.abs(cols - np.rint(cols - 0.5) - 0.5).max() * m.cell_size_m < 1.0
+    # every reachable cell centre lies inside the fence; on the map's grid, the fence is convex
+    # and encloses nothing beyond the hull of those cells' corners
+    polygon = Polygon(np.column_stack([cols, rows]))
+    reachable = np.argwhere(m.grid & ~m.unreachable)
+    assert polygon.contains_points(reachable[:, ::-1]).all()
+    corners = np.concatenate([reachable + [dr, dc] for dr in (-0.5, 0.5) for dc in (-0.5, 0.5)])
+    assert rows.min() == pytest.approx(corners[:, 0].min(), abs=1e-3)
+    assert rows.max() == pytest.approx(corners[:, 0].max(), abs=1e-3)
+    assert cols.min() == pytest.approx(corners[:, 1].min(), abs=1e-3)
+    assert cols.max() == pytest.approx(corners[:, 1].max(), abs=1e-3)
+    edges = np.diff(np.column_stack([cols, rows])[np.r_[0:len(cols), 0, 1]], axis=0)
+    turns = edges[:-1, 0] * edges[1:, 1] - edges[:-1, 1] * edges[1:, 0]   # z of each corner's cross product
+    assert (turns > 0).all() or (turns < 0).all()
+    assert len(fence_polygon(m)) == len(lat)
+
+
+def test_qgc_rules_refuse_what_qgroundcontrol_refuses(tour_path, tmp_path):
+    """The reader is no rubber stamp: each rule, broken once, is refused."""
+    good = json.loads(write_plan(tour_path, tmp_path / "p.plan").read_text())
+    breaks = {
+        "fileType": lambda p: p.update(fileType="Mission"),
+        "mission version": lambda p: p["mission"].update(version=1),
+        "item type": lambda p: p["mission"]["items"][0].update(type="ComplexItem"),
+        "six params": lambda p: p["mission"]["items"][1]["params"].pop(),
+        "autoContinue": lambda p: p["mission"]["items"][1].pop("autoContinue"),
+        "fence version": lambda p: p["geoFence"].update(version=3),
+        "polygon version": lambda p: p["geoFence"]["polygons"][0].update(version=2),
+        "inclusion": lambda p: p["geoFence"]["polygons"][0].pop("inclusion"),
+        "two vertices": lambda p: p["geoFence"]["polygons"][0].update(polygon=[[37.7, 15.0], [37.8, 15.0]]),
+        "rally version": lambda p: p["rallyPoints"].update(version=1),
+        "home": lambda p: p["mission"].update(plannedHomePosition=[95.0, 15.0, 0]),
+    }
+    for change in breaks.values():
+        plan = json.loads(json.dumps(good))
+        change(plan)
+        (tmp_path / "bad.plan").write_text(json.dumps(plan))
+        with pytest.raises(PlanRejected):
+            read_plan(tmp_path / "bad.plan")
+    read_plan(tmp_path / "p.plan")   # and the file as written passes
 
 
 def test_wpl_round_trip_with_pymavlinks_loader(etna, tour_path, tmp_path):
     mavwp = pytest.importorskip("pymavlink.mavwp", reason="pymavlink (the test extra) reads WPL files")
-    file = write_wpl(tour_path, tmp_path / "p.waypoints", altitude_m=45)
+    file = write_wpl(tour_path, tmp_path / "p.waypoints", altitude_m=45, end="land")
     assert file.read_text().splitlines()[0] == "QGC WPL 110"
     loader = mavwp.MAVWPLoader()
-    assert loader.load(str(file)) == 202                                # home + 201 waypoints
-    home, items = loader.wp(0), [loader.wp(i) for i in range(1, 202)]
+    assert loader.load(str(file)) == 204                          # home, take-off, 201 waypoints, land
+    home, takeoff, *items, land = [loader.wp(i) for i in range(204)]
     (tlon,), (tlat,) = centres(etna, [etna.takeoff])
     assert home.current == 1 and metres_between(home.y, home.x, tlon, tlat) < 1.0
+    assert (takeoff.command, takeoff.frame, takeoff.z) == (22, 3, 45.0)
+    assert metres_between(takeoff.y, takeoff.x, tlon, tlat) < 1.0
     assert {(w.command, w.frame, w.z) for w in items} == {(16, 3, 45.0)}
     lon, lat = centres(etna, tour_path.cells)
     got = np.array([(w.x, w.y) for w in items])                          # x latitude, y longitude
     assert metres_between(got[:, 1], got[:, 0], lon, lat).max() < 1.0
+    (elon,), (elat,) = centres(etna, tour_path.cells[-1:])
+    assert (land.command, land.z) == (21, 0) and metres_between(land.y, land.x, elon, elat) < 1.0
+    # the default end: return to launch, the same items as the .plan's
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(str(write_wpl(tour_path, tmp_path / "r.waypoints"))) == 204
+    plan = read_plan(write_plan(tour_path, tmp_path / "r.plan"))
+    assert [(loader.wp(i).command, loader.wp(i).frame) for i in range(1, 204)] == [
+        (i["command"], i["frame"]) for i in plan["items"]]
 
 
 def test_png_is_written(tour_path, tmp_path):
@@ -204,9 +287,10 @@ def test_export_command_writes_all_four_formats(capsys, tmp_path, user_map, trai
         out = tmp_path / f"patrol{suffix}"
         assert main(["export", *source, "--moves", "25", "--altitude", "70", "-o", str(out)]) == 0
         assert out.stat().st_size > 0 and f"({fmt})" in capsys.readouterr().out
-    plan = json.loads((tmp_path / "patrol.plan").read_text())
-    items = plan["mission"]["items"]
-    assert items and all(i["Altitude"] == 70 for i in items)
+    plan = read_plan(tmp_path / "patrol.plan")
+    items = [i for i in plan["items"] if i["command"] == 16]
+    assert [i["command"] for i in plan["items"]] == [22, *[16] * len(items), 20] and plan["polygons"]
+    assert items and all(i["params"][6] == 70 for i in items)
     lat, lon = np.array([i["params"][4] for i in items]), np.array([i["params"][5] for i in items])
     rows, cols = lonlat_to_cell(m, lon, lat)
     # every waypoint is a cell centre of the area, to a metre

@@ -19,7 +19,8 @@ def test_two_drone_plans_geojson_and_png(tmp_path):
     for plan, path in zip(plans, paths):
         data = json.loads(plan.read_text())
         items = data["mission"]["items"]
-        assert data["fileType"] == "Plan" and len(items) == len(path.waypoints()[0])
+        waypoints = [i for i in items if i["command"] == 16]   # between the take-off and the return
+        assert data["fileType"] == "Plan" and len(waypoints) == len(path.waypoints()[0])
         lon, lat = path.lonlat(path.cells[:1])[0]
         assert data["mission"]["plannedHomePosition"][:2] == pytest.approx([lat, lon])
     (geo,) = write_fleet(paths, tmp_path / "etna-cyclic.geojson", "geojson")

@@ -8,7 +8,6 @@ this runs the new one.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import subprocess
@@ -16,6 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from qgc_plan import read_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 MARKER = "<!-- walkthrough: tests/test_readme.py runs every command of the next block, in order -->"
@@ -58,10 +58,12 @@ def test_a_fresh_folder_follows_the_walkthrough_verbatim(tmp_path):
                               timeout=300)
         assert done.returncode == 0, f"{command}\n{done.stdout}\n{done.stderr}"
         assert "Traceback" not in done.stderr, done.stderr
-    # the mission file a newcomer ends with, read back
+    # the mission file a newcomer ends with, read back by QGroundControl's rules: take-off,
+    # waypoints at 60 m, return to launch, an inclusion geofence
     for name in ("my_area-agent.plan", "my_area-tour.plan"):
-        plan = json.loads((tmp_path / name).read_text())
-        items = plan["mission"]["items"]
-        assert plan["fileType"] == "Plan" and len(items) > 100
-        assert {(i["command"], i["frame"], i["Altitude"]) for i in items} == {(16, 3, 60)}
+        plan = read_plan(tmp_path / name)
+        takeoff, *waypoints, rtl = plan["items"]
+        assert (takeoff["command"], rtl["command"]) == (22, 20) and len(waypoints) > 100
+        assert {(i["command"], i["frame"], i["params"][6]) for i in waypoints} == {(16, 3, 60)}
+        assert [f["inclusion"] for f in plan["polygons"]] == [True]
     assert (tmp_path / "my_area" / "grid.csv").is_file() and (tmp_path / "my_area-tour.png").stat().st_size > 0

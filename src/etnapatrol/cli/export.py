@@ -29,14 +29,14 @@ def _positive_float(text: str) -> float:
 
 def register(subparsers) -> None:
     """Add ``export`` to the ``etnapatrol`` command."""
-    from ..field.export import DEFAULT_ALTITUDE_M, FORMATS
+    from ..field.export import DEFAULT_ALTITUDE_M, FORMATS, MISSION_ENDS
 
     p = subparsers.add_parser(
         "export", help="write a patrol (a trained run or a baseline) as GeoJSON, .plan, WPL or PNG",
         description="Fly a policy for --moves moves from --start on a map and write its path: GeoJSON "
-                    "(RFC 7946), a QGroundControl .plan (MAV_CMD_NAV_WAYPOINT items at --altitude "
-                    "metres above the take-off cell), a MAVLink QGC WPL 110 file, or a PNG over the "
-                    "map. The map needs a geographic anchor (`etnapatrol gridmap --anchor`).")
+                    "(RFC 7946), a QGroundControl .plan (take-off, one waypoint a cell at --altitude "
+                    "metres above the start cell, return to launch or land, a geofence around the area), "
+                    "a MAVLink QGC WPL 110 file with the same items, or a PNG over the map. The map needs a geographic anchor (`etnapatrol gridmap --anchor`).")
     p.add_argument("run", nargs="?", metavar="RUN",
                    help="a trained run: its folder, its hash (prefix) under --dir, or latest; or give --policy")
     p.add_argument("--policy", metavar="NAME",
@@ -61,6 +61,9 @@ def register(subparsers) -> None:
     p.add_argument("--speed", type=_positive_float, default=15.0, metavar="M/S",
                    help="cruise speed in metres per second: the .plan's cruiseSpeed and the flight time printed "
                         "(default: 15)")
+    p.add_argument("--end", choices=MISSION_ENDS, default="rtl",
+                   help="how the .plan / WPL mission ends: rtl (return to launch) or land where the patrol "
+                        "ends (default: rtl)")
     p.add_argument("--hold", type=float, default=0.0, metavar="S", help="hold time at each waypoint, seconds "
                                                                          "(default: 0)")
     p.add_argument("--format", choices=tuple(FORMATS), default=None,
@@ -111,33 +114,53 @@ def run_export(args) -> int:
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
         path = _run_path(args)
-    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold, speed_m_s=args.speed)
+    write_patrol(path, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold, speed_m_s=args.speed,
+                 end=args.end)
     steps, _cells = path.waypoints()
+    mission = {"rtl": "take-off, waypoints, return to launch, geofence",
+               "land": "take-off, waypoints, landing at the end, geofence"}[args.end]
     print(f"wrote {args.out} ({fmt}): {path.policy} on {path.patrol_map.name}, {path.moves} moves from "
           f"{path.start}, {len(steps)} waypoints, {path.illegal_moves} illegal moves"
-          + (f", {args.altitude:g} m above take-off" if fmt in ("plan", "wpl") else ""))
+          + (f", {args.altitude:g} m above take-off ({mission})" if fmt in ("plan", "wpl") else ""))
     minutes = (path.length_m / args.speed + args.hold * len(steps)) / 60
     print(f"mission: {path.length_m / 1000:.1f} km, {minutes:.0f} min at {args.speed:g} m/s"
-          + (f" with {args.hold:g} s holds" if args.hold else "")
-          + "; moves out of the area were masked (the policy chose among legal moves only)")
+          + (f" with {args.hold:g} s holds" if args.hold else "") + f"; {_masking(path)}")
     stuck = _stuck_warning(path)
     if stuck:
         print(f"etnapatrol export: warning: {stuck}", file=sys.stderr)
     return 0
 
 
+def _masking(path) -> str:
+    """What the mask did to the path, in words (:attr:`PatrolPath.masked_moves`)."""
+    if path.masked_moves is None:
+        return "the policy chose among legal moves only (moves out of the area masked)"
+    if path.masked_moves == 0:
+        return "the agent never chose a move out of the area"
+    return (f"masked {path.masked_moves} of the agent's {path.moves} moves: it chose a move out of the area "
+            f"and flew its best legal move instead")
+
+
 def _stuck_warning(path) -> str | None:
-    """A warning when the path spends a tenth of its moves or more going back and forth on two
-    cells (``stuck_steps``, :func:`etnapatrol.problem.metrics.path_metrics`), else None."""
-    from ..problem.metrics import path_metrics
+    """A warning when the path spends a tenth of its moves or more stuck, by the package's path
+    measures: going back and forth on two cells (``stuck_steps``,
+    :func:`etnapatrol.problem.metrics.path_metrics`), or round one cycle of a few cells, at most a
+    quarter of the reachable area (:func:`etnapatrol.problem.metrics.longest_cycle`); else None."""
+    from ..problem.metrics import STUCK_MIN_MOVES, longest_cycle, path_metrics
 
     m = path.patrol_map
+    least = max(STUCK_MIN_MOVES, path.moves // 10)
     measures = path_metrics(path.cells[None], m.interest, m.metric_mask)
     stuck = int(measures["stuck_steps"][0])
-    if stuck < max(1, path.moves // 10):
-        return None
-    return (f"the path is stuck: {stuck} of its {path.moves} moves go back and forth on two cells "
-            f"(longest {int(measures['longest_loop'][0])} moves); not a patrol worth flying")
+    if stuck >= least:
+        return (f"the path is stuck: {stuck} of its {path.moves} moves go back and forth on two cells "
+                f"(longest {int(measures['longest_loop'][0])} moves); not a patrol worth flying")
+    reachable = int((m.grid & ~m.unreachable).sum())
+    moves, period, start = longest_cycle(path.cells, max(2, reachable // 4))
+    if moves >= least and moves >= 2 * period:   # the cycle flown at least twice over
+        return (f"the path is stuck: {moves} of its {path.moves} moves (from step {start}) go round the same "
+                f"{period} cells of the {reachable} it can reach; not a patrol worth flying")
+    return None
 
 
 def _run_path(args):

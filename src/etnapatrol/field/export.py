@@ -6,10 +6,13 @@ the cells it flies over as
 
 - GeoJSON (RFC 7946: WGS 84, positions ``[lon, lat]``): a LineString of the path and one Point
   per step with its step index, cell and the cell's interest R_abs0;
-- a QGroundControl ``.plan`` (mission version 2): one ``SimpleItem`` per waypoint, command 16
-  (MAV_CMD_NAV_WAYPOINT), frame 3 (MAV_FRAME_GLOBAL_RELATIVE_ALT) at the chosen altitude and hold
-  time, ``plannedHomePosition`` at the take-off (start) cell;
-- a MAVLink ``QGC WPL 110`` waypoint file (item 0 the home position, then the waypoints;
+- a QGroundControl ``.plan`` (mission version 2), a mission a ground station flies: a take-off
+  (MAV_CMD_NAV_TAKEOFF, 22) over the start cell, one waypoint (MAV_CMD_NAV_WAYPOINT, 16) per
+  cell change, then a return to launch (MAV_CMD_NAV_RETURN_TO_LAUNCH, 20) or a landing where the
+  patrol ends (MAV_CMD_NAV_LAND, 21); frame 3 (MAV_FRAME_GLOBAL_RELATIVE_ALT) at the chosen
+  altitude and hold time, ``plannedHomePosition`` at the start cell, and an inclusion geofence:
+  the convex hull of the corners of every cell the drone can reach (:func:`fence_polygon`);
+- a MAVLink ``QGC WPL 110`` waypoint file with the same items (item 0 the home position;
   latitude in param 5, longitude in param 6);
 - a PNG of the path over the map, coloured by step with numbered steps.
 
@@ -36,15 +39,23 @@ import numpy as np
 
 from ..problem.maps import MapError, PatrolMap, cell_centres_lonlat, load_map
 
-__all__ = ["PatrolPath", "patrol_path", "write_geojson", "write_plan", "write_wpl", "write_png",
-           "write_patrol", "FORMATS", "DEFAULT_ALTITUDE_M"]
+__all__ = ["PatrolPath", "patrol_path", "fence_polygon", "write_geojson", "write_plan", "write_wpl", "write_png",
+           "write_patrol", "FORMATS", "DEFAULT_ALTITUDE_M", "MISSION_ENDS"]
 
 #: Default flight altitude above the take-off point, metres (frame 3 is relative to home).
 DEFAULT_ALTITUDE_M = 50.0
 
-# MAVLink numbers (common.xml): MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT.
+#: How a mission ends (``--end``): return to launch, or land where the patrol ends.
+MISSION_ENDS = ("rtl", "land")
+
+# MAVLink numbers (common.xml): MAV_CMD_NAV_WAYPOINT, _RETURN_TO_LAUNCH, _LAND, _TAKEOFF;
+# MAV_FRAME_GLOBAL, MAV_FRAME_MISSION (no position), MAV_FRAME_GLOBAL_RELATIVE_ALT.
 _NAV_WAYPOINT = 16
+_NAV_RETURN_TO_LAUNCH = 20
+_NAV_LAND = 21
+_NAV_TAKEOFF = 22
 _FRAME_GLOBAL = 0
+_FRAME_MISSION = 2
 _FRAME_GLOBAL_RELATIVE_ALT = 3
 
 
@@ -62,6 +73,10 @@ class PatrolPath:
     """Seed of the episode (``env.reset(seed=...)``): the baselines' random choices follow it."""
     illegal_moves: int
     """Moves that would have left the area and left the drone in place instead."""
+    masked_moves: int | None = None
+    """Moves where a Q-policy's own first choice would have left the area and the mask flew its
+    best legal move instead; None for a policy that chooses among legal moves by itself (a
+    baseline) or a path flown without the mask."""
 
     @property
     def moves(self) -> int:
@@ -121,8 +136,15 @@ def patrol_path(policy: Any, patrol_map: "str | os.PathLike | PatrolMap" = "etna
         policy.reset(env)
         width = base.shape[1]
         positions = [int(env.dynamics.positions[0])]
+        # a Q-policy (trained agent) also says which move it wanted: was the mask needed?
+        counts_masked = masked and callable(getattr(policy, "q_values", None))
+        masked_moves = 0
+        first_action = int(getattr(env.action_space, "start", 0))
         for _ in range(int(moves)):
             mask = env.action_masks() if masked else None
+            if counts_masked:
+                wanted = int(np.asarray(policy.predict(obs, True)[0]))
+                masked_moves += int(not mask[wanted - first_action])
             obs, _reward, terminated, truncated, info = env.step(policy.act(obs, env, action_mask=mask))
             positions.append(int(env.dynamics.positions[0]))
             if terminated:
@@ -132,7 +154,7 @@ def patrol_path(policy: Any, patrol_map: "str | os.PathLike | PatrolMap" = "etna
         env.close()
     cells = np.column_stack(np.divmod(np.asarray(positions, dtype=np.int64), width))
     return PatrolPath(patrol_map=base, cells=cells, policy=name or getattr(policy, "name", type(policy).__name__),
-                      seed=int(seed), illegal_moves=illegal)
+                      seed=int(seed), illegal_moves=illegal, masked_moves=masked_moves if counts_masked else None)
 
 
 def _check_start(patrol_map: PatrolMap, start) -> tuple[int, int]:
@@ -176,51 +198,90 @@ def write_geojson(path: PatrolPath, file: str | os.PathLike) -> Path:
     return _write_text(file, json.dumps(_geojson(path), indent=1) + "\n")
 
 
-def _plan(path: PatrolPath, altitude_m: float, hold_s: float, speed_m_s: float = 15.0) -> dict[str, Any]:
+def fence_polygon(patrol_map: PatrolMap) -> np.ndarray:
+    """float (K, 2) ``[lat, lon]`` of an inclusion geofence: the convex hull of the corners of the
+    cells the drone can reach (the take-off cell's area), counter-clockwise on the map as seen
+    from above, first vertex not repeated."""
+    import cv2
+
+    rows, cols = np.nonzero(patrol_map.grid & ~patrol_map.unreachable)
+    corners = np.concatenate([np.column_stack([cols + dc, rows + dr]) for dr in (-0.5, 0.5) for dc in (-0.5, 0.5)])
+    hull = cv2.convexHull(corners.astype(np.float32), clockwise=True)[:, 0, :].astype(np.float64)
+    lon, lat = cell_centres_lonlat(patrol_map, hull[:, 1], hull[:, 0])
+    return np.column_stack([lat, lon])
+
+
+def _mission_items(path: PatrolPath, altitude_m: float, hold_s: float, end: str) -> list[tuple]:
+    """(command, frame, params 1..7) of every mission item: take-off over the start cell, one
+    waypoint per cell change, then return to launch or land where the patrol ends."""
+    if end not in MISSION_ENDS:
+        raise ValueError(f"--end {end!r}: choose {' or '.join(MISSION_ENDS)} (return to launch, or land "
+                         f"where the patrol ends)")
     _steps, cells = path.waypoints()
     coords = path.lonlat(cells)
-    home_lon, home_lat = path.lonlat(cells[:1])[0]
-    items = [{"AMSLAltAboveTerrain": None, "Altitude": altitude_m, "AltitudeMode": 1, "autoContinue": True,
-              "command": _NAV_WAYPOINT, "doJumpId": i + 1, "frame": _FRAME_GLOBAL_RELATIVE_ALT,
-              # hold, acceptance radius, pass radius, yaw (NaN: unchanged), lat, lon, alt
-              "params": [hold_s, 0, 0, None, float(lat), float(lon), altitude_m], "type": "SimpleItem"}
-             for i, (lon, lat) in enumerate(coords)]
+    (home_lon, home_lat), (last_lon, last_lat) = coords[0], coords[-1]
+    nan = float("nan")   # a yaw of NaN: unchanged
+    items = [(_NAV_TAKEOFF, _FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, 0.0, nan, home_lat, home_lon, altitude_m))]
+    items += [(_NAV_WAYPOINT, _FRAME_GLOBAL_RELATIVE_ALT, (hold_s, 0.0, 0.0, nan, lat, lon, altitude_m))
+              for lon, lat in coords]
+    if end == "rtl":
+        items.append((_NAV_RETURN_TO_LAUNCH, _FRAME_MISSION, (0.0,) * 7))
+    else:
+        items.append((_NAV_LAND, _FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, 0.0, nan, last_lat, last_lon, 0.0)))
+    return [(command, frame, tuple(float(v) for v in params)) for command, frame, params in items]
+
+
+def _plan(path: PatrolPath, altitude_m: float, hold_s: float, speed_m_s: float = 15.0,
+          end: str = "rtl") -> dict[str, Any]:
+    home_lon, home_lat = path.lonlat(path.cells[:1])[0]
+    items = []
+    for i, (command, frame, params) in enumerate(_mission_items(path, altitude_m, hold_s, end)):
+        item = {"autoContinue": True, "command": command, "doJumpId": i + 1, "frame": frame,
+                # QGroundControl writes NaN params as JSON null
+                "params": [None if np.isnan(v) else v for v in params], "type": "SimpleItem"}
+        if frame == _FRAME_GLOBAL_RELATIVE_ALT:
+            item.update(AMSLAltAboveTerrain=None, Altitude=params[6], AltitudeMode=1)
+        items.append(item)
+    fence = [[float(lat), float(lon)] for lat, lon in fence_polygon(path.patrol_map)]
     return {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
             "mission": {"version": 2, "firmwareType": 12, "vehicleType": 2, "cruiseSpeed": speed_m_s,
                         "hoverSpeed": 5, "plannedHomePosition": [float(home_lat), float(home_lon), 0],
                         "items": items},
-            "geoFence": {"circles": [], "polygons": [], "version": 2},
+            "geoFence": {"circles": [], "polygons": [{"inclusion": True, "polygon": fence, "version": 1}],
+                         "version": 2},
             "rallyPoints": {"points": [], "version": 2}}
 
 
 def write_plan(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float = DEFAULT_ALTITUDE_M,
-               hold_s: float = 0.0, speed_m_s: float = 15.0) -> Path:
-    """A QGroundControl mission (``.plan``, mission version 2) of the path's waypoints.
+               hold_s: float = 0.0, speed_m_s: float = 15.0, end: str = "rtl") -> Path:
+    """A QGroundControl mission (``.plan``, mission version 2): take-off, the path's waypoints,
+    then return to launch (``end="rtl"``) or land where the patrol ends (``end="land"``), inside
+    an inclusion geofence around the reachable cells.
 
-    Firmware PX4 (12) and a multirotor (2); every item a MAV_CMD_NAV_WAYPOINT at ``altitude_m``
-    above home (frame 3) with ``hold_s`` seconds of hold; home is the start cell at altitude 0
-    (relative). The yaw param is written as JSON null, as QGroundControl writes NaN.
+    Firmware PX4 (12) and a multirotor (2); the take-off and every waypoint at ``altitude_m``
+    above home (frame 3), waypoints with ``hold_s`` seconds of hold; home is the start cell at
+    altitude 0 (relative). The yaw param is written as JSON null, as QGroundControl writes NaN.
     """
     _check_flight(altitude_m, hold_s)
     if not (np.isfinite(speed_m_s) and speed_m_s > 0):
         raise ValueError(f"--speed {speed_m_s!r}: give a cruise speed in metres per second > 0")
-    plan = _plan(path, float(altitude_m), float(hold_s), float(speed_m_s))
+    plan = _plan(path, float(altitude_m), float(hold_s), float(speed_m_s), end)
     return _write_text(file, json.dumps(plan, indent=4) + "\n")
 
 
 def write_wpl(path: PatrolPath, file: str | os.PathLike, *, altitude_m: float = DEFAULT_ALTITUDE_M,
-              hold_s: float = 0.0) -> Path:
-    """A MAVLink ``QGC WPL 110`` file: item 0 home (the start cell, frame 0, current), then one
-    waypoint per cell change (frame 3, ``altitude_m`` above home, ``hold_s`` hold).
+              hold_s: float = 0.0, end: str = "rtl") -> Path:
+    """A MAVLink ``QGC WPL 110`` file: item 0 home (the start cell, frame 0, current), then the
+    .plan's items: take-off, one waypoint per cell change, return to launch or land.
 
     Columns (tab-separated): INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE.
     """
     _check_flight(altitude_m, hold_s)
-    _steps, cells = path.waypoints()
-    coords = path.lonlat(cells)
-    rows = [(0, 1, _FRAME_GLOBAL, _NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, coords[0, 1], coords[0, 0], 0.0, 1)]
-    rows += [(i, 0, _FRAME_GLOBAL_RELATIVE_ALT, _NAV_WAYPOINT, hold_s, 0.0, 0.0, 0.0, lat, lon, altitude_m, 1)
-             for i, (lon, lat) in enumerate(coords, start=1)]
+    home_lon, home_lat = path.lonlat(path.cells[:1])[0]
+    rows = [(0, 1, _FRAME_GLOBAL, _NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0, home_lat, home_lon, 0.0, 1)]
+    rows += [(i, 0, frame, command, *(0.0 if np.isnan(v) else v for v in params), 1)
+             for i, (command, frame, params) in enumerate(_mission_items(path, float(altitude_m), float(hold_s), end),
+                                                          start=1)]
     lines = ["QGC WPL 110"] + ["\t".join(_wpl_field(v) for v in row) for row in rows]
     return _write_text(file, "\n".join(lines) + "\n")
 
@@ -298,14 +359,15 @@ FORMATS: dict[str, tuple[Callable[..., Path], str]] = {
 
 
 def write_patrol(path: PatrolPath, file: str | os.PathLike, format: str, *,
-                 altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0, speed_m_s: float = 15.0) -> Path:
+                 altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0, speed_m_s: float = 15.0,
+                 end: str = "rtl") -> Path:
     """Write ``path`` in ``format`` (a key of :data:`FORMATS`); returns the file. ``speed_m_s`` is
-    the .plan's cruise speed."""
+    the .plan's cruise speed; ``end`` how a .plan or WPL mission ends (:data:`MISSION_ENDS`)."""
     if format not in FORMATS:
         raise ValueError(f"unknown export format {format!r}; choose one of {', '.join(FORMATS)}")
     writer, _suffix = FORMATS[format]
     if format == "plan":
-        return writer(path, file, altitude_m=altitude_m, hold_s=hold_s, speed_m_s=speed_m_s)
+        return writer(path, file, altitude_m=altitude_m, hold_s=hold_s, speed_m_s=speed_m_s, end=end)
     if format == "wpl":
-        return writer(path, file, altitude_m=altitude_m, hold_s=hold_s)
+        return writer(path, file, altitude_m=altitude_m, hold_s=hold_s, end=end)
     return writer(path, file)

@@ -25,6 +25,10 @@ A-B loop, since it averages only over the cells visited; these are not:
 * ``longest_loop``: the longest stretch of moves spent on at most two cells (an A-B loop, or
   standing still against an edge).
 * ``stuck_steps``: the moves spent in such stretches of at least ``STUCK_MIN_MOVES`` moves.
+
+:func:`longest_cycle` widens ``longest_loop`` from two cells to a few: the longest stretch of a
+path that repeats one short cycle of cells (period 2 .. ``max_period``), e.g. a drone going round
+the same 4 cells for its last 150 moves.
 """
 
 from __future__ import annotations
@@ -194,3 +198,28 @@ def path_metrics(paths: np.ndarray, interest0: np.ndarray, metric_mask: np.ndarr
             run = 0
     return {"weighted_idleness": weighted_idleness, "reversal_share": reversal_share,
             "longest_loop": longest.astype(np.float64), "stuck_steps": stuck.astype(np.float64)}
+
+
+def longest_cycle(path: np.ndarray, max_period: int) -> tuple[int, int, int]:
+    """(moves, period, start step) of the longest stretch of one path spent going round a cycle
+    of ``period`` cells (2 <= period <= ``max_period``): position t equal to position t - period
+    all along it. ``path`` is (T + 1, 2), (row, col) at the start and after each move; (0, 0, 0)
+    for a path that repeats no cycle. The stretch begins at ``path[start]``. With period 2 the stretch is ``longest_loop``'s.
+
+    A stretch of k repeats of period p spans k + p - 1 moves on at most p cells; the shortest
+    period wins a tie (an A-B loop is also a cycle of period 4).
+    """
+    path = np.asarray(path, dtype=np.int64)
+    flat = path[:, 0] * (int(path[:, 1].max(initial=0)) + 1) + path[:, 1]
+    best = (0, 0, 0)
+    for period in range(2, min(int(max_period), len(flat) - 1) + 1):
+        repeat = np.concatenate([[False], flat[period:] == flat[:-period], [False]])
+        edges = np.flatnonzero(np.diff(repeat.astype(np.int8)))
+        starts, stops = edges[::2], edges[1::2]   # runs of repeats: [start, stop) in repeat index
+        if not len(starts):
+            continue
+        k = int(np.argmax(stops - starts))
+        moves = int(stops[k] - starts[k]) + period - 1
+        if moves > best[0]:
+            best = (moves, period, int(starts[k]))
+    return best
