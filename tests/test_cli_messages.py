@@ -266,6 +266,13 @@ def test_a_run_carries_its_map_and_refuses_a_changed_one(capsys, tmp_path, monke
     code, out, err = run_cli(capsys, "evaluate", "latest", "--dir", work / "runs", "--episodes", "1")
     assert code == 0, err
     assert run_cli(capsys, "export", "latest", "--dir", work / "runs", "--moves", "5", "-o", "x.plan")[0] == 0
+    # train names the same run from here: the map by its folder, the run found finished, no new run
+    (run_dir / "done.json").rename(run_dir / "done.json.kept")   # as if interrupted: train resumes it
+    tiny_here = [a if a != "area" else str(work / "area") for a in tiny]
+    code, out, err = run_cli(capsys, "train", *tiny_here, "--out", work / "runs")
+    assert code == 0, err
+    assert [p.name for p in (work / "runs").iterdir()] == [run_dir.name] and (run_dir / "done.json").is_file()
+    assert json.loads((run_dir / "config.json").read_text()) == hashed
 
     img[0:60, 30:40] = 255  # the area loses a column of cells
     cv2.imwrite(str(image), img)

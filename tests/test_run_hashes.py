@@ -64,3 +64,15 @@ def test_kept_weights_load_and_name_their_run(path):
     policy, env = load_kept_policy(path)
     obs, _ = env.reset(seed=0)
     assert 0 <= policy.act(obs, env) < env.action_space.n
+
+
+def test_a_map_reached_by_another_path_is_the_same_run(tmp_path, monkeypatch):
+    """The hash names a map by its folder's name and content, not by the path typed."""
+    from etnapatrol.problem.maps import maps_dir
+
+    kwargs = dict(preset="ddqn", obs="rgb", budget="quick", seed=0, relevance="interest")
+    by_name = RunConfig.create(map="etna", **kwargs).run_hash()
+    assert RunConfig.create(map=str((maps_dir() / "etna").resolve()), **kwargs).run_hash() == by_name
+    monkeypatch.chdir(maps_dir())
+    assert RunConfig.create(map="./etna", **kwargs).run_hash() == by_name
+    assert RunConfig.create(map="alps", **kwargs).run_hash() != by_name

@@ -220,10 +220,16 @@ class RunConfig:
     def hash_payload(self) -> dict[str, Any]:
         """What the hash covers: the config, plus a digest of the map's cells and interest.
 
-        A map is named by its folder; its digest makes a changed map file a new run. Agent fields
+        A map is named by its folder's name (whatever path reached it); its digest makes a changed
+        map file a new run. Agent fields
         of ``_HASH_NEUTRAL_DEFAULTS`` at their default are left out (older runs keep their hash).
         """
         payload = self.to_dict()
+        map_value = payload["env"].get("map")
+        if isinstance(map_value, (str, os.PathLike)):
+            # by the folder's name, not the path typed: `--map area` here and `--map ../A/area`
+            # from another folder are one run (the digest below tells two contents apart)
+            payload["env"]["map"] = Path(map_value).name or str(map_value)
         for name, default in _HASH_NEUTRAL_DEFAULTS.items():
             if payload["agent"].get(name, default) == default:
                 payload["agent"].pop(name, None)
