@@ -129,3 +129,54 @@ def test_a_manifest_rewritten_without_notebook_runs_keeps_the_commit_they_ran_at
     manifest = reproduce.write_manifest(tmp_path)
     assert manifest["commit"] == "abc1234"
     assert json.loads((tmp_path / "manifest.json").read_text())["commit"] == "abc1234"
+
+
+def test_from_records_reads_another_folders_records_and_writes_into_a_scratch_one(tmp_path, capsys):
+    """`reproduce --from-records --records DIR --results-dir X`: the runs come from DIR's records
+    (nothing trains, nothing is copied into X's records); without DIR, X's own records are looked
+    for and their absence is the error that names the hashes."""
+    from etnapatrol.study.run_records import RecordMissingError
+
+    committed = tmp_path / "committed"
+    trained = study.setup("03_dqn_vs_ddqn", budget="smoke", results_dir=committed,
+                          runs_dir=tmp_path / "runs").train()
+    hashes = sorted(r.hash for rs in trained.values() for r in rs)
+    assert sorted(p.name for p in (committed / "records" / "runs").iterdir()) == hashes
+
+    scratch, no_runs = tmp_path / "scratch", tmp_path / "no-runs"
+    ctx = study.setup("03_dqn_vs_ddqn", budget="smoke", results_dir=scratch, runs_dir=no_runs,
+                      from_records=str(committed))
+    runs = ctx.train()
+    assert sorted(r.hash for rs in runs.values() for r in rs) == hashes
+    assert all(r.record.parent == committed / "records" / "runs" for rs in runs.values() for r in rs)
+    assert not any(no_runs.iterdir()) and not any((scratch / "records").iterdir())
+    with pytest.raises(RecordMissingError, match="have no record under"):
+        study.setup("03_dqn_vs_ddqn", budget="smoke", results_dir=scratch, runs_dir=no_runs,
+                    from_records=True).train()
+    with pytest.raises(ValueError, match="does not exist; give a results folder holding records/runs/"):
+        study.setup("03_dqn_vs_ddqn", budget="smoke", results_dir=scratch, from_records=str(tmp_path / "nope"))
+    # the parameter reaches the notebook as the folder, a name its parameters cell declares
+    params = reproduce.notebook_parameters("03_dqn_vs_ddqn", budget="smoke", results_dir=scratch, runs_dir=no_runs,
+                                           workers=1, device="cpu", from_records=committed)
+    assert params["from_records"] == str(committed)
+    reproduce.check_parameters(reproduce.default_notebooks_dir() / "03_dqn_vs_ddqn.ipynb", params)
+    # the command: --records without --from-records, and a folder without records, are one line each
+    for argv, message in ((["--records", str(committed)], "add --from-records"),
+                          (["--from-records", "--records", str(tmp_path / "nope")], "no records/runs/ there")):
+        assert main(["reproduce", "--budget", "smoke", "--results-dir", str(scratch), *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0]
+
+
+def test_from_records_defaults_to_the_committed_records_for_a_scratch_results_dir(tmp_path, capsys):
+    import argparse
+
+    from etnapatrol.cli.reproduce import _records_source
+
+    args = argparse.Namespace(from_records=True, records=None, results_dir=str(tmp_path / "scratch"))
+    source = _records_source(args)
+    assert source == reproduce.default_notebooks_dir().parent / "results"
+    assert (source / "records" / "runs").is_dir() and "reading the run records of" in capsys.readouterr().err
+    (tmp_path / "scratch" / "records" / "runs").mkdir(parents=True)
+    assert _records_source(args) is True          # a results folder with its own records keeps them
+    assert _records_source(argparse.Namespace(from_records=False, records=None, results_dir="x")) is False

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import int_at_least
+from . import UserError, int_at_least
 
 __all__ = ["register"]
 
@@ -48,8 +48,11 @@ def register(subparsers) -> None:
                    help="with --backend ray: the Ray cluster to use ('auto' on a node of a cluster, or "
                         "HOST:PORT); default: a local Ray of --workers CPUs started for this command")
     p.add_argument("--from-records", action="store_true",
-                   help="train nothing: every figure from the run records committed under "
-                        "<results-dir>/records/runs/ (a missing record is an error)")
+                   help="train nothing: every figure from the run records under <records>/records/runs/ "
+                        "(a missing record is an error)")
+    p.add_argument("--records", default=None, metavar="DIR",
+                   help="with --from-records: the results folder holding records/runs/ (default: "
+                        "--results-dir when it holds them, else the checkout's committed results/)")
     p.add_argument("--results-dir", default="results", help="where figures, tables and the manifest go")
     p.add_argument("--runs-dir", default=None, help="the run cache (default: <results-dir>/../runs)")
     p.add_argument("--notebooks-dir", default=None,
@@ -76,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
                                notebooks_dir=args.notebooks_dir, results_dir=args.results_dir)))
         return 0
     manifest = reproduce(args.budget, only=args.only, workers=args.workers, backend=args.backend,
-                         address=args.address, from_records=args.from_records, results_dir=args.results_dir,
+                         address=args.address, from_records=_records_source(args), results_dir=args.results_dir,
                          runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
                          device=args.device,
                          cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,
@@ -87,3 +90,24 @@ def _run(args: argparse.Namespace) -> int:
     if manifest["missing"]:
         print(f"not made yet: {', '.join(manifest['missing'])}")
     return 0
+
+
+def _records_source(args: argparse.Namespace):
+    """``from_records`` for :func:`etnapatrol.study.reproduce.reproduce`: False, True (the records
+    of --results-dir) or the folder holding them (--records, or the committed results/)."""
+    from pathlib import Path
+
+    from etnapatrol.study.reproduce import default_notebooks_dir
+
+    if args.records is not None and not args.from_records:
+        raise UserError("--records DIR names where --from-records reads the run records; add --from-records")
+    if not args.from_records:
+        return False
+    if args.records is not None:
+        return Path(args.records)
+    if (Path(args.results_dir) / "records" / "runs").is_dir():
+        return True
+    committed = default_notebooks_dir().parent / "results"
+    print(f"etnapatrol reproduce: {args.results_dir}/records/runs/ does not exist: reading the run records "
+          f"of {committed}/", file=sys.stderr)
+    return committed

@@ -83,6 +83,10 @@ class StudyContext:
     from_records: bool = False
     """Train nothing: every run comes from its record under ``records/runs/`` (a missing record,
     or a result the records lack, is an error); ``etnapatrol reproduce --from-records``."""
+    records_dir: Path | None = None
+    """Where the run records are read from (``<records_dir>/records/runs/``): the committed
+    ``results/`` while the figures go to a scratch ``results_dir``
+    (``etnapatrol reproduce --from-records --records DIR``); None: :attr:`output_dir`."""
 
     @property
     def map_name(self) -> str:
@@ -147,7 +151,7 @@ class StudyContext:
 
         configs = self.run_configs(names, seeds)
         device = None if self.device == "cpu" else self.device
-        records_root = self.output_dir
+        records_root = self.records_dir or self.output_dir
         chosen: dict[str, Any] = {}
         to_train: list[Any] = []
         for c in (c for cs in configs.values() for c in cs):
@@ -175,8 +179,10 @@ class StudyContext:
             chosen[run.hash] = run
         for run in chosen.values():
             if run.path.parent != (records_root / "records" / "runs"):
-                write_record(run, records_root)
-            elif not self.from_records:  # known by its record only: its weights, when needed, by training
+                write_record(run, self.output_dir)   # a trained run's record goes beside its figures
+                run.record = record_path(self.output_dir, run.hash)
+                continue
+            if not self.from_records:  # known by its record only: its weights, when needed, by training
                 run.weights_source = functools.partial(self._train_again, run.config)
             run.record = record_path(records_root, run.hash)
         out: dict[str, list[Any]] = {}
@@ -316,7 +322,8 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
           results_dir: str | os.PathLike = "../results", runs_dir: str | os.PathLike | None = None,
           workers: int = 1, device: str = "cpu", base_dir: str | os.PathLike | None = None,
           progress: bool = False, map: str | os.PathLike | None = None,  # noqa: A002
-          backend: str = "local", address: str | None = None, from_records: bool = False) -> StudyContext:
+          backend: str = "local", address: str | None = None,
+          from_records: bool | str | os.PathLike = False) -> StudyContext:
     """Open a notebook's :class:`StudyContext` from its parameters (checked here, once).
 
     ``results_dir`` and ``runs_dir`` may be relative to ``base_dir`` (default: the working
@@ -325,7 +332,9 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
     bar per training cell. ``map`` (notebooks of :data:`MAP_PARAMETERS` only) is a map name or
     folder in place of the thesis' map; the thesis' own map gives None (the study as committed).
     ``backend`` and ``address`` choose where the runs train (:func:`etnapatrol.runs.executors.train_many`);
-    ``from_records`` trains nothing and takes every run from its record (:meth:`StudyContext.train`).
+    ``from_records`` trains nothing and takes every run from its record (:meth:`StudyContext.train`):
+    ``True`` from ``<results_dir>/records/runs/``, a folder (relative to ``base_dir``) from
+    ``<folder>/records/runs/``, e.g. the committed ``results/`` while the figures go elsewhere.
     """
     from ..runs.budgets import get_budget
 
@@ -347,9 +356,15 @@ def setup(notebook: str, *, budget: str = "smoke", seeds: Sequence[int] = (0,),
     for d in (results / "figures", results / "tables", results / "records", runs):
         d.mkdir(parents=True, exist_ok=True)
     user_map = _user_map(notebook, map, base_dir)
+    records_dir = None
+    if not isinstance(from_records, (bool, np.bool_)) and from_records is not None:
+        records_dir = _resolve_dir(from_records, base_dir)
+        if not (records_dir / "records" / "runs").is_dir():
+            raise ValueError(f"from_records={str(from_records)!r}: {records_dir / 'records' / 'runs'} does not "
+                             f"exist; give a results folder holding records/runs/ (the committed one is results/)")
     _set_torch_threads(1)
     return StudyContext(notebook, budget_name, seeds, results, runs, int(workers), str(device), bool(progress),
-                        user_map, backend, address, bool(from_records))
+                        user_map, backend, address, bool(from_records), records_dir)
 
 
 def _user_map(notebook: str, map_value: Any, base_dir: Any) -> str | None:

@@ -175,7 +175,8 @@ def _scratch_environment(threads: int = 1):
 def notebook_parameters(notebook: str, *, budget: str, results_dir: Path, runs_dir: Path, workers: int,
                         device: str, seeds: Sequence[int] | None = None,
                         extra: Mapping[str, Any] | None = None, backend: str = "local",
-                        address: str | None = None, from_records: bool = False) -> dict[str, Any]:
+                        address: str | None = None,
+                        from_records: bool | str | os.PathLike = False) -> dict[str, Any]:
     """The parameters reproduce injects into a notebook (``seeds`` only when given: each notebook
     has its own default, notebook 06 several). ``progress`` is always False: papermill would
     keep every refresh of the kernel's bars in the executed notebook; reproduce draws its own
@@ -186,8 +187,8 @@ def notebook_parameters(notebook: str, *, budget: str, results_dir: Path, runs_d
     if backend != "local":
         params["backend"] = backend
         params["address"] = address
-    if from_records:
-        params["from_records"] = True
+    if from_records:   # True, or the folder whose records/runs/ hold the records
+        params["from_records"] = True if from_records is True else str(from_records)
     if seeds is not None:
         params["seeds"] = [int(s) for s in seeds]
     params.update(dict(extra or {}))
@@ -200,8 +201,8 @@ def default_runs_dir(results_dir: str | os.PathLike) -> Path:
 
 
 def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, workers: int = 1,
-              backend: str = "local", address: str | None = None, from_records: bool = False,
-              results_dir: str | os.PathLike = "results", runs_dir: str | os.PathLike | None = None,
+              backend: str = "local", address: str | None = None,
+              from_records: bool | str | os.PathLike = False, results_dir: str | os.PathLike = "results", runs_dir: str | os.PathLike | None = None,
               notebooks_dir: str | os.PathLike | None = None, seeds: Sequence[int] | None = None,
               device: str = "cpu", cell_timeout: int | None | str = "budget",
               extra_parameters: Mapping[str, Any] | None = None, stop_on_error: bool = True,
@@ -222,7 +223,8 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
 
     Runs come from their records (``results/records/runs/``) where they have one: only the runs
     without a record train. ``from_records=True`` trains nothing (a missing record fails its
-    notebook with the hashes to train).
+    notebook with the hashes to train); ``from_records=FOLDER`` reads the records from
+    ``FOLDER/records/runs/`` (the committed ``results/``) while the figures go to ``results_dir``.
 
     Returns the manifest dict. A failing notebook stops the run (``stop_on_error``) after the
     manifest is written with what completed; :class:`ReproduceError` for requests that cannot
@@ -245,6 +247,11 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     if address is not None and backend != "ray":
         raise ReproduceError("--address names a Ray cluster: use it with --backend ray")
     results = Path(results_dir).resolve()
+    if from_records and from_records is not True:
+        from_records = Path(from_records).resolve()
+        if not (from_records / "records" / "runs").is_dir():
+            raise ReproduceError(f"--records {from_records}: no records/runs/ there; give the results folder "
+                                 f"that holds the run records (the committed one: results/)")
     runs = Path(runs_dir).resolve() if runs_dir else default_runs_dir(results)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
     names = select_notebooks(only)
