@@ -162,3 +162,32 @@ def test_gridmap_on_the_etna_image_reproduces_the_committed_grid(tmp_path):
                  "--height-m", "7900", "--hsv-lower", "0,110,165", "--hsv-upper", "14,255,255", "--roi", roi,
                  "--anchor", "37.78,14.955", "--no-preview", "-o", str(out)]) == 0
     assert (out / "grid.csv").read_bytes() == (MAPS / "etna" / "grid.csv").read_bytes()
+
+
+def test_gridmap_pick_prints_the_images_main_colours_with_their_hsv(tmp_path, capsys):
+    """Half red, three tenths blue, a fifth white: three colours, their OpenCV HSV, their shares."""
+    from etnapatrol.problem.gridmap import main_colours
+
+    img = np.zeros((100, 100, 3), np.uint8)
+    img[:50] = (0, 0, 255)        # BGR red: HSV 0,255,255
+    img[50:80] = (255, 0, 0)      # blue: HSV 120,255,255
+    img[80:] = (255, 255, 255)    # white: HSV 0,0,255
+    expected = [((0, 0, 255), 0.5), ((255, 0, 0), 0.3), ((255, 255, 255), 0.2)]
+    colours = main_colours(img, 3)
+    assert [(c["bgr"], round(c["share"], 3)) for c in colours] == expected
+    for c in colours:   # the HSV printed is OpenCV's own conversion of the colour
+        assert c["hsv"] == tuple(int(v) for v in cv2.cvtColor(np.uint8([[c["bgr"]]]), cv2.COLOR_BGR2HSV)[0, 0])
+    assert [c["hsv"] for c in colours] == [(0, 255, 255), (120, 255, 255), (0, 0, 255)]
+    image = tmp_path / "three.png"
+    cv2.imwrite(str(image), img)
+    assert main(["gridmap", str(image), "--pick", "3"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[2].split()[:3] == ["50.0%", "#ff0000", "0,255,255"] and "--hsv-lower 0,195,195" in out[2]
+    assert out[3].split()[:3] == ["30.0%", "#0000ff", "120,255,255"]
+    assert not (tmp_path / "three").exists()
+    # without --pick, the folder and the range are needed, and the message points to --pick
+    assert main(["gridmap", str(image)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs -o DIR, --hsv-lower H,S,V, --hsv-upper H,S,V" in err[0] and "--pick" in err[0]
+    assert main(["gridmap", str(image), "--pick", "0"]) == 2
+    assert "from 1 to 32" in capsys.readouterr().err

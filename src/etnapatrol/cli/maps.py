@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..problem.maps import COMPONENT_CHOICES, MapError, PatrolMap, list_maps, load_map, maps_dir
-from . import comma_ints, output_file, output_folder
+from . import UserError, comma_ints, output_file, output_folder
 
 
 _triple = comma_ints(3, "H,S,V (three integers, e.g. 0,120,150)")
@@ -39,15 +39,18 @@ def register(subparsers) -> None:
                     "metadata.json, a copy of the image and preview.png. OpenCV HSV: H 0..179, S and V "
                     "0..255.")
     g.add_argument("image", type=Path, metavar="IMAGE", help="the map image (PNG, JPEG, ...)")
-    g.add_argument("-o", "--out", type=Path, required=True, metavar="DIR", help="the map folder to write")
+    g.add_argument("-o", "--out", type=Path, default=None, metavar="DIR", help="the map folder to write")
+    g.add_argument("--pick", type=int, nargs="?", const=6, default=None, metavar="K",
+                   help="print the image's K main colours (default 6, k-means) with their HSV values and "
+                        "pixel shares, to choose --hsv-lower/--hsv-upper from, and stop")
     g.add_argument("--cell-size", type=float, default=500.0, metavar="M", help="cell side in metres (default 500)")
     g.add_argument("--width-m", type=float, metavar="M", help="width of the map frame in metres")
     g.add_argument("--height-m", type=float, metavar="M", help="height of the map frame in metres")
     g.add_argument("--metres-per-pixel", type=float, metavar="M",
                    help="pixel size in metres, instead of --width-m and --height-m")
-    g.add_argument("--hsv-lower", type=_triple, action="append", required=True, metavar="H,S,V",
+    g.add_argument("--hsv-lower", type=_triple, action="append", default=None, metavar="H,S,V",
                    help="lower HSV bound of the area's colour; repeat with --hsv-upper for several ranges")
-    g.add_argument("--hsv-upper", type=_triple, action="append", required=True, metavar="H,S,V",
+    g.add_argument("--hsv-upper", type=_triple, action="append", default=None, metavar="H,S,V",
                    help="upper HSV bound, paired in order with --hsv-lower")
     g.add_argument("--interest-class", nargs=3, action="append", metavar=("H,S,V", "H,S,V", "LEVEL"),
                    help="a colour class of the interest: lower and upper HSV bounds and its level 0..255 "
@@ -105,6 +108,14 @@ def flag_names(message: str) -> str:
 
 def run_gridmap(args) -> int:
     from ..problem.gridmap import InterestClass, make_map
+
+    if args.pick is not None:
+        return _pick(args.image, args.pick)
+    missing = [flag for flag, value in (("-o DIR", args.out), ("--hsv-lower H,S,V", args.hsv_lower),
+                                        ("--hsv-upper H,S,V", args.hsv_upper)) if value is None]
+    if missing:
+        raise UserError(f"gridmap needs {', '.join(missing)}; `etnapatrol gridmap {args.image} --pick` prints "
+                        f"the image's main colours with their HSV values to choose the range from")
 
     if args.out.exists() and not args.out.is_dir():
         raise MapError(f"{args.out} is a file, not a map folder; give a new folder with -o")
@@ -242,4 +253,21 @@ def run_show(args) -> int:
         finally:
             plt.close(fig)
         print(f"\nwrote {args.png}")
+    return 0
+
+
+def _pick(image: Path, k: int) -> int:
+    """``gridmap IMAGE --pick [K]``: the image's main colours, HSV and share, and a range around each."""
+    from ..problem.gridmap import main_colours, read_image
+
+    colours = main_colours(read_image(image), k)
+    print(f"{image}: {len(colours)} main colours (k-means), largest share first; OpenCV HSV: H 0..179, S and V 0..255")
+    print(f"{'share':>6}  {'RGB':<7}  {'H,S,V':<11}  a range around it")
+    for c in colours:
+        h, sat, val = c["hsv"]
+        b, g, r = c["bgr"]
+        lower = f"{max(h - 8, 0)},{max(sat - 60, 0)},{max(val - 60, 0)}"
+        upper = f"{min(h + 8, 179)},{min(sat + 60, 255)},{min(val + 60, 255)}"
+        print(f"{c['share']:6.1%}  #{r:02x}{g:02x}{b:02x}  {f'{h},{sat},{val}':<11}  "
+              f"--hsv-lower {lower} --hsv-upper {upper}")
     return 0

@@ -58,6 +58,7 @@ from .maps import (
 )
 
 __all__ = [
+    "main_colours",
     "HSVRange",
     "InterestClass",
     "InterestFeature",
@@ -223,6 +224,28 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
         raise MapError(f"cannot read map image {path}: OpenCV does not recognise it as an image; "
                        f"give a PNG, JPEG, BMP or TIFF file")
     return image
+
+
+def main_colours(image_bgr: np.ndarray, k: int = 6, max_pixels: int = 40_000) -> list[dict[str, Any]]:
+    """The ``k`` main colours of an image, to choose ``--hsv-lower``/``--hsv-upper`` from:
+    k-means (OpenCV, k-means++ seeding, a fixed seed) over at most ``max_pixels`` pixels taken
+    at an even stride. Returns, largest share first, dicts with ``bgr`` and ``hsv`` (OpenCV
+    HSV: H 0..179, S and V 0..255) of the cluster's centre and ``share``, its share of the pixels.
+    """
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= 32:
+        raise MapError(f"--pick {k!r}: give a number of colours from 1 to 32")
+    pixels = np.asarray(image_bgr, dtype=np.uint8).reshape(-1, 3)
+    pixels = pixels[:: max(1, len(pixels) // max_pixels)].astype(np.float32)
+    k = int(min(k, len(np.unique(pixels, axis=0))))
+    cv2.setRNGSeed(0)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.5)
+    _compactness, labels, centres = cv2.kmeans(pixels, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+    counts = np.bincount(labels.ravel(), minlength=k)
+    bgr = np.clip(np.rint(centres), 0, 255).astype(np.uint8)
+    hsv = cv2.cvtColor(bgr[None], cv2.COLOR_BGR2HSV)[0]
+    order = np.argsort(-counts, kind="stable")
+    return [{"bgr": tuple(int(v) for v in bgr[i]), "hsv": tuple(int(v) for v in hsv[i]),
+             "share": float(counts[i] / counts.sum())} for i in order if counts[i]]
 
 
 def hsv_mask(image_bgr: np.ndarray, hsv_ranges: Any, median_ksize: int = 5) -> np.ndarray:
