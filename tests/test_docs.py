@@ -131,3 +131,19 @@ def test_a_made_env_answers_its_legal_moves_through_unwrapped():
                 for dr, dc in ACTION_DELTAS]
     assert mask.tolist() == expected and not all(expected)   # the take-off cell is on the area's edge
     assert "env.unwrapped.action_masks()" in README.read_text(encoding="utf-8")
+
+
+def test_the_architecture_page_draws_the_floors_the_layout_test_holds():
+    """docs/ARCHITECTURE.md's drawing lists the subpackages top floor first, as tests/test_layout.py's
+    FLOORS (with the package's own __init__ at ROOT_FLOOR) orders them."""
+    import test_layout
+
+    text = (ROOT / "docs" / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    drawing = re.search(r"## The layers.*?```\n(.*?)```", text, re.S).group(1)
+    drawn = [line.split()[0].rstrip("/") for line in drawing.splitlines()
+             if line.strip() and not line.strip().startswith("|") and line.startswith(" ") and not line.startswith("   ")]
+    floors = [(i, sorted(f)) for i, f in enumerate(test_layout.FLOORS)] + [(test_layout.ROOT_FLOOR, ["etnapatrol"])]
+    expected = []
+    for _, names in sorted(floors, reverse=True):
+        expected.append(names[0])   # a shared floor is drawn by its first name, the others beside it
+    assert drawn == expected, f"the drawing shows {drawn}; the floors are {expected}"
