@@ -162,6 +162,11 @@ def test_gridmap_and_maps_show_report_the_areas_and_the_warning_is_one_line(tmp_
     assert main(["train", "--map", str(out), "--obs", "position", "--budget", "smoke", "--episodes", "1",
                  "--max-steps", "5", "--out", str(tmp_path / "runs"), "--no-progress"]) == 0
     assert capsys.readouterr().err.count("warning: map 'marsh'") == 1
+    # and so do evaluate and baselines, which open the run, its env and the map again
+    for command in (["evaluate", "latest", "--dir", str(tmp_path / "runs"), "--episodes", "2"],
+                    ["baselines", "--map", str(out), "--episodes", "2"]):
+        assert main(command) == 0
+        assert capsys.readouterr().err.count("warning: map 'marsh'") == 1, command
 
 
 def test_gridmap_refuses_a_map_with_no_legal_move_in_one_line(tmp_path, capsys):
