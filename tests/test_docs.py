@@ -147,3 +147,15 @@ def test_the_architecture_page_draws_the_floors_the_layout_test_holds():
     for _, names in sorted(floors, reverse=True):
         expected.append(names[0])   # a shared floor is drawn by its first name, the others beside it
     assert drawn == expected, f"the drawing shows {drawn}; the floors are {expected}"
+
+
+def test_the_run_count_quoted_for_the_quick_study_is_the_plans(tmp_path):
+    """"60 runs (and 2 SB3 runs)": the count `etnapatrol reproduce --dry-run` gives at quick (the
+    plan of every notebook's runs, nothing trained)."""
+    from etnapatrol.study.reproduce import format_plan, plan
+
+    summary = format_plan(plan("quick", runs_dir=tmp_path / "runs", results_dir=ROOT / "results")).splitlines()[-1]
+    planned = int(re.match(r"(\d+) runs, ", summary).group(1))
+    text = (ROOT / "docs" / "study.md").read_text(encoding="utf-8")
+    quoted = [int(n) for n in re.findall(r"(\d+) runs,? \(?and 2 SB3 runs", text)]
+    assert quoted and set(quoted) == {planned}, f"docs/study.md quotes {quoted} runs; the quick plan has {planned}"
