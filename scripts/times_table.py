@@ -54,6 +54,8 @@ def times_table(results: Path = ROOT / "results") -> str:
         low, high = min(times), max(times)
         span = f"{low:.0f} s" if round(low) == round(high) else f"{low:.0f} to {high:.0f} s"
         lines.append(f"| `{preset}` | `{budget}` | {map_name} | {episodes} x {moves} | {len(times)} | {span} |")
+    lines += ["", "A preset with `*` is the closest preset with some of its fields changed (the one-at-a-time "
+              "sweeps of notebook 04)."]
     return "\n".join(lines) + "\n"
 
 
