@@ -41,7 +41,7 @@ def test_the_readme_is_read_in_ten_minutes():
     lines = README.read_text(encoding="utf-8").splitlines()
     assert len(lines) <= 250, f"README.md has {len(lines)} lines; move a subject into docs/"
     text = "\n".join(lines)
-    for must in ("make reproduce", "make test", "<!-- walkthrough:", "## The Python API", "<!-- thesis-table -->",
+    for must in ("make reproduce", "make test", "<!-- walkthrough:", "## The Python API", "<!-- thesis-table:start",
                  "results/thesis_vs_ours.md", "docs/study.md", "docs/model.md", "docs/fleet.md"):
         assert must in text, must
     assert "SPEC" not in text and "../shared" not in text   # the model is the project's own page

@@ -29,3 +29,12 @@ def test_the_figures_use_the_reading_measured_closest():
     assert {k: best[k] for k in CHOSEN_READING} == CHOSEN_READING, (
         f"the records now measure {best['setting']} / {best['protocol']} / {best['start']} closest: "
         "set etnapatrol.study.readings.CHOSEN_READING to it and regenerate the figures")
+
+
+def test_the_readme_holds_the_table_of_the_records():
+    script = _script()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    committed = (ROOT / "results" / "thesis_vs_ours.md").read_text()
+    assert script.README_START in readme and script.README_END in readme, "the README lost its thesis-table markers"
+    assert script.with_readme_block(readme, committed) == readme, (
+        "the README's thesis-vs-ours table is not results/thesis_vs_ours.md's: run `python scripts/thesis_tables.py`")
