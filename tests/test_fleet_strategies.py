@@ -1,75 +1,13 @@
-"""The classical fleet strategies and their OR-Tools routes (issue 20)."""
+"""The classical fleet strategies (issue 20); their OR-Tools routes are tested in test_tours.py."""
 
 import numpy as np
 import pytest
 
-from etnapatrol.classical.baselines import TourPolicy
-from etnapatrol.classical.routing import routing
-from etnapatrol.problem.dynamics import neighbour_table
-from etnapatrol.problem.env import PatrolEnv
 from etnapatrol.fleet import FleetEnv, evaluate_fleet, make_fleet_strategy
-from etnapatrol.fleet.routing import balanced_regions, closed_tour, tour_length, walk
 from etnapatrol.fleet.strategies import CyclicFleet
 from etnapatrol.problem.maps import PatrolMap
 
-# A 4 x 6 block: a Hamiltonian cycle exists (24 moves through 24 cells), the shortest possible tour.
-BLOCK = PatrolMap.from_arrays(np.ones((4, 6), dtype=bool), name="block", takeoff=(0, 0))
-# Two 3 x 3 rooms joined by a one-cell corridor.
-ROOMS = PatrolMap.from_arrays(np.array([[1, 1, 1, 0, 1, 1, 1]] * 3, dtype=bool) | np.array(
-    [[0] * 7, [0, 0, 0, 1, 0, 0, 0], [0] * 7], dtype=bool), name="rooms", takeoff=(1, 0))
-
-
-def _distance(patrol_map):
-    distance, first_move = routing(patrol_map.grid)
-    cells = np.flatnonzero(patrol_map.grid.reshape(-1))
-    return distance[np.ix_(cells, cells)], cells, first_move
-
-
-def test_closed_tour_is_optimal_on_a_block():
-    d, cells, _ = _distance(BLOCK)
-    tour = closed_tour(d)
-    assert sorted(tour.tolist()) == list(range(24)) and tour[0] == 0
-    assert tour_length(d, tour) == 24  # one move a cell: no tour is shorter
-
-
-def test_walk_expands_a_tour_into_moves():
-    d, cells, first_move = _distance(ROOMS)
-    tour = closed_tour(d)
-    cycle = walk(cells[tour], first_move, neighbour_table(ROOMS.grid))
-    assert len(cycle) == tour_length(d, tour)
-    # consecutive cells (and the last back to the first) are one legal move apart
-    neighbours = neighbour_table(ROOMS.grid)
-    for a, b in zip(cycle, np.roll(cycle, -1)):
-        assert b in neighbours[a]
-    assert set(cycle.tolist()) == set(cells.tolist())
-
-
-def test_balanced_regions_split_every_cell_once_in_equal_shares():
-    d, cells, _ = _distance(BLOCK)
-    for n in (2, 3, 4):
-        regions = balanced_regions(d, n)
-        assert len(regions) == n
-        assert sorted(np.concatenate(regions).tolist()) == list(range(24))
-        assert {len(r) for r in regions} == {24 // n}
-
-
-def test_ortools_tour_is_no_longer_than_the_tour_baseline():
-    # issue 20: compare the single-drone tour baseline's length with OR-Tools' on both maps
-    lengths = {}
-    for name in ("etna", "alps"):
-        env = PatrolEnv(name, start="takeoff")
-        env.reset(seed=0)
-        baseline = TourPolicy()
-        baseline.reset(env)
-        distance, _ = routing(env.patrol_map.grid)
-        cells = np.flatnonzero(env.dynamics.metric_mask)
-        d = distance[np.ix_(cells, cells)]
-        ours = tour_length(d, closed_tour(d))
-        theirs = tour_length(d, np.searchsorted(cells, baseline._route))
-        lengths[name] = (theirs, ours)
-        assert ours <= theirs
-    assert lengths["etna"] == (179, 174)  # 174 metric cells: the OR-Tools tour is optimal
-    assert lengths["alps"] == (150, 147)
+from test_tours import BLOCK, ROOMS
 
 
 @pytest.mark.parametrize("name", ["cyclic", "partition", "planner", "greedy", "random"])

@@ -2,6 +2,8 @@
 
 - :mod:`~etnapatrol.classical.routing`: shortest 8-connected paths between cells (what the
   waypoint baselines and the planners fly along).
+- :mod:`~etnapatrol.classical.tours`: shortest closed tours and balanced routes from OR-Tools'
+  routing solver (what the ``tour`` baseline and the fleet strategies fly).
 - :mod:`~etnapatrol.classical.baselines`: random legal walk, greedy, lawnmower, closed tour, and
   the :class:`~etnapatrol.classical.baselines.PatrolPolicy` interface every policy follows.
 - :mod:`~etnapatrol.classical.planners`: the relevance-first planners.

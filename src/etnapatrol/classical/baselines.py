@@ -9,8 +9,8 @@ it too)::
 * :class:`RandomLegalWalk` - a uniformly random legal move (the ancestor study's strongest rival).
 * :class:`GreedyPolicy` - the legal move of highest immediate reward (a one-step planner).
 * :class:`LawnmowerPolicy` - a boustrophedon sweep of the flyable cells, row by row, repeated.
-* :class:`TourPolicy` - a short closed tour of all flyable cells (nearest neighbour + 2-opt on
-  shortest-path distances), repeated.
+* :class:`TourPolicy` - the shortest closed tour of all flyable cells that OR-Tools' routing
+  solver finds on shortest-path distances (:func:`etnapatrol.classical.tours.closed_tour`), repeated.
 
 The last two move along shortest 8-connected paths between their waypoints, over the cells the
 start cell can reach, so they never make an illegal move, whatever the shape of the area (a map of
@@ -24,6 +24,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .routing import routing
+from .tours import closed_tour
 
 
 @runtime_checkable
@@ -126,42 +127,16 @@ class LawnmowerPolicy(_WaypointPolicy):
 
 
 class TourPolicy(_WaypointPolicy):
-    """A short closed tour of every metric cell (nearest neighbour, then 2-opt on shortest-path
-    distances), flown again and again: a classical planning answer to patrolling."""
+    """The shortest closed tour of every metric cell that OR-Tools finds
+    (:func:`~etnapatrol.classical.tours.closed_tour`), flown again and again: a classical planning
+    answer to patrolling. It is the cyclic fleet strategy's tour, and shorter than the nearest
+    neighbour and 2-opt tour this baseline flew before (174 moves against 179 on Etna, 147 against
+    150 on the Alps: docs/fleet.md)."""
 
     name = "tour"
 
-    def __init__(self, two_opt_rounds: int = 20):
-        super().__init__()
-        self.two_opt_rounds = two_opt_rounds
-
     def _waypoints(self, env, distance, cells):
-        d = distance[np.ix_(cells, cells)].astype(np.float64)  # all reachable: one area
-        tour = [0]
-        unvisited = set(range(1, len(cells)))
-        while unvisited:
-            last = tour[-1]
-            nxt = min(unvisited, key=lambda j: (d[last, j], j))
-            tour.append(nxt)
-            unvisited.remove(nxt)
-        tour = np.array(tour)
-        n = len(tour)
-        for _ in range(self.two_opt_rounds):
-            improved = False
-            for i in range(1, n - 1):
-                # Reversing tour[i..j] swaps edges (a, b), (c, e) for (a, c), (b, e): all j at once.
-                js = np.arange(i + 1, n)
-                a, b = tour[i - 1], tour[i]
-                c, e = tour[js], tour[(js + 1) % n]
-                gain = d[a, b] + d[c, e] - d[a, c] - d[b, e]
-                k = int(np.argmax(gain))
-                if gain[k] > 1e-9:
-                    j = js[k]
-                    tour[i:j + 1] = tour[i:j + 1][::-1].copy()
-                    improved = True
-            if not improved:
-                break
-        return cells[tour]
+        return cells[closed_tour(distance[np.ix_(cells, cells)])]  # all reachable: one area
 
 
 __all__ = ["GreedyPolicy", "LawnmowerPolicy", "PatrolPolicy", "RandomLegalWalk", "TourPolicy"]

@@ -6,7 +6,7 @@
 * :mod:`etnapatrol.fleet.metrics`: kappa, T_eff and weighted idleness over joint visits, and
   every drone's path figures.
 * :mod:`etnapatrol.fleet.strategies`: the classical fleet strategies (cyclic, partition,
-  relevance-first planner with reservations), routed with OR-Tools (:mod:`etnapatrol.fleet.routing`).
+  relevance-first planner with reservations), routed with OR-Tools (:mod:`etnapatrol.classical.tours`).
 * :mod:`etnapatrol.fleet.evaluation`: :func:`evaluate_fleet` and the fleet table.
 """
 

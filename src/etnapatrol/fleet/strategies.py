@@ -6,10 +6,10 @@ A fleet policy follows the single policies' interface, one action a drone::
     actions = policy.act(observations, env)   # int (N,), drone k's move at index k
 
 * :class:`CyclicFleet` (``cyclic``): every drone on one shortest closed tour of the area
-  (OR-Tools, :func:`etnapatrol.fleet.routing.closed_tour`), spaced evenly along it. On one
+  (OR-Tools, :func:`etnapatrol.classical.tours.closed_tour`), spaced evenly along it. On one
   cycle it is near-optimal for the worst idleness (Chevaleyre 2004): a cell waits L / N moves.
 * :class:`PartitionFleet` (``partition``): the area split into N regions of balanced routes
-  (:func:`~etnapatrol.fleet.routing.balanced_regions`), each drone flying a shortest closed
+  (:func:`~etnapatrol.classical.tours.balanced_regions`), each drone flying a shortest closed
   tour of its own region.
 * :class:`ReservationPlanner` (``planner``): the relevance-first planner of
   :mod:`etnapatrol.planners` (``planner-revisit``: unvisited cells by R_abs0 / distance^2, then
@@ -36,7 +36,7 @@ from ..classical.baselines import _SeededPolicy
 from ..classical.routing import routing
 from ..problem.dynamics import _LAST_VISIT
 from ..classical.planners import RevisitAwarePlanner
-from .routing import balanced_regions, closed_tour, walk
+from ..classical.tours import balanced_regions, closed_tour, walk
 
 __all__ = ["FLEET_STRATEGIES", "CyclicFleet", "FleetPolicy", "GreedyFleet", "PartitionFleet",
            "RandomFleet", "ReservationPlanner", "make_fleet_strategy"]
@@ -115,7 +115,7 @@ def _tour_walk(cells: np.ndarray, distance: np.ndarray, first_move: np.ndarray, 
 class CyclicFleet(_RoutedFleet):
     """Every drone on one shortest closed tour, evenly spaced (Chevaleyre 2004's cyclic strategy).
 
-    The tour is OR-Tools' (:func:`~etnapatrol.fleet.routing.closed_tour`), expanded into the walk
+    The tour is OR-Tools' (:func:`~etnapatrol.classical.tours.closed_tour`), expanded into the walk
     of L cells a drone flies round. Drone k joins it at walk index j after d moves of approach, so
     it runs at phase j - d (mod L); the slots are ``phase0 + round(i L / N)``. Over every phase0,
     the drones are assigned to slots and joins (Hungarian method) so that the spacing is exact
@@ -155,7 +155,7 @@ class CyclicFleet(_RoutedFleet):
 
 class PartitionFleet(_RoutedFleet):
     """Each drone patrols a region of its own: the area split into N regions of balanced routes
-    (:func:`~etnapatrol.fleet.routing.balanced_regions`), each flown as a shortest closed tour.
+    (:func:`~etnapatrol.classical.tours.balanced_regions`), each flown as a shortest closed tour.
     Drones are assigned to regions by the least total approach (Hungarian method) and join their
     region's tour at its nearest cell."""
 

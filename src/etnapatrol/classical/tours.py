@@ -1,7 +1,8 @@
 """Tours and balanced routes over a map's cells with OR-Tools' routing solver (issue 20).
 
-The classical fleet strategies need two solved problems, both on the shortest-path distances
-between cells (8-connected moves, :func:`etnapatrol.classical.routing.routing`):
+The single drone's ``tour`` baseline and the classical fleet strategies need two solved
+problems, both on the shortest-path distances between cells (8-connected moves,
+:func:`etnapatrol.classical.routing.routing`):
 
 * :func:`closed_tour` - the shortest closed tour through a set of cells (a TSP: one vehicle,
   the first cell its depot);
@@ -20,8 +21,8 @@ would follow the machine's load). A tour keeps the shortest of three descents, f
 alone misses the optimum somewhere: the first finds 25 moves on a 4 x 6 block and 148 on the
 Alps, the others 24 and 147); the regions start from ``PATH_CHEAPEST_ARC``. Measured: the Etna
 tour is optimal (174 moves through 174 cells), the Alps tour 147 moves (a guided search given
-60 s finds 147 too), against 179 and 150 for the single-drone ``tour`` baseline's nearest
-neighbour and 2-opt.
+60 s finds 147 too), against 179 and 150 for the nearest neighbour and 2-opt tour the ``tour``
+baseline flew before (issue 20 kept the shorter; tests/test_tours.py compares them).
 ``time_limit_s`` is a guard that the committed maps never reach. Results are cached per input.
 
 :func:`walk` expands a closed tour of waypoints into the cells a drone flies through, one a
