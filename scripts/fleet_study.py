@@ -1,0 +1,201 @@
+"""The learned fleet against the classical fleet strategies (issue 20, goal 4): train the shared
+Double DQN (``--preset fleet``, ``etnapatrol train --drones N``) on Etna and the Alps for N = 2,
+3 and 4 and seeds 0..4, test each run, and write the goal table.
+
+    python scripts/fleet_study.py --train                          # every missing run, one at a time
+    python scripts/fleet_study.py --train --maps etna --drones 2 --seeds 0
+    python scripts/fleet_study.py --report                         # the table from what is recorded
+
+Each run trains in runs/fleet/<map>-n<N>-<budget>-s<seed>/ (the folder `etnapatrol train
+--drones N` uses) and resumes from its checkpoint when the command is run again. When a run
+finishes, its best weights fly the goal's test (interest relevance, 300 moves, 20 episodes from
+seeds 0..19, same-cell rule penalized) and its record goes to results/records/fleet/<run>/
+(config.json, episodes.csv, evaluations.csv, done.json with the training time, evaluation.json
+with the test's summary and per-episode figures); a run with a record is not trained again.
+
+The goal (per map and N, over the five seeds, 95% percentile-bootstrap intervals over the seed
+means, etnapatrol.measures.evaluation.seed_interval): kappa of at least 0.95, and a weighted
+idleness below every classical fleet strategy's (results/fleet/table_<map>.json, which
+scripts/fleet_table.py records). The table goes to results/fleet/README.md (generated: do not
+edit by hand).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORDS = ROOT / "results" / "records" / "fleet"
+OUT = ROOT / "results" / "fleet"
+MAPS = ("etna", "alps")
+DRONES = (2, 3, 4)
+SEEDS = (0, 1, 2, 3, 4)
+BUDGET = "quick"
+TEST_EPISODES, TEST_MOVES = 20, 300
+KAPPA_GOAL = 0.95
+METRICS = (("kappa", 3), ("t_eff", 1), ("weighted_idleness", 1))
+CLASSICAL = ("cyclic", "partition", "planner", "greedy")
+RUN_FILES = ("config.json", "episodes.csv", "evaluations.csv")
+
+from etnapatrol.measures.evaluation import seed_interval  # noqa: E402
+
+
+def run_name(map_name: str, n_drones: int, seed: int, budget: str = BUDGET) -> str:
+    return f"{map_name}-n{n_drones}-{budget}-s{seed}"
+
+
+def _commit() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+
+def evaluate_run(folder: Path) -> dict:
+    """The goal's test of a run's best weights: the summary and per-episode figures."""
+    from etnapatrol.fleet import FleetEnv, SharedPolicy, evaluate_fleet
+    from etnapatrol.learning.agent import DQNAgent
+
+    config = json.loads((folder / "config.json").read_text())
+    env_kwargs = {k: v for k, v in config["env"].items() if k not in ("starts", "max_steps", "relevance")}
+    env = FleetEnv(config["map"], max_steps=TEST_MOVES, relevance="interest", **env_kwargs)
+    agent = DQNAgent.load(folder / "agent.pt", weights="best")
+    result = evaluate_fleet(SharedPolicy(agent), env, n_episodes=TEST_EPISODES, seed=0)
+    return {"weights": "best", "episodes": TEST_EPISODES, "moves": TEST_MOVES, "seed": 0, "same_cell": env.same_cell,
+            "summary": result.summary(), "per_episode": {k: np.asarray(v).tolist() for k, v in result.metrics.items()},
+            "drone_per_episode": {k: np.asarray(v).tolist() for k, v in result.drone_metrics.items()}}
+
+
+def write_run_record(folder: Path, records: Path, external_s: float | None) -> Path:
+    """Copy a finished run's small files, then its test, then done.json (last: the record is whole)."""
+    target = records / folder.name
+    target.mkdir(parents=True, exist_ok=True)
+    for name in RUN_FILES:
+        if (folder / name).is_file():
+            shutil.copyfile(folder / name, target / name)
+    (target / "evaluation.json").write_text(json.dumps(evaluate_run(folder), indent=1, default=float) + "\n")
+    rows = (folder / "episodes.csv").read_text().splitlines()
+    config = {k: v for k, v in json.loads((folder / "config.json").read_text()).items() if k != "created"}
+    done = {"episodes": int(rows[-1].split(",")[0]), "train_wall_time_s": float(rows[-1].split(",")[-1]),
+            "command_wall_time_s": external_s, "commit": _commit(), "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "config_sha256": hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:12]}
+    (target / "done.json").write_text(json.dumps(done, indent=1) + "\n")
+    return target
+
+
+def train(maps, drones, seeds, runs_dir: Path, records: Path, budget: str = BUDGET, episodes: int | None = None) -> None:
+    """Train (or resume) every run without a record, one at a time, recording each as it ends."""
+    from etnapatrol.fleet.learning import train_fleet
+
+    for map_name in maps:
+        for n in drones:
+            for seed in seeds:
+                name = run_name(map_name, n, seed, budget)
+                if (records / name / "done.json").is_file():
+                    continue
+                folder = runs_dir / "fleet" / name
+                start = time.perf_counter()
+                print(f"training {name} into {folder}", flush=True)
+                train_fleet(folder, map_name, n, budget=budget, seed=seed, episodes=episodes)
+                record = write_run_record(folder, records, round(time.perf_counter() - start, 1))
+                done = json.loads((record / "done.json").read_text())
+                kappa = json.loads((record / "evaluation.json").read_text())["summary"]["kappa"]["mean"]
+                print(f"recorded {record.relative_to(ROOT) if record.is_relative_to(ROOT) else record}: "
+                      f"{done['train_wall_time_s']:.0f} s of training, kappa {kappa:.3f}", flush=True)
+
+
+def _classical(map_name: str) -> dict[int, dict[str, float]]:
+    """N -> strategy -> mean weighted idleness, from scripts/fleet_table.py's record."""
+    path = OUT / f"table_{map_name}.json"
+    if not path.is_file():
+        return {}
+    out: dict[int, dict[str, float]] = {}
+    for row in json.loads(path.read_text())["rows"]:
+        if row["strategy"] in CLASSICAL:
+            out.setdefault(row["n_drones"], {})[row["strategy"]] = row["summary"]["weighted_idleness"]["mean"]
+    return out
+
+
+def _verdict(n_seeds: int, kappa: np.ndarray, wi_high: float, best_name: str | None, best: float | None) -> str:
+    if n_seeds < len(SEEDS):
+        return f"pending ({n_seeds} of {len(SEEDS)} seeds)"
+    shortfalls = []
+    if kappa.mean() < KAPPA_GOAL:
+        shortfalls.append(f"kappa {KAPPA_GOAL - kappa.mean():.3f} short of {KAPPA_GOAL}")
+    if best is None:
+        shortfalls.append("no classical table recorded")
+    elif not wi_high < best:
+        shortfalls.append(f"weighted idleness {100 * (wi_high / best - 1):.0f}% above {best_name}'s "
+                          f"{best:.1f} (the interval's upper end)")
+    return "met" if not shortfalls else "not met: " + "; ".join(shortfalls)
+
+
+def report(records: Path = RECORDS, budget: str = BUDGET) -> str:
+    lines = ["# The learned fleet against the classical fleet strategies", "",
+             "Generated by `python scripts/fleet_study.py --report` from results/records/fleet/; do not edit by hand.",
+             f"One shared Double DQN for every drone (`--preset fleet`, budget `{budget}`), best weights; each run "
+             f"tested on {TEST_EPISODES} episodes x {TEST_MOVES} moves (interest relevance, seeds 0..{TEST_EPISODES - 1},",
+             "same-cell rule penalized). Mean over the training seeds [95% percentile-bootstrap interval over the",
+             "seed means] (seed means in brackets after it). Goal: kappa >= 0.95, and a weighted idleness whose",
+             "interval lies below the mean of every classical fleet strategy (cyclic, partition, planner, greedy;",
+             "results/fleet/table_<map>.json, scripts/fleet_table.py) at the same N.", "",
+             "| map | N | seeds | train s/run | kappa | T_eff | weighted idleness | best classical WI | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for map_name in MAPS:
+        classical = _classical(map_name)
+        for n in DRONES:
+            done = [records / run_name(map_name, n, s, budget) for s in SEEDS]
+            done = [d for d in done if (d / "done.json").is_file()]
+            by_n = classical.get(n, {})
+            best_name = min(by_n, key=by_n.get) if by_n else None
+            best = by_n.get(best_name) if best_name else None
+            best_cell = f"{best:.1f} ({best_name})" if best is not None else "not recorded"
+            if not done:
+                lines.append(f"| {map_name} | {n} | - | - | not trained | | | {best_cell} | "
+                             f"pending (0 of {len(SEEDS)} seeds) |")
+                continue
+            tests = [json.loads((d / "evaluation.json").read_text())["summary"] for d in done]
+            times = [json.loads((d / "done.json").read_text())["train_wall_time_s"] for d in done]
+            seeds = [int(d.name.rsplit("-s", 1)[1]) for d in done]
+            cells, values = [], {}
+            for metric, digits in METRICS:
+                means = np.array([t[metric]["mean"] for t in tests])
+                low, high = seed_interval(means) if len(means) > 1 else (float("nan"), float("nan"))
+                values[metric] = (means, high)
+                interval = f" [{low:.{digits}f}, {high:.{digits}f}]" if len(means) > 1 else ""
+                cells.append(f"{means.mean():.{digits}f}{interval} ({', '.join(f'{m:.{digits}f}' for m in means)})")
+            wi_high = values["weighted_idleness"][1] if len(done) > 1 else values["weighted_idleness"][0].mean()
+            verdict = _verdict(len(done), values["kappa"][0], wi_high, best_name, best)
+            lines.append(f"| {map_name} | {n} | {', '.join(map(str, seeds))} | {min(times):.0f}-{max(times):.0f} | "
+                         + " | ".join(cells) + f" | {best_cell} | {verdict} |")
+    text = "\n".join(lines) + "\n"
+    return text
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--train", action="store_true", help="train and record every run that has no record")
+    parser.add_argument("--report", action="store_true", help="write results/fleet/README.md from the records")
+    parser.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS)
+    parser.add_argument("--drones", type=int, nargs="+", default=list(DRONES), choices=DRONES)
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS), choices=SEEDS)
+    parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs")
+    args = parser.parse_args(argv)
+    if args.train:
+        train(args.maps, args.drones, args.seeds, args.runs_dir, RECORDS)
+    if args.report or not args.train:
+        text = report()
+        OUT.mkdir(parents=True, exist_ok=True)
+        (OUT / "README.md").write_text(text)
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""scripts/fleet_study.py (issue 20, goal 4): a finished fleet run is recorded with its test, a
+recorded run is not trained again, and the goal table reads the records."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = importlib.util.spec_from_file_location("fleet_study", ROOT / "scripts" / "fleet_study.py")
+fleet_study = importlib.util.module_from_spec(SPEC)
+SPEC.loader.exec_module(fleet_study)
+
+
+@pytest.mark.slow
+def test_a_run_is_recorded_once_and_the_table_reads_it(tmp_path, monkeypatch):
+    runs, records = tmp_path / "runs", tmp_path / "records"
+    fleet_study.train(["etna"], [2], [0], runs, records, episodes=8)
+    record = records / fleet_study.run_name("etna", 2, 0)
+    done = json.loads((record / "done.json").read_text())
+    test = json.loads((record / "evaluation.json").read_text())
+    assert {p.name for p in record.iterdir()} >= {"config.json", "episodes.csv", "done.json", "evaluation.json"}
+    assert done["episodes"] >= 8 and done["train_wall_time_s"] > 0
+    assert test["episodes"] == 20 and test["moves"] == 300 and len(test["per_episode"]["kappa"]) == 20
+    assert test["summary"]["kappa"]["mean"] == pytest.approx(np.mean(test["per_episode"]["kappa"]))
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a recorded run was trained again")
+
+    monkeypatch.setattr("etnapatrol.fleet.learning.train_fleet", no_training)
+    fleet_study.train(["etna"], [2], [0], runs, records, episodes=8)
+
+    text = fleet_study.report(records)
+    row = next(line for line in text.splitlines() if line.startswith("| etna | 2 |"))
+    kappa = test["summary"]["kappa"]["mean"]
+    assert f"{kappa:.3f} ({kappa:.3f})" in row and "pending (1 of 5 seeds)" in row
+    assert "| alps | 4 | - | - | not trained |" in text
+
+
+def test_the_verdict_says_by_how_much_the_goal_is_missed():
+    five = np.array([0.90, 0.92, 0.94, 0.91, 0.93])
+    assert fleet_study._verdict(5, five, 90.0, "cyclic", 77.4) == (
+        "not met: kappa 0.030 short of 0.95; weighted idleness 16% above cyclic's 77.4 (the interval's upper end)")
+    assert fleet_study._verdict(5, five + 0.06, 70.0, "cyclic", 77.4) == "met"
+    assert fleet_study._verdict(3, five, 70.0, "cyclic", 77.4) == "pending (3 of 5 seeds)"
