@@ -15,8 +15,9 @@ weights of the best periodic evaluation), read per drone:
   ``episodes`` below are drone-episodes, and epsilon reaches its floor at the same share of them;
 * a run collects with about 8 rows like ``patrol`` (``num_envs = max(1, 8 // N)`` fleet episodes
   at once) and trains for ``patrol``'s 160 drone-episodes at ``quick`` (48,000 transitions and
-  gradient steps): the same cost as a single ``patrol`` run, about 14 minutes on these 2 cores;
-  160 / N fleet episodes.
+  gradient steps, 160 / N fleet episodes), as many steps as a single ``patrol`` run. Measured:
+  Etna, N = 2, seed 0 took 55 minutes beside two other training runs on 2 cores, and did not
+  learn (kappa 0.81; docs/fleet.md).
 
 :func:`train_fleet` trains one such run into a folder (``agent.pt``, ``checkpoint.pt`` every
 ``checkpoint_every`` fleet episodes, ``episodes.csv``, ``evaluations.csv``) and resumes from
