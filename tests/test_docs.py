@@ -159,3 +159,15 @@ def test_the_run_count_quoted_for_the_quick_study_is_the_plans(tmp_path):
     text = (ROOT / "docs" / "study.md").read_text(encoding="utf-8")
     quoted = [int(n) for n in re.findall(r"(\d+) runs,? \(?and 2 SB3 runs", text)]
     assert quoted and set(quoted) == {planned}, f"docs/study.md quotes {quoted} runs; the quick plan has {planned}"
+
+
+def test_the_patrol_tables_are_the_committed_evaluations():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("patrol_table", ROOT / "scripts" / "patrol_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    doc = (ROOT / "docs" / "study.md").read_text(encoding="utf-8")
+    assert module.START in doc, "docs/study.md lost its patrol-table markers"
+    assert module.with_block(doc, module.render(ROOT / "results" / "patrol")) == doc, (
+        "docs/study.md's patrol tables are not results/patrol/'s: run `python scripts/patrol_table.py --write`")

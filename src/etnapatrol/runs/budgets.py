@@ -177,8 +177,11 @@ STUDY_CANDIDATES: dict[str, Budget] = {
 }
 
 
-#: The candidate the study trains at (``BUDGETS["study"]``). Provisional until the table of
-#: ``results/study_budget/README.md`` holds its five seeds beside the thesis-budget runs': it is
-#: the first candidate tried, and the table says whether it matches.
+#: The candidate the study trains at (``BUDGETS["study"]``), chosen by measurement
+#: (results/study_budget/README.md, generated from the records): S1's five seeds fall inside the
+#: thesis-budget runs' 95% interval on kappa, T_eff and weighted idleness under both protocols
+#: from random starts; S0, half its cost, falls below it on kappa under every protocol and start
+#: over four seeds (its fifth was not trained once four had missed). Neither trains in 15 minutes
+#: here: the records give each run's wall time, measured beside other runs on the 2 cores.
 STUDY_CHOICE = "S1"
 BUDGETS["study"] = STUDY_CANDIDATES[STUDY_CHOICE]
