@@ -171,3 +171,15 @@ def test_the_patrol_tables_are_the_committed_evaluations():
     assert module.START in doc, "docs/study.md lost its patrol-table markers"
     assert module.with_block(doc, module.render(ROOT / "results" / "patrol")) == doc, (
         "docs/study.md's patrol tables are not results/patrol/'s: run `python scripts/patrol_table.py --write`")
+
+
+def test_the_planners_table_is_what_the_planners_fly():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("planners_table", ROOT / "scripts" / "planners_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    doc = (ROOT / "docs" / "planners.md").read_text(encoding="utf-8")
+    assert module.START in doc, "docs/planners.md lost its planners-table markers"
+    assert module.with_block(doc, module.render()) == doc, (
+        "docs/planners.md's table is not what the planners fly: run `python scripts/planners_table.py --write`")
