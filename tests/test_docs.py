@@ -161,25 +161,23 @@ def test_the_run_count_quoted_for_the_quick_study_is_the_plans(tmp_path):
     assert quoted and set(quoted) == {planned}, f"docs/study.md quotes {quoted} runs; the quick plan has {planned}"
 
 
-def test_the_patrol_tables_are_the_committed_evaluations():
+
+def _script(name: str):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("patrol_table", ROOT / "scripts" / "patrol_table.py")
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    doc = (ROOT / "docs" / "study.md").read_text(encoding="utf-8")
-    assert module.START in doc, "docs/study.md lost its patrol-table markers"
-    assert module.with_block(doc, module.render(ROOT / "results" / "patrol")) == doc, (
-        "docs/study.md's patrol tables are not results/patrol/'s: run `python scripts/patrol_table.py --write`")
+    return module
 
 
-def test_the_planners_table_is_what_the_planners_fly():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("planners_table", ROOT / "scripts" / "planners_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    doc = (ROOT / "docs" / "planners.md").read_text(encoding="utf-8")
-    assert module.START in doc, "docs/planners.md lost its planners-table markers"
-    assert module.with_block(doc, module.render()) == doc, (
-        "docs/planners.md's table is not what the planners fly: run `python scripts/planners_table.py --write`")
+@pytest.mark.parametrize("name, page, args", [
+    ("patrol_table", "study.md", (ROOT / "results" / "patrol",)),  # from the committed evaluations
+    ("planners_table", "planners.md", ()),                          # the planners flown again
+])
+def test_a_generated_table_is_what_its_script_gives(name, page, args):
+    module = _script(name)
+    doc = (ROOT / "docs" / page).read_text(encoding="utf-8")
+    assert module.START in doc, f"docs/{page} lost the markers of scripts/{name}.py"
+    assert module.with_block(doc, module.render(*args)) == doc, (
+        f"docs/{page}'s table is not what scripts/{name}.py gives: run `python scripts/{name}.py --write`")
