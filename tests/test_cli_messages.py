@@ -394,3 +394,23 @@ def test_export_warns_when_the_run_is_not_finished(capsys, run_copy, tmp_path):
     (run_dir / "done.json").unlink()
     code, out, err = run_cli(capsys, "export", run_dir, "--moves", "5", "-o", tmp_path / "p.plan")
     assert code == 0 and f"warning: run {run_dir.name} is not finished" in err
+
+
+def test_a_target_that_fails_only_when_written_is_still_one_line(capsys, monkeypatch, tmp_path):
+    """A write that no up-front check can foresee (a read-only mount, a full disk): the results
+    are printed, then one line names the flag, the path and why, exit 2."""
+    import builtins
+
+    target = tmp_path / "x.json"
+    real_open = builtins.open
+
+    def refusing_open(path, *args, **kwargs):
+        if str(path) == str(target):
+            raise OSError(30, "Read-only file system")
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", refusing_open)
+    code, out, err = run_cli(capsys, "baselines", "--episodes", "1", "--max-steps", "5", "--policies", "greedy",
+                             "--json", str(target))
+    line = one_line_error(err, "baselines")
+    assert code == 2 and f"--json {target}: cannot write it (Read-only file system)" in line

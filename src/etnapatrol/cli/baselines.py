@@ -17,7 +17,7 @@ from ..classical import BASELINES, make_baseline
 from ..measures.evaluation import evaluate_policy
 from ..measures.optimum import lower_bounds
 from ..problem.env import PatrolEnv
-from . import output_file
+from . import UserError, output_file
 from .train import UsageError, parse_set_options
 
 COLUMNS = ("kappa", "t_mean", "t_eff", "coverage", "illegal_moves")
@@ -117,8 +117,11 @@ def run(args) -> int:
           f"etnapatrol.measures.optimum): {shown}")
     if args.json:
         results["lower_bounds"] = bounds
-        with open(args.json, "w") as fh:
-            json.dump(results, fh, indent=2, default=float)
+        try:
+            with open(args.json, "w") as fh:
+                json.dump(results, fh, indent=2, default=float)
+        except OSError as exc:  # a target the up-front check could not foresee (a read-only mount, /proc)
+            raise UserError(f"--json {args.json}: cannot write it ({exc.strerror}); give another path") from None
     return 0
 
 
