@@ -76,3 +76,24 @@ def test_a_map_reached_by_another_path_is_the_same_run(tmp_path, monkeypatch):
     monkeypatch.chdir(maps_dir())
     assert RunConfig.create(map="./etna", **kwargs).run_hash() == by_name
     assert RunConfig.create(map="alps", **kwargs).run_hash() != by_name
+
+
+def test_each_records_budget_label_says_how_its_agent_trains():
+    """The label beside the hashed config names the budget as the run trains at it: a preset that
+    opts out of the quick budget's bf16 and replay ratio (``patrol``) is not labelled with them."""
+    import json
+
+    patrol = 0
+    for path in RECORDS:
+        data = json.loads(path.read_text())
+        if "run" not in data or "budget" not in data:
+            continue
+        config = RunConfig.from_dict(data["run"])
+        assert data["budget"] == config.budget_label(), path
+        agent = config.agent_config()
+        for key, value in config.budget.agent_overrides:
+            if getattr(agent, key) != value:
+                assert f"{key}={value!r}" not in data["budget"].split(";")[0], path
+                assert f"{key}={getattr(agent, key)!r}" in data["budget"], path
+        patrol += infer_preset(config.agent) == "patrol"
+    assert patrol >= 5  # the records hold the patrol runs that the audit found mislabelled

@@ -241,6 +241,20 @@ class RunConfig:
         text = json.dumps(self.hash_payload(), sort_keys=True, separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(text.encode()).hexdigest()[:_HASH_LENGTH]
 
+    def budget_label(self) -> str:
+        """The budget as this run trains at it: ``str(budget)`` with only the overrides its agent
+        holds; an override its preset opts out of (the ``patrol`` preset trains in fp32 at one
+        gradient step a move at ``quick``) is named with the value the agent trains at instead."""
+        agent = self.agent_config()
+        held = [(k, v) for k, v in self.budget.agent_overrides if getattr(agent, k, v) == v]
+        dropped = [(k, v) for k, v in self.budget.agent_overrides if getattr(agent, k, v) != v]
+        text = f"{self.budget.name} ({self.budget.episodes} episodes x {self.budget.max_steps} moves"
+        text += "".join(f", {k}={v!r}" for k, v in held)
+        if dropped:
+            text += "; the preset trains at " + ", ".join(f"{k}={getattr(agent, k)!r}" for k, _ in dropped)
+            text += " (not the budget's " + ", ".join(f"{k}={v!r}" for k, v in dropped) + ")"
+        return text + ")"
+
     def describe(self) -> str:
         """One line for messages: map, preset, obs, relevance, budget, seed."""
         return (
@@ -258,8 +272,8 @@ class RunConfig:
 #: moves) with r_max for every first visit (Table 4.1 read literally: under eq. 4.4 a first visit
 #: to a cell of interest 64 earns -0.124, and the agent left the low-interest rim unvisited), and
 #: collects with 8 envs. At ``quick`` it trains 160 episodes, not 80 (48,000 moves and gradient
-#: steps: 13.5 to 15 minutes a run measured with two runs sharing the 2 cores, within the 15
-#: minutes its issue allows): its held-out
+#: steps: 815 to 957 s a run in the records, two runs sharing the 2 cores, so up to a minute
+#: beyond the 15 its issue allowed): its held-out
 #: evaluations still improved at episode 80, and twice the data at half the gradient steps per
 #: move (the same cost) was worse than twice both (Alps seed 3: kappa 0.912 against 0.936).
 PRESET_RUN: dict[str, dict[str, Any]] = {

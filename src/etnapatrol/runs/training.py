@@ -399,7 +399,7 @@ def _start_fresh(run_dir: Path, run_config: RunConfig, run_hash: str) -> None:
             "run_hash": run_hash,
             "run": run_config.to_dict(),
             "description": run_config.describe(),
-            "budget": str(run_config.budget),
+            "budget": run_config.budget_label(),
             "seed": run_config.seed,
             "agent_config_scaled": jsonable(dataclasses.asdict(run_config.agent_config()), "agent"),
             "env_kwargs": jsonable(run_config.env_kwargs(), "env"),
