@@ -179,6 +179,9 @@ def test_a_policy_keeps_its_colour_across_figures_and_maps():
     assert policy_colour("batch 32") == policy_colour("batch 32")  # unknown labels: from the name
     known = [policy_colour(n) for n in POLICY_COLOURS]
     assert len(set(known)) == len(known)  # no two known policies share a colour
+    # a bar that is a map (5.33) is not drawn in the random walk's grey or any policy's colour
+    assert policy_colour("Alps") == POLICY_COLOURS["alps"] and policy_colour("Etna") == POLICY_COLOURS["etna"]
+    assert policy_colour("tuned DDQN, Alps") == POLICY_COLOURS["tuned ddqn"]  # a policy keeps its own
 
 
 def test_seed_band_is_a_bootstrap_interval_within_the_values():

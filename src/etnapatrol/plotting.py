@@ -116,6 +116,8 @@ POLICY_COLOURS: dict[str, str] = {
     "random": "#7f7f7f", "greedy": "#bcbd22", "lawnmower": "#8c564b", "tour": "#17becf",
     "planner": "#e377c2", "planner-revisit": "#9467bd", "optimum": "#000000",
     "dqn": "#1f77b4", "ddqn": "#d62728", "tuned ddqn": "#2ca02c", "patrol ddqn": "#ff7f0e",
+    # a bar that is a map (Fig. 5.33: one agent on each), in colours no policy takes
+    "etna": "#a6611a", "alps": "#5e3c99",
 }
 _HASHED = ("#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354",
            "#756bb1", "#636363", "#6baed6", "#fd8d3c", "#74c476", "#9e9ac8", "#969696", "#9c9ede")
