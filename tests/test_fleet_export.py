@@ -44,3 +44,18 @@ def test_start_cells_and_bad_ones():
         fleet_paths("cyclic", "etna", 2, moves=0)
     with pytest.raises(ValueError, match="unknown export format 'kml'"):
         write_fleet(fleet_paths("cyclic", "etna", 1, moves=5), "x", "kml")
+
+
+def test_each_drones_mission_ends_and_cruises_as_asked(tmp_path, capsys):
+    from etnapatrol.cli import main
+
+    assert main(["export", "--drones", "2", "--policy", "partition", "--map", "etna", "--moves", "40",
+                 "--end", "land", "--speed", "9.5", "-o", str(tmp_path / "m.plan")]) == 0
+    for k in (1, 2):
+        data = json.loads((tmp_path / f"m-drone{k}.plan").read_text())
+        items = data["mission"]["items"]
+        assert items[0]["command"] == 22 and items[-1]["command"] == 21  # take-off ... land
+        assert data["mission"]["cruiseSpeed"] == 9.5
+    paths = fleet_paths("partition", "etna", 2, moves=40)
+    (wpl, _) = write_fleet(paths, tmp_path / "w", "wpl", end="land")
+    assert wpl.read_text().splitlines()[-1].split("\t")[3] == "21"

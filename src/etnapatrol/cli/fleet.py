@@ -96,7 +96,8 @@ def export(args: argparse.Namespace, fmt: str) -> int:
     patrol_map = load_map(args.map or map_name)
     map_frame(patrol_map)  # a map without an anchor fails before any flying
     paths = fleet_paths(policy, patrol_map, args.drones, moves=args.moves, starts=args.start, seed=args.seed)
-    written = write_fleet(paths, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold)
+    written = write_fleet(paths, args.out, fmt, altitude_m=args.altitude, hold_s=args.hold, speed_m_s=args.speed,
+                          end=args.end)
     if fmt != "png":
         written += write_fleet([*paths], Path(args.out).with_suffix(".png"), "png")
     for path in written:

@@ -77,15 +77,20 @@ def drone_files(stem: str | os.PathLike, n_drones: int, suffix: str) -> list[Pat
 
 
 def write_fleet(paths: list[PatrolPath], file: str | os.PathLike, format: str, *,
-                altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0) -> list[Path]:
-    """Write a fleet's paths in ``format`` (a key of :data:`FLEET_FORMATS`); returns the files."""
+                altitude_m: float = DEFAULT_ALTITUDE_M, hold_s: float = 0.0, speed_m_s: float = 15.0,
+                end: str = "rtl") -> list[Path]:
+    """Write a fleet's paths in ``format`` (a key of :data:`FLEET_FORMATS`); returns the files.
+    A mission a drone (``plan``, ``wpl``) ends as the single export's does (``end``: return to
+    launch or land), the ``.plan`` at cruise speed ``speed_m_s``."""
     if format not in FLEET_FORMATS:
         raise ValueError(f"unknown export format {format!r}; choose one of {', '.join(FLEET_FORMATS)}")
     suffix = FLEET_FORMATS[format]
     if format in ("plan", "wpl"):
-        writer = write_plan if format == "plan" else write_wpl
-        return [writer(path, f, altitude_m=altitude_m, hold_s=hold_s)
-                for path, f in zip(paths, drone_files(file, len(paths), suffix))]
+        files = drone_files(file, len(paths), suffix)
+        if format == "plan":
+            return [write_plan(path, f, altitude_m=altitude_m, hold_s=hold_s, speed_m_s=speed_m_s, end=end)
+                    for path, f in zip(paths, files)]
+        return [write_wpl(path, f, altitude_m=altitude_m, hold_s=hold_s, end=end) for path, f in zip(paths, files)]
     file = Path(file)
     if format == "geojson":
         return [_write_text(file, json.dumps(fleet_geojson(paths), indent=1) + "\n")]
