@@ -256,8 +256,10 @@ def readme_block(text: str) -> str:
     body = text.split("\n\n")
     intro = next(p for p in body if p.startswith("Ours: "))
     table = next(p for p in body if p.startswith("| figure | quantity |"))
-    return f"{intro}\n\n{table.rstrip()}\n\nThe classical bar, the trends as tests, the reading decision " \
-           "and what the study has left: [results/thesis_vs_ours.md](results/thesis_vs_ours.md).\n"
+    plan = next(p for p in body if p.startswith("`etnapatrol reproduce --budget study`"))
+    return f"{intro}\n\n{table.rstrip()}\n\n**What the study costs, and what remains.** {plan.strip()}\n\n" \
+           "The classical bar, the trends as tests, the reading decision and the runs recorded by budget: " \
+           "[results/thesis_vs_ours.md](results/thesis_vs_ours.md).\n"
 
 
 def with_readme_block(readme: str, text: str) -> str:

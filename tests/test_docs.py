@@ -85,6 +85,10 @@ def test_every_run_time_quoted_in_the_docs_is_a_recorded_one():
     for page in (README, ROOT / "docs" / "study.md"):
         text = page.read_text(encoding="utf-8")
         text = text.split(module.START)[0] + text.split(module.END)[-1] if module.START in text else text
+        # the thesis table's block is written by scripts/thesis_tables.py from the records (its mean
+        # time a run is no single record's) and tests/test_thesis_tables.py holds it to them
+        start, end = "<!-- thesis-table:start", "<!-- thesis-table:end -->"
+        text = text.split(start)[0] + text.split(end)[-1] if start in text else text
         for m in re.finditer(r"\b(\d[\d,]*(?:\.\d+)?) (s|min|minutes)\b(?! a step)", text):
             value = float(m.group(1).replace(",", "")) * (60 if m.group(2) != "s" else 1)
             tolerance = 0.5 if m.group(2) == "s" else 30 if "." not in m.group(1) else 3
