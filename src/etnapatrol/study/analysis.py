@@ -74,14 +74,15 @@ def evaluation_parameters(n_episodes: int = 20, *, seed: int = 0, which: str = "
 def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, which: str = "best",
                   masked: bool = False, label: str | None = None,
                   env_overrides: Mapping[str, Any] | None = None, protocol: str = "greedy",
-                  epsilon: float | None = None, start: str | None = None) -> list[Any]:
+                  epsilon: float | None = None, start: str | None = None, retrain: bool = True) -> list[Any]:
     """Evaluate each run's kept weights (``best``: the thesis' best-reward episode) over
     ``n_episodes`` seeded episodes (SPEC §3) under a test ``protocol`` (``greedy``; ``thesis``:
     epsilon-greedy at the run's final training epsilon) from the ``start`` reading; one
     EvaluationResult per run, named ``label``.
 
     A run with a record (the study's runs) answers from it when it holds this evaluation, and
-    records it otherwise (:func:`~etnapatrol.study.run_records.derived`)."""
+    records it otherwise (:func:`~etnapatrol.study.run_records.derived`); ``retrain=False``: a
+    run known by its record only is never trained again for it (RecordMissingError instead)."""
     from ..measures.evaluation import evaluate_policy
 
     overrides = dict(env_overrides or {})
@@ -96,7 +97,7 @@ def evaluate_runs(runs: Sequence[Any], n_episodes: int = 20, *, seed: int = 0, w
             return evaluate_policy(policy, env, n_episodes=n_episodes, seed=seed, masked=masked,
                                    protocol=protocol, epsilon=epsilon, start=start)
 
-        result = derived_evaluation(run, parameters, compute)
+        result = derived_evaluation(run, parameters, compute, retrain=retrain)
         if label is not None:
             result.policy = label
         results.append(result)

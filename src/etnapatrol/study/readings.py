@@ -115,19 +115,10 @@ def evaluate_reading(runs: Sequence[Any], n_episodes: int = 20, *, label: str | 
 
     protocol = protocol or CHOSEN_READING["protocol"]
     start = start or CHOSEN_READING["start"]
-    out = []
-    for run in runs:
-        source = getattr(run, "weights_source", None)
-        if source is not None:
-            run.weights_source = None
-        try:
-            out.extend(evaluate_runs([run], n_episodes, label=label, protocol=protocol, start=start))
-        except RecordMissingError:
-            return None
-        finally:
-            if source is not None:
-                run.weights_source = source
-    return out
+    try:
+        return evaluate_runs(runs, n_episodes, label=label, protocol=protocol, start=start, retrain=False)
+    except RecordMissingError:
+        return None
 
 
 #: The classical policies drawn as reference lines in every merit figure (on the agent's law).
@@ -140,18 +131,16 @@ def reference_results(runs: Sequence[Any], n_episodes: int = 20, *, start: str |
     baseline) flown on the environment of ``runs[0]`` (its map, relevance and reward law, so
     greedy is greedy on the agent's own law) from the chosen reading's ``start``, one group of
     ``n_episodes`` per run (evaluation seeds 0, 1, ...: a group stands where a seed stands)."""
-    from ..classical import make_baseline
-    from ..measures.evaluation import evaluate_policy
+    from .trends import baseline_groups
 
     start = start or CHOSEN_READING["start"]
-    env = runs[0].config.make_env(obs="position")
+    groups = baseline_groups(runs[0].config.make_env(obs="position"), list(names.values()), max(1, len(runs)),
+                             n_episodes, start=start)
     out = {}
     for label, name in names.items():
-        results = [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=g, start=start)
-                   for g in range(max(1, len(runs)))]
-        for r in results:
+        for r in groups[name]:
             r.policy = label
-        out[label] = results
+        out[label] = groups[name]
     return out
 
 

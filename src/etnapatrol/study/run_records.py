@@ -121,15 +121,16 @@ def _key(name: str, parameters: Mapping[str, Any]) -> str:
 
 
 def derived(run: Any, name: str, parameters: Mapping[str, Any], compute: Callable[[Any], Any],
-            save: Callable[[Any, Path], None], load: Callable[[Path], Any], suffix: str) -> Any:
+            save: Callable[[Any, Path], None], load: Callable[[Path], Any], suffix: str,
+            retrain: bool = True) -> Any:
     """A result of ``run``'s weights: read from its record's ``derived/`` when there, else
     ``compute(run_with_weights)`` and written there for next time.
 
     ``run.record`` (set by the study context) names the record folder; a run without one just
     computes. A run that came from its record has no weights: ``run.weights_source()`` (set by
     the study context unless it reads records only) trains it again into ``runs/`` (the same
-    config and seed: the same run) and returns it; without one this raises
-    :class:`RecordMissingError`.
+    config and seed: the same run) and returns it; without one, or with ``retrain=False``, this
+    raises :class:`RecordMissingError`.
     """
     record = _record_of(run)
     path = None
@@ -140,12 +141,12 @@ def derived(run: Any, name: str, parameters: Mapping[str, Any], compute: Callabl
     source = run
     weights = Path(getattr(run, "weights_path", Path(run.path) / AGENT_FILE))
     if not weights.is_file():
-        retrain = getattr(run, "weights_source", None)
-        if retrain is None:
+        source_of_weights = getattr(run, "weights_source", None) if retrain else None
+        if source_of_weights is None:
             raise RecordMissingError(
                 f"run {run.hash}: its record has no {name} for {dict(parameters)} and there are no weights "
                 f"to compute it from (no {weights}); run without --from-records, which trains it again")
-        source = retrain()
+        source = source_of_weights()
     value = compute(source)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -176,7 +177,8 @@ def derived_arrays(run: Any, name: str, parameters: Mapping[str, Any],
     return derived(run, name, parameters, compute, save, load, ".npz")
 
 
-def derived_evaluation(run: Any, parameters: Mapping[str, Any], compute: Callable[[Any], Any]) -> Any:
+def derived_evaluation(run: Any, parameters: Mapping[str, Any], compute: Callable[[Any], Any],
+                       retrain: bool = True) -> Any:
     """:func:`derived` for an :class:`~etnapatrol.measures.evaluation.EvaluationResult` (its JSON and its
     maps as ``.npz``: :meth:`~etnapatrol.measures.evaluation.EvaluationResult.save` / ``load``)."""
     from ..measures.evaluation import EvaluationResult
@@ -184,4 +186,4 @@ def derived_evaluation(run: Any, parameters: Mapping[str, Any], compute: Callabl
     def save(result: Any, path: Path) -> None:
         result.save(path, atomic=True)
 
-    return derived(run, "evaluation", parameters, compute, save, EvaluationResult.load, ".json")
+    return derived(run, "evaluation", parameters, compute, save, EvaluationResult.load, ".json", retrain=retrain)

@@ -29,6 +29,7 @@ __all__ = [
     "TABLE_PROTOCOLS",
     "best_recorded",
     "claim_rows",
+    "baseline_groups",
     "classical_references",
     "REFERENCE_POLICIES",
     "format_thesis_table",
@@ -322,6 +323,17 @@ def thesis_table(results_dir: Any, seeds: Sequence[int] = (0, 1, 2, 3, 4), claim
 REFERENCE_POLICIES: tuple[str, ...] = ("random", "greedy")
 
 
+def baseline_groups(env: Any, names: Sequence[str], n_groups: int, n_episodes: int, start: str | None = None
+                    ) -> dict[str, list]:
+    """name -> ``n_groups`` evaluations of that classical baseline on ``env``, ``n_episodes``
+    each, with evaluation seeds ``0..n_groups-1``: groups that stand where training seeds stand."""
+    from ..classical import make_baseline
+    from ..measures.evaluation import evaluate_policy
+
+    return {name: [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=g, start=start)
+                   for g in range(n_groups)] for name in names}
+
+
 def classical_references(claims: Sequence[Claim] = THESIS_CLAIMS, names: Sequence[str] = REFERENCE_POLICIES, *,
                          n_groups: int = 5, n_episodes: int = 20, budget: str = "study") -> dict[str, dict[str, list]]:
     """policy name -> experiment -> ``n_groups`` evaluations of ``n_episodes`` each.
@@ -333,8 +345,7 @@ def classical_references(claims: Sequence[Claim] = THESIS_CLAIMS, names: Sequenc
     training seed stands, so :func:`claim_rows` reads a "best of 20 tests" claim the same way
     for both, and its interval is over the groups.
     """
-    from ..classical import make_baseline
-    from ..measures.evaluation import evaluate_policy
+    from ..problem.env import PatrolEnv
     from .experiments import EXPERIMENTS
 
     experiments = sorted({n for c in claims for n in (c.experiment, c.ratio_to) if n})
@@ -344,11 +355,7 @@ def classical_references(claims: Sequence[Claim] = THESIS_CLAIMS, names: Sequenc
         env_kwargs = dict(EXPERIMENTS[experiment].run_config(budget, 0).env_kwargs(), obs="position")
         key = repr(sorted(env_kwargs.items()))
         if key not in by_env:
-            from ..problem.env import PatrolEnv
-
-            env = PatrolEnv(**env_kwargs)
-            by_env[key] = {name: [evaluate_policy(make_baseline(name), env, n_episodes=n_episodes, seed=g)
-                                  for g in range(n_groups)] for name in names}
+            by_env[key] = baseline_groups(PatrolEnv(**env_kwargs), names, n_groups, n_episodes)
         for name in names:
             out[name][experiment] = by_env[key][name]
     return out
