@@ -14,7 +14,6 @@ machine, two side by side (the three text-settings runs: 6903-7053 s).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -26,20 +25,10 @@ from etnapatrol.study.run_records import write_record  # noqa: E402
 
 
 def keep_best_weights(run) -> Path:
-    import torch
-
-    from etnapatrol.study.context import KEPT_POLICY_FORMAT
+    from etnapatrol.study.context import save_kept_policy
 
     target = RESULTS / "weights" / f"appendix_tuned_etna-{run.config.budget.name}-seed{run.config.seed}-best.pt"
-    if not target.is_file():
-        agent = run.load_agent("best")
-        payload = {"format": KEPT_POLICY_FORMAT, "experiment": "appendix_tuned_etna", "run": run.hash,
-                   "weights": "best", "run_config": run.config.to_dict(),
-                   "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
-        tmp = target.with_suffix(".pt.tmp")
-        torch.save(payload, tmp)
-        os.replace(tmp, target)
-    return target
+    return target if target.is_file() else save_kept_policy(run, target, "appendix_tuned_etna")
 
 
 def main(argv=None) -> int:

@@ -62,22 +62,10 @@ def _runs_with_records(configs, runs_dir: Path):
 def keep_best_weights(run) -> Path:
     """The run's best weights as a kept policy in results/weights/ (a few MB), so that a clone
     without runs/ can still test it under any protocol (`etnapatrol evaluate FILE`)."""
-    import os
-
-    import torch
-
-    from etnapatrol.study.context import KEPT_POLICY_FORMAT
+    from etnapatrol.study.context import save_kept_policy
 
     target = RESULTS / "weights" / f"tuned_etna-{run.config.budget.name}-seed{run.config.seed}-best.pt"
-    if not target.is_file():
-        agent = run.load_agent("best")
-        payload = {"format": KEPT_POLICY_FORMAT, "experiment": "tuned_etna", "run": run.hash, "weights": "best",
-                   "run_config": run.config.to_dict(),
-                   "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
-        tmp = target.with_suffix(".pt.tmp")
-        torch.save(payload, tmp)
-        os.replace(tmp, target)
-    return target
+    return target if target.is_file() else save_kept_policy(run, target, "tuned_etna")
 
 
 def train(candidate: str, seeds, workers: int, runs_dir: Path) -> None:

@@ -26,6 +26,7 @@ __all__ = [
     "KEPT_POLICY_FORMAT",
     "StudyContext",
     "load_kept_policy",
+    "save_kept_policy",
     "setup",
 ]
 
@@ -233,8 +234,6 @@ class StudyContext:
         """Save the greedy network of a headline setting's runs (the ``best``-reward weights, as
         the thesis keeps) to ``results/weights/`` (a few MB, committed with the results) and list
         them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back."""
-        import torch
-
         root = self.output_dir
         listing_path = root / "records" / f"{self.notebook}.weights.json"
         listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
@@ -260,13 +259,7 @@ class StudyContext:
                     # from the records alone, the committed kept policies are the ones there are.
                     continue
                 run = run.weights_source()
-            agent = run.load_agent(which)
-            payload = {"format": KEPT_POLICY_FORMAT, "experiment": name, "run": run.hash, "weights": which,
-                       "run_config": run.config.to_dict(),
-                       "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
-            tmp = target.with_suffix(".pt.tmp")
-            torch.save(payload, tmp)
-            os.replace(tmp, target)
+            save_kept_policy(run, target, name, which)
             rel = str(target.relative_to(root))
             listing[target.name] = {"experiment": name, "run": run.hash, "budget": self.budget,
                                     "seed": run.config.seed, "weights": which, "file": rel,
@@ -291,6 +284,22 @@ class StudyContext:
 
 #: Format tag of the files :meth:`StudyContext.keep_weights` writes.
 KEPT_POLICY_FORMAT = "etnapatrol-kept-policy-1"
+
+
+def save_kept_policy(run: Any, target: str | os.PathLike, experiment: str, which: str = "best") -> Path:
+    """Write ``run``'s ``which`` weights (its greedy network, a few MB) to ``target`` as a kept
+    policy, atomically: what :func:`load_kept_policy` reads back, with the run's config and hash."""
+    import torch
+
+    target = Path(target)
+    agent = run.load_agent(which)
+    payload = {"format": KEPT_POLICY_FORMAT, "experiment": experiment, "run": run.hash, "weights": which,
+               "run_config": run.config.to_dict(),
+               "state_dict": {k: v.detach().cpu() for k, v in agent.q_net.state_dict().items()}}
+    tmp = target.with_suffix(".pt.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, target)
+    return target
 
 
 def load_kept_policy(path: str | os.PathLike) -> Any:
