@@ -78,9 +78,9 @@ END = "<!-- patrol-table:end -->"
 
 
 def with_block(doc: str, table: str) -> str:
-    head, rest = doc.split(START, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{START}\n{table}{END}{tail}"
+    from etnapatrol.files import replace_between
+
+    return replace_between(doc, START, END, table, where=str(DOC))
 
 
 def main() -> None:

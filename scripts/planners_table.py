@@ -53,9 +53,9 @@ def render(n_episodes: int = 20, max_steps: int = 300) -> str:
 
 
 def with_block(doc: str, table: str) -> str:
-    head, rest = doc.split(START, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{START}\n{table}{END}{tail}"
+    from etnapatrol.files import replace_between
+
+    return replace_between(doc, START, END, table, where=str(DOC))
 
 
 def main(argv=None) -> int:

@@ -61,11 +61,9 @@ def times_table(results: Path = ROOT / "results") -> str:
 
 def with_table(doc: str, table: str) -> str:
     """``doc`` with the text between the markers replaced by ``table``."""
-    if START not in doc or END not in doc:
-        raise SystemExit(f"{DOC} lacks the markers {START!r} ... {END!r}")
-    head, rest = doc.split(START, 1)
-    _old, tail = rest.split(END, 1)
-    return f"{head}{START}\n{table}{END}{tail}"
+    from etnapatrol.files import replace_between
+
+    return replace_between(doc, START, END, table, where=str(DOC))
 
 
 def main() -> int:

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "torch_save_atomic", "write_json_atomic"]
+__all__ = ["atomic_path", "replace_between", "torch_save_atomic", "write_json_atomic"]
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -58,3 +58,14 @@ def torch_save_atomic(obj: Any, path: Path) -> None:
 
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
+
+
+def replace_between(text: str, start: str, end: str, block: str, *, where: str = "the text") -> str:
+    """``text`` with what lies between the marker lines ``start`` and ``end`` replaced by ``block``
+    (the generated tables the scripts write into the README and docs); the markers stay. Refuses,
+    in one line naming ``where``, a text that lacks them."""
+    if start not in text or end not in text:
+        raise SystemExit(f"{where} lacks the markers {start!r} ... {end!r}; put them where the block goes")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{start}\n{block}{end}{tail}"
