@@ -258,6 +258,31 @@ def test_kept_weights_round_trip(tmp_path):
         study.load_kept_policy(run.agent_path)
 
 
+def test_kept_weights_follow_the_notebooks_records_budget(tmp_path):
+    """A kept file of a larger budget beside them (one thesis-budget seed kept with a quick study)
+    does not send this budget's weights to scratch; the notebook's figure records of a larger
+    budget do."""
+    from etnapatrol.runs.training import train
+    from etnapatrol.study.figures import figures_of
+    from etnapatrol.study.records import record_figure
+
+    run = train(study.EXPERIMENTS["dqn_position"].run_config("smoke", 0), tmp_path / "runs", progress=False)
+    results = tmp_path / "r"
+    listing_path = results / "records" / "02_state_representations.weights.json"
+    listing_path.parent.mkdir(parents=True)
+    listing_path.write_text(json.dumps({"dqn_position-thesis-seed0-best.pt": {
+        "experiment": "dqn_position", "run": "0" * 12, "budget": "thesis", "seed": 0, "weights": "best",
+        "file": "weights/dqn_position-thesis-seed0-best.pt", "bytes": 1}}))
+    ctx = study.setup("02_state_representations", results_dir=results, runs_dir=tmp_path / "runs")
+    (path,) = ctx.keep_weights("dqn_position", [run])
+    assert path == results / "weights" / "dqn_position-smoke-seed0-best.pt"
+    assert set(json.loads(listing_path.read_text())) == {"dqn_position-thesis-seed0-best.pt", path.name}
+
+    record_figure(figures_of("02_state_representations")[0].id, results, ours={}, budget="study", seeds=[0], note=None)
+    (path,) = ctx.keep_weights("dqn_position", [run])
+    assert path == results / "executed" / "scratch-smoke" / "weights" / "dqn_position-smoke-seed0-best.pt"
+
+
 def test_gridmap_explorer_widgets_redraw():
     from etnapatrol import load_map
 

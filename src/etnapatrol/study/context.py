@@ -237,8 +237,12 @@ class StudyContext:
         root = self.output_dir
         listing_path = root / "records" / f"{self.notebook}.weights.json"
         listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
-        if any(w["experiment"] == name and BUDGET_RANK.get(w["budget"], 1) > BUDGET_RANK.get(self.budget, 1)
-               for w in listing.values()):  # keep the larger budget's weights (see publish)
+        if any(BUDGET_RANK.get(r.get("budget"), 1) > BUDGET_RANK.get(self.budget, 1)
+               for r in read_records(root, self.notebook).values()):
+            # The notebook's committed results are a larger budget's (see publish): these weights
+            # are not theirs. Read from the figure records, not from the listing: a kept file names
+            # its budget, so one of another budget (a thesis-budget seed kept beside the quick
+            # study) neither collides with these nor says which budget the results are.
             root = root / "executed" / f"scratch-{self.budget}"
             listing_path = root / "records" / f"{self.notebook}.weights.json"
             listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
