@@ -91,3 +91,20 @@ def test_a_record_without_the_result_trains_its_run_again_for_it(finished):
     assert calls == [1]  # the second time from the record
     layers = study.run_network_layers(record)
     assert layers[0].kind == "Input" and layers[0].out_shape == tuple(layers[0].out_shape)
+
+
+def test_a_record_without_kept_weights_is_trained_again_only_when_asked(finished, tmp_path):
+    root, config, run = finished
+    record = study.open_record(root / "results", config) or Run(study.write_record(run, root / "results"), config)
+    calls = []
+
+    def again():
+        calls.append(1)
+        return run
+
+    record.weights_source = again
+    ctx = study.setup("03_dqn_vs_ddqn", budget="smoke", results_dir=tmp_path / "r", runs_dir=tmp_path / "runs")
+    assert ctx.keep_weights("ddqn", [record]) == [] and calls == []  # a record holds no weights
+    (path,) = ctx.keep_weights("ddqn", [record], retrain=True)
+    assert calls == [1] and path.name == "ddqn-smoke-seed0-best.pt"
+    assert ctx.keep_weights("ddqn", [record]) == [path] and calls == [1]  # kept already: its run's

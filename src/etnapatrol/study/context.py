@@ -230,10 +230,15 @@ class StudyContext:
                               seeds=list(self.seeds) if seeds is None else seeds, note=note)
         return Published(spec, entry, image, table, self.results_dir)
 
-    def keep_weights(self, name: str, runs: Sequence[Any], which: str = "best") -> list[Path]:
+    def keep_weights(self, name: str, runs: Sequence[Any], which: str = "best", *,
+                     retrain: bool = False) -> list[Path]:
         """Save the greedy network of a headline setting's runs (the ``best``-reward weights, as
         the thesis keeps) to ``results/weights/`` (a few MB, committed with the results) and list
-        them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back."""
+        them in ``records/<notebook>.weights.json``; :func:`load_kept_policy` reads one back.
+
+        A run known by its record alone has no weights: its committed file is kept when it is
+        that run's, and none is written otherwise, unless ``retrain=True`` trains the run again
+        for them (at the ``quick`` budget, hours on a CPU without bf16 instructions)."""
         root = self.output_dir
         listing_path = root / "records" / f"{self.notebook}.weights.json"
         listing = json.loads(listing_path.read_text(encoding="utf-8")) if listing_path.exists() else {}
@@ -257,7 +262,7 @@ class StudyContext:
                 if target.is_file() and kept.get("run") == run.hash and kept.get("weights") == which:
                     out.append(target)  # kept already, from these weights
                     continue
-                if root != self.output_dir or getattr(run, "weights_source", None) is None:
+                if not retrain or root != self.output_dir or getattr(run, "weights_source", None) is None:
                     # A record holds no weights: nothing to keep from it. Where the committed weights
                     # are a larger budget's (root is the scratch folder), none are needed either;
                     # from the records alone, the committed kept policies are the ones there are.
