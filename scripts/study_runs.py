@@ -1,0 +1,92 @@
+"""Train the study's runs at a budget, one shard of the plan per process, each run's record written
+as it finishes (issue 18): the runs `etnapatrol reproduce --budget study` would train, without the
+notebooks, so that a study spread over sessions and machines keeps every run it finished.
+
+    python scripts/study_runs.py --budget study --only 02 03 04 05 --shard 0/2 --runs-dir ../study-runs3/runs &
+    python scripts/study_runs.py --budget study --only 02 03 04 05 --shard 1/2 --runs-dir ../study-runs3/runs &
+    python scripts/study_runs.py --budget study --only 02 03 04 05 --dry-run     # the shards' runs
+    etnapatrol reproduce --budget study --only 02 --runs-dir ../study-runs3/runs  # the figures, when done
+
+Shard ``K/N`` trains the plan's runs ``K, K + N, K + 2N, ...`` (the plan in study order, shared runs
+once) that have no record yet, one at a time: two shards side by side keep two cores busy with no
+run waiting for another. A killed shard resumes its run from the last checkpoint when the same
+command runs again. Each finished run's record (config, CSVs, done.json, and its evaluations under
+every protocol and start reading, from its best weights) goes to ``<results-dir>/records/runs/<hash>/``;
+the weights stay in the runs folder for the notebooks' other results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard {text!r}: write K/N, e.g. 0/2") from None
+    if not (n >= 1 and 0 <= k < n):
+        raise argparse.ArgumentTypeError(f"--shard {text!r}: K/N needs N >= 1 and 0 <= K < N")
+    return k, n
+
+
+def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seeds=None) -> list:
+    """The run configs of shard ``K/N`` of the plan that have no record under ``results`` yet."""
+    import ast
+
+    import papermill
+
+    from etnapatrol.runs.budgets import get_budget
+    from etnapatrol.study.experiments import STUDY_SEEDS, notebook_run_configs
+    from etnapatrol.study.reproduce import default_notebooks_dir, select_notebooks
+    from etnapatrol.study.run_records import open_record
+
+    b = get_budget(budget)
+    seeds = seeds if seeds is not None else STUDY_SEEDS.get(budget)
+    unique: dict[str, object] = {}
+    for name in select_notebooks(only):
+        nb_seeds = seeds
+        if nb_seeds is None:
+            declared = papermill.inspect_notebook(str(default_notebooks_dir() / f"{name}.ipynb"))
+            nb_seeds = list(ast.literal_eval(declared["seeds"]["default"]))
+        for configs in notebook_run_configs(name, b, nb_seeds).values():
+            for config in configs:
+                unique.setdefault(config.run_hash(), config)
+    k, n = shard  # shards of the whole plan, so that a run's shard never moves as others finish
+    return [c for c in list(unique.values())[k::n] if open_record(results, c) is None]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget", default="study")
+    parser.add_argument("--only", nargs="+", default=None, help="notebooks (names or numbers); default: all")
+    parser.add_argument("--shard", type=parse_shard, default=(0, 1), help="K/N: this process's share of the plan")
+    parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs")
+    parser.add_argument("--results-dir", type=Path, default=ROOT / "results", help="where the records go")
+    parser.add_argument("--dry-run", action="store_true", help="list this shard's runs and stop")
+    args = parser.parse_args(argv)
+
+    from etnapatrol.runs.executors import train_many
+    from etnapatrol.study.readings import reading_evaluations
+    from etnapatrol.study.run_records import write_record
+
+    configs = shard_configs(args.budget, args.only, args.shard, args.results_dir)
+    if args.dry_run:
+        for c in configs:
+            print(c.run_hash(), c.describe())
+        print(f"shard {args.shard[0]}/{args.shard[1]}: {len(configs)} runs without a record")
+        return 0
+    for i, config in enumerate(configs, 1):
+        run, = train_many([config], args.runs_dir, workers=1, progress=False, keep_checkpoint=False)
+        run.record = write_record(run, args.results_dir)
+        reading_evaluations([run])  # every protocol and start reading, into the record
+        print(f"[{i}/{len(configs)}] recorded {run.hash} ({config.describe()}): {run.record}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
