@@ -51,6 +51,24 @@ def test_a_record_holds_the_small_files_and_opens_as_a_finished_run(finished):
     assert study.open_record(root / "elsewhere", config) is None
 
 
+def test_a_record_of_another_training_of_the_config_is_replaced(finished, tmp_path):
+    import shutil
+
+    root, config, run = finished
+    folder = study.write_record(run, tmp_path / "results")
+    (folder / "derived").mkdir()
+    (folder / "derived" / "evaluation-x.json").write_text("{}")  # a result of those weights
+    assert study.write_record(run, tmp_path / "results") == folder and (folder / "derived").is_dir()
+
+    again = tmp_path / "again" / run.hash  # the same config trained again: another done.json
+    shutil.copytree(run.path, again)
+    done = json.loads((again / "done.json").read_text())
+    (again / "done.json").write_text(json.dumps({**done, "finished": "2099-01-01T00:00:00+00:00"}))
+    assert study.write_record(Run(again, config), tmp_path / "results") == folder
+    assert json.loads((folder / "done.json").read_text())["finished"].startswith("2099")
+    assert not (folder / "derived").exists()
+
+
 def test_results_of_the_weights_come_back_from_the_record(finished, monkeypatch):
     root, config, run = finished
     run.record = study.write_record(run, root / "results")

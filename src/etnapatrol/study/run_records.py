@@ -63,12 +63,20 @@ def record_path(results_dir: str | Path, run_hash: str) -> Path:
 
 def write_record(run: Run, results_dir: str | Path) -> Path:
     """Copy a finished run's small files into its record (each atomically, ``done.json`` last);
-    a record already whole is left as it is. Returns the record folder."""
+    a record already whole of this training is left as it is. Returns the record folder.
+
+    A record of another training of the same config (its ``done.json`` differs: the run folder
+    was trained again, e.g. by a later version of the package) is replaced, results of its
+    weights included: they were not these weights'."""
     if not run.is_done:
         raise ValueError(f"run {run.hash} is not finished: only finished runs have records")
     folder = record_path(results_dir, run.hash)
-    if (folder / DONE_FILE).is_file() or folder.resolve() == run.path.resolve():
+    if folder.resolve() == run.path.resolve():
         return folder
+    if (folder / DONE_FILE).is_file():
+        if (folder / DONE_FILE).read_bytes() == (run.path / DONE_FILE).read_bytes():
+            return folder
+        shutil.rmtree(folder)  # another training's record: its files and derived results go
     folder.mkdir(parents=True, exist_ok=True)
     for name in RECORD_FILES:
         source = run.path / name
