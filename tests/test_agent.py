@@ -541,18 +541,55 @@ def test_vector_env_resume_is_bit_identical_when_all_episodes_end_together():
     assert np.array_equal(straight.memory.obs, resumed.memory.obs)
 
 
-@pytest.mark.parametrize("vector", [False, True])
-def test_patrol_env_resume_is_bit_identical(vector):
+def _patrol_env_maker(obs, vector):
     from etnapatrol.problem.env import PatrolEnv, PatrolVectorEnv
     from etnapatrol.problem.maps import PatrolMap
 
-    grid = PatrolMap.from_arrays(np.ones((6, 7), bool), name="open-6x7")
+    interest = np.arange(42, dtype=float).reshape(6, 7) * 6.0  # many levels of interest
+    grid = PatrolMap.from_arrays(np.ones((6, 7), bool), interest, name="open-6x7")
 
     def make():
         if vector:
-            return PatrolVectorEnv(3, map=grid, obs="rgb", max_steps=10)
-        return PatrolEnv(map=grid, obs="rgb", max_steps=10)
+            return PatrolVectorEnv(3, map=grid, obs=obs, max_steps=10)
+        return PatrolEnv(map=grid, obs=obs, max_steps=10)
 
+    return make
+
+
+def test_palette_replay_learns_exactly_as_float32_replay(monkeypatch):
+    """The ego view's replay in palette codes trains, on a fixed seed, to the weights and losses
+    of the same run with the float32 replay of before (the codec is lossless)."""
+    import etnapatrol.learning.replay as replay
+    from etnapatrol.learning.replay import PaletteCodec, RawCodec
+
+    make = _patrol_env_maker("ego", vector=True)
+    cfg = DQNConfig.preset("patrol", network_size=0.1, batch_size=8, memory_size=300, learning_starts=20,
+                           target_update_every=20)
+    losses = {}
+
+    def run(name):
+        records = []
+        agent = DQNAgent(make(), cfg, seed=4).learn(12, callback=lambda agent, record: records.append(record))
+        losses[name] = [(r["loss"], r["reward"]) for r in records]
+        return agent
+
+    palette = run("palette")
+    monkeypatch.setattr(replay, "observation_codec", lambda shape, dtype: RawCodec(tuple(shape), np.float32))
+    raw = run("float32")
+    assert isinstance(palette.memory.codec, PaletteCodec) and isinstance(raw.memory.codec, RawCodec)
+    assert palette.gradient_steps == raw.gradient_steps > 100
+    assert losses["palette"] == losses["float32"]
+    for net in ("q_net", "target_net"):
+        assert same(weights(getattr(palette, net)), weights(getattr(raw, net)))
+    slots = np.arange(len(raw.memory))
+    assert np.array_equal(palette.memory.observations(slots), raw.memory.obs[:len(raw.memory)])
+    assert palette.memory.obs.nbytes * 5 == raw.memory.obs.nbytes
+
+
+@pytest.mark.parametrize("obs", ["rgb", "ego"])
+@pytest.mark.parametrize("vector", [False, True])
+def test_patrol_env_resume_is_bit_identical(vector, obs):
+    make = _patrol_env_maker(obs, vector)
     cfg = DQNConfig.preset("tuned", network_size=0.1, batch_size=8, memory_size=200, epsilon_decay=0.1)
     states = {}
 
@@ -563,7 +600,8 @@ def test_patrol_env_resume_is_bit_identical(vector):
     straight = DQNAgent(make(), cfg, seed=1).learn(12, callback=keep)
     resumed = DQNAgent(make(), cfg, seed=1).restore_checkpoint(states["6"]).learn(6)
     assert same(weights(straight.q_net), weights(resumed.q_net))
-    assert np.array_equal(straight.memory.obs, resumed.memory.obs)
+    slots = np.arange(len(straight.memory))
+    assert np.array_equal(straight.memory.observations(slots), resumed.memory.observations(slots))
 
 
 def test_save_load_round_trip(tmp_path):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from etnapatrol.learning.replay import ReplayMemory
+from etnapatrol.learning.replay import PaletteCodec, RawCodec, ReplayMemory, observation_codec
 
 
 def _add(memory, values, rewards=None, terminated=None, truncated=None, env_indices=None):
@@ -41,9 +41,113 @@ def test_rewards_stay_float32():
     assert batch.rewards.dtype == np.float32
 
 
-def test_observation_storage_dtype():
+def test_observation_storage_is_chosen_from_the_space():
+    assert isinstance(observation_codec((3, 4, 4), np.uint8), RawCodec)
     assert ReplayMemory(2, (3, 4, 4), np.uint8).obs.dtype == np.uint8
     assert ReplayMemory(2, (3,), np.float64).obs.dtype == np.float32
+    images = ReplayMemory(2, (5, 7, 9), np.float32)  # the ego view: one code a cell
+    assert isinstance(images.codec, PaletteCodec)
+    assert images.obs.shape == (2, 7, 9) and images.obs.dtype == np.int32
+
+
+def _awkward_images(rng, n, shape=(5, 7, 9)):
+    """Float32 images of few levels a channel, plus values a lossy codec would lose: NaN, -0.0,
+    a subnormal, a value float16 cannot hold."""
+    images = (rng.integers(0, 21, (n, *shape)) / 20 * rng.integers(0, 6, (n, 1, *shape[1:])) / 5)
+    images = images.astype(np.float32)
+    images[0, 0, 0, :4] = [np.nan, -0.0, 1e-40, 1 / 3]
+    return images
+
+
+def test_palette_codec_gives_back_the_very_bits():
+    rng = np.random.default_rng(0)
+    images = _awkward_images(rng, 40)
+    memory = ReplayMemory(64, images.shape[1:], np.float32, n_step=2, n_envs=2)
+    for t in range(0, 38, 2):  # two envs, one row each, next obs = the env's following image
+        memory.add(images[t:t + 2], [0, 1], [0.0, 1.0], images[t + 2:t + 4], [False, t == 20], [False, False])
+    slots = np.arange(len(memory))
+    stored = memory.observations(slots)
+    # every stored image is one of the inputs, bit for bit (NaN and -0.0 included)
+    inputs = {image.tobytes() for image in images}
+    assert all(image.tobytes() in inputs for image in stored)
+    assert all(image.tobytes() in inputs for image in memory.next_observations(slots))
+    batch = memory.sample(32, np.random.default_rng(1))
+    assert batch.obs.dtype == np.float32
+    assert np.array_equal(batch.obs.view(np.uint32), stored[batch.indices].view(np.uint32))
+    # the codes are fewer bytes than the float32 images
+    assert memory.obs.nbytes * images.shape[1] == np.zeros((64, *images.shape[1:]), np.float32).nbytes
+
+
+def test_palette_memory_samples_what_a_float32_memory_samples(monkeypatch):
+    """The same adds into a palette memory and a float32 one: identical batches, bit for bit."""
+    rng = np.random.default_rng(2)
+    images = _awkward_images(rng, 30)
+    palette = ReplayMemory(16, images.shape[1:], np.float32, n_step=3, prioritized=True)
+    import etnapatrol.learning.replay as replay
+    monkeypatch.setattr(replay, "observation_codec", lambda shape, dtype: RawCodec(tuple(shape), np.float32))
+    raw = ReplayMemory(16, images.shape[1:], np.float32, n_step=3, prioritized=True)
+    assert isinstance(palette.codec, PaletteCodec) and isinstance(raw.codec, RawCodec)
+    for t in range(29):  # wraps the ring, with an episode end
+        for m in (palette, raw):
+            m.add(images[t:t + 1], [t % 8], [t / 7], images[t + 1:t + 2], [t == 12], [False])
+    a, b = palette.sample(64, np.random.default_rng(4)), raw.sample(64, np.random.default_rng(4))
+    assert np.array_equal(a.indices, b.indices)
+    assert np.array_equal(a.obs.view(np.uint32), b.obs.view(np.uint32))
+    assert np.array_equal(a.next_obs.view(np.uint32), b.next_obs.view(np.uint32))
+
+
+def test_palette_grows_past_its_first_table_and_reloads():
+    rng = np.random.default_rng(3)
+    images = rng.random((3, 2, 30, 30), dtype=np.float32)  # 2,700 distinct cells: the table grows
+    codec = observation_codec(images.shape[1:])
+    codes = codec.encode(images)
+    assert len(codec) == 2700
+    copy = observation_codec(images.shape[1:])
+    copy.load_state_dict(_roundtrip(codec.state_dict()))
+    out = np.empty_like(images)
+    copy.gather(codes, np.arange(3), out)
+    assert np.array_equal(out, images)
+    assert np.array_equal(copy.encode(images[1:]), codes[1:])  # known vectors keep their codes
+    assert len(copy) == 2700
+
+
+def test_a_float32_replay_state_from_before_the_codec_loads_exactly():
+    """An older checkpoint stored image observations as float32, with no codec entry."""
+    rng = np.random.default_rng(5)
+    images = _awkward_images(rng, 12)
+    memory = ReplayMemory(8, images.shape[1:], np.float32, n_step=2)
+    for t in range(11):
+        memory.add(images[t:t + 1], [1], [0.5], images[t + 1:t + 2], [False], [False])
+    state = memory.state_dict()
+    slots = np.arange(len(memory))
+    old = dict(state, obs=torch.from_numpy(memory.observations(slots)),
+               next_obs=torch.from_numpy(memory.next_observations(slots)),
+               pending=[[(_decoded(memory, o), a, r, _decoded(memory, no), t) for (o, a, r, no, t) in env]
+                        for env in memory._pending])
+    del old["codec"]
+    copy = ReplayMemory(8, images.shape[1:], np.float32, n_step=2)
+    copy.load_state_dict(_roundtrip(old))
+    for m in (memory, copy):
+        m.add(images[11:12], [2], [1.0], images[:1], [True], [False])
+    assert np.array_equal(memory.observations(slots).view(np.uint32), copy.observations(slots).view(np.uint32))
+    assert np.array_equal(memory.next_observations(slots).view(np.uint32),
+                          copy.next_observations(slots).view(np.uint32))
+    other = dict(state, codec={"kind": "zip"})
+    with pytest.raises(ValueError, match="stores observations as 'zip'"):
+        copy.load_state_dict(other)
+
+
+def _decoded(memory, codes):
+    out = np.empty((1, *memory.obs_shape), np.float32)
+    memory.codec.gather(codes[None], np.zeros(1, np.int64), out)
+    return torch.from_numpy(out[0])
+
+
+def _roundtrip(state):
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return torch.load(buffer, weights_only=True)
 
 
 def test_one_step_discounts_stop_at_termination_only():

@@ -46,9 +46,9 @@ def tiny_map() -> PatrolMap:
     return PatrolMap.from_arrays(grid, interest=interest, name="tiny")
 
 
-def tiny_config(seed: int = 0, budget: Budget = TINY, **agent) -> RunConfig:
+def tiny_config(seed: int = 0, budget: Budget = TINY, obs: str = "position", **agent) -> RunConfig:
     agent = {"batch_size": 8, "memory_size": 200, "network_size": 0.1, **agent}
-    return RunConfig.create(map=tiny_map(), preset="ddqn", obs="position", relevance="interest",
+    return RunConfig.create(map=tiny_map(), preset="ddqn", obs=obs, relevance="interest",
                             budget=budget, seed=seed, agent=agent)
 
 
@@ -273,8 +273,9 @@ def _csv_without_timing(path: Path) -> list[list[str]]:
     return [[row.split(",")[j] for j in keep] for row in lines]
 
 
-def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path):
-    config = tiny_config(budget=Budget("tiny", episodes=12, max_steps=20))
+@pytest.mark.parametrize("obs", ["position", "ego"])  # ego: its replay is palette codes
+def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path, obs):
+    config = tiny_config(budget=Budget("tiny", episodes=12, max_steps=20), obs=obs)
     config_file = tmp_path / "config.json"
     config_file.write_text(json.dumps(config.to_dict()))
     script = tmp_path / "train_script.py"

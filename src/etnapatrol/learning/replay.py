@@ -17,8 +17,11 @@ Options:
   1000 transitions this is several times faster than walking a sum tree level by level in
   numpy), importance weights ``(N P(i))^-beta`` normalised by their batch maximum.
 
-Observations are stored in the observation space's dtype: ``uint8`` images stay ``uint8`` (exact
-and 4x smaller), anything else is stored as ``float32``. Rewards are stored as ``float32``: a peer
+Observations are stored by the codec that :func:`observation_codec` picks from the observation
+space, always losslessly: ``uint8`` images stay ``uint8``; float images (rgb, channels, ego) are
+one int32 palette code a cell (:class:`PaletteCodec`; the patrol preset's 10^5 ego transitions
+take 0.72 GB instead of 3.6 GB); anything else is ``float32``. A sampled batch is decoded to the
+exact float32 values the env produced. Rewards are stored as ``float32``: a peer
 implementation cast them to ``int``, which turns the patrol reward -0.5 into 0.
 
 ``state_dict()`` / ``load_state_dict()`` capture the memory exactly (contents, write position,
@@ -33,14 +36,169 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from numba import njit
 
-__all__ = ["ReplayMemory", "ReplaySample", "storage_dtype"]
+__all__ = ["PaletteCodec", "RawCodec", "ReplayMemory", "ReplaySample", "observation_codec"]
 
 
-def storage_dtype(obs_dtype: Any) -> np.dtype:
-    """dtype in which observations of ``obs_dtype`` are stored exactly: uint8 or float32."""
+def observation_codec(obs_shape: Sequence[int], obs_dtype: Any = np.float32) -> "RawCodec | PaletteCodec":
+    """How the memory stores observations of this space, exactly: the one place that decides.
+
+    ``uint8`` observations (the ``rgb255`` images) stay ``uint8``; float images ``(C, H, W)``
+    (the rgb, channels and ego views, alone or per drone of a fleet) go through a
+    :class:`PaletteCodec`, 4 bytes a cell instead of ``4 C``; anything else (the position) is
+    stored as ``float32``. Each is lossless for float32 observations: a sampled batch holds the
+    very bits the env produced, so the learning is the same, bit for bit (tested).
+    """
+    shape = tuple(int(n) for n in obs_shape)
     dtype = np.dtype(obs_dtype)
-    return np.dtype(np.uint8) if dtype == np.uint8 else np.dtype(np.float32)
+    if dtype == np.uint8:
+        return RawCodec(shape, np.uint8)
+    if dtype.kind == "f" and len(shape) == 3:
+        return PaletteCodec(shape)
+    return RawCodec(shape, np.float32)
+
+
+class RawCodec:
+    """Observations stored as they are, in ``dtype`` (a float64 observation is cast to float32)."""
+
+    kind = "raw"
+
+    def __init__(self, obs_shape: tuple[int, ...], dtype: Any) -> None:
+        self.dtype = self.stored_dtype = np.dtype(dtype)
+        self.stored_shape = obs_shape
+
+    def encode(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(obs, dtype=self.dtype)
+
+    def gather(self, stored: np.ndarray, indices: np.ndarray, out: np.ndarray) -> None:
+        # mode="clip": the indices are valid by construction, and numpy's default mode="raise"
+        # with out= goes through a buffered copy that is about 3x slower
+        np.take(stored, indices, axis=0, out=out, mode="clip")
+
+    def state_dict(self) -> dict:
+        return {"kind": self.kind}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
+
+class PaletteCodec:
+    """A float image ``(C, H, W)`` stored as one int32 code a cell: the row of its channel vector
+    in a palette of the distinct vectors seen so far (``(P, C)``, grown as new ones arrive).
+
+    Lossless by construction: vectors are told apart by their float32 bit patterns, and decoding
+    gives back those bits. It pays because the patrol views take few distinct values per cell:
+    flags, R/255 and R_abs/255 (from visit counts and whole recovery steps) and the battery
+    1 - t/T. The ego view on Etna, 5 x 31 x 29, goes from 17,980 bytes to 3,596, and its palette
+    holds some 10^5 vectors (a few MB). Nothing needs to be known up front: a map whose
+    interest takes many values grows the palette, never an error.
+    """
+
+    kind = "palette"
+
+    def __init__(self, obs_shape: tuple[int, ...]) -> None:
+        self.channels = obs_shape[0]
+        self.dtype = np.dtype(np.float32)
+        self.stored_dtype = np.dtype(np.int32)
+        self.stored_shape = obs_shape[1:]
+        self._clear(64)
+
+    def _clear(self, rows: int) -> None:
+        self.size = 0
+        self._table = np.zeros((rows, self.channels), dtype=np.uint32)  # the vectors' bits
+        self._slots = np.full(2 * rows, -1, dtype=np.int32)  # hash slot -> palette row
+
+    def __len__(self) -> int:
+        return self.size
+
+    def encode(self, obs: np.ndarray) -> np.ndarray:
+        """Codes ``(N, H, W)`` of observations ``(N, C, H, W)``; unseen vectors join the palette."""
+        bits = np.ascontiguousarray(obs, dtype=np.float32).view(np.uint32)
+        out = np.empty(bits.shape[:1] + self.stored_shape, dtype=np.int32)
+        self._reserve(self.size + out.size)
+        self.size = _palette_encode_kernel(bits, self._table, self._slots, self.size, out)
+        return out
+
+    def _reserve(self, rows: int) -> None:
+        """Room for ``rows`` palette rows, with the hash at most half full."""
+        if rows <= len(self._table):
+            return
+        table, size = self._table[:self.size], self.size
+        self._clear(1 << int(np.ceil(np.log2(rows))))
+        self.size = _palette_encode_kernel(table[:, :, None, None], self._table, self._slots, 0,
+                                           np.empty((size, 1, 1), dtype=np.int32))
+
+    def gather(self, stored: np.ndarray, indices: np.ndarray, out: np.ndarray) -> None:
+        """Decode the observations at slots ``indices`` of ``stored`` into ``out`` (B, C, H, W)."""
+        _palette_gather_kernel(stored, indices, self._table.view(np.float32), out)
+
+    def state_dict(self) -> dict:
+        return {"kind": self.kind, "palette": torch.from_numpy(self._table[:self.size].view(np.int32).copy())}
+
+    def load_state_dict(self, state: dict) -> None:
+        palette = np.ascontiguousarray(state["palette"].numpy()).view(np.uint32)
+        self._clear(64)
+        self._reserve(len(palette))
+        self.size = _palette_encode_kernel(palette[:, :, None, None], self._table, self._slots, 0,
+                                           np.empty((len(palette), 1, 1), dtype=np.int32))
+
+
+@njit(cache=True)
+def _same_vector(table, row, bits, n, r, col):
+    for c in range(table.shape[1]):
+        if table[row, c] != bits[n, c, r, col]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _palette_encode_kernel(bits, table, slots, size, out):
+    """Codes out (N, H, W) of the cells of bits (N, C, H, W), the uint32 view of float32 images:
+    each cell's C words are looked up in an open-addressing hash (``slots`` -> row of ``table``)
+    and appended to ``table`` when unseen. Returns the palette's new size. The caller keeps
+    ``slots`` at most half full and ``table`` large enough for every cell to be new."""
+    n_obs, channels, height, width = bits.shape
+    mask = np.uint64(slots.shape[0] - 1)
+    for n in range(n_obs):
+        last = -1  # the previous cell's code: neighbours often share a vector (outside the map)
+        for r in range(height):
+            for col in range(width):
+                if last >= 0 and _same_vector(table, last, bits, n, r, col):
+                    out[n, r, col] = last
+                    continue
+                h = np.uint64(14695981039346656037)  # FNV-1a over the cell's words
+                for c in range(channels):
+                    h = (h ^ np.uint64(bits[n, c, r, col])) * np.uint64(1099511628211)
+                j = h & mask
+                while True:
+                    code = slots[j]
+                    if code < 0:  # unseen: a new palette row
+                        for c in range(channels):
+                            table[size, c] = bits[n, c, r, col]
+                        slots[j] = size
+                        code = size
+                        size += 1
+                        break
+                    if _same_vector(table, code, bits, n, r, col):
+                        break
+                    j = (j + np.uint64(1)) & mask
+                out[n, r, col] = code
+                last = code
+    return size
+
+
+@njit(cache=True)
+def _palette_gather_kernel(stored, indices, table, out):
+    """out[b, c] = table[stored[indices[b]], c]: decode the sampled slots (B, C, H, W)."""
+    _, height, width = stored.shape
+    channels = table.shape[1]
+    for b in range(indices.shape[0]):
+        i = indices[b]
+        for c in range(channels):  # a channel plane at a time: the writes run contiguous
+            for r in range(height):
+                for col in range(width):
+                    out[b, c, r, col] = table[stored[i, r, col], c]
 
 
 @dataclass
@@ -66,7 +224,7 @@ class ReplayMemory:
     capacity:
         Number of transitions kept (the oldest are overwritten), thesis ``N_replay``.
     obs_shape, obs_dtype:
-        Shape and dtype of one observation (stored as :func:`storage_dtype`).
+        Shape and dtype of one observation (stored by :func:`observation_codec`).
     n_step, gamma:
         n-step returns (1 = the thesis' one-step target) and the discount used to accumulate them.
     n_envs:
@@ -84,7 +242,8 @@ class ReplayMemory:
             raise ValueError(f"n_step={n_step!r} must be at least 1 (1 = one-step target)")
         self.capacity = int(capacity)
         self.obs_shape = tuple(int(n) for n in obs_shape)
-        self.obs_dtype = storage_dtype(obs_dtype)
+        self.codec = observation_codec(self.obs_shape, obs_dtype)
+        self.obs_dtype = self.codec.dtype  # of a sampled batch
         self.n_step = int(n_step)
         self.gamma = float(gamma)
         self.n_envs = int(n_envs)
@@ -93,7 +252,8 @@ class ReplayMemory:
         self.beta = float(beta)
         self.priority_eps = float(priority_eps)
 
-        self.obs = np.zeros((self.capacity, *self.obs_shape), dtype=self.obs_dtype)
+        # as the codec stores them (codes for images): read them with observations()
+        self.obs = np.zeros((self.capacity, *self.codec.stored_shape), dtype=self.codec.stored_dtype)
         self.next_obs = np.zeros_like(self.obs)
         self.actions = np.zeros(self.capacity, dtype=np.int64)
         self.rewards = np.zeros(self.capacity, dtype=np.float32)
@@ -122,8 +282,8 @@ class ReplayMemory:
         with one env, rows in time order; with ``n_envs`` envs, row i from env i); it only
         matters for ``n_step > 1``.
         """
-        obs = np.asarray(obs).reshape(-1, *self.obs_shape)
-        next_obs = np.asarray(next_obs).reshape(-1, *self.obs_shape)
+        obs = self.codec.encode(np.asarray(obs).reshape(-1, *self.obs_shape))
+        next_obs = self.codec.encode(np.asarray(next_obs).reshape(-1, *self.obs_shape))
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         rewards = np.asarray(rewards, dtype=np.float32).reshape(-1)
         terminated = np.asarray(terminated, dtype=bool).reshape(-1)
@@ -211,16 +371,28 @@ class ReplayMemory:
             indices = self._sample_proportional(batch_size, rng)
         else:
             indices = rng.integers(0, self.size, size=batch_size)
-        # mode="clip": the indices are valid by construction, and numpy's default mode="raise"
-        # with out= goes through a buffered copy that is about 3x slower
-        np.take(self.obs, indices, axis=0, out=self._b_obs, mode="clip")
-        np.take(self.next_obs, indices, axis=0, out=self._b_next_obs, mode="clip")
+        self.codec.gather(self.obs, indices, self._b_obs)
+        self.codec.gather(self.next_obs, indices, self._b_next_obs)
         np.take(self.actions, indices, out=self._b_actions, mode="clip")
         np.take(self.rewards, indices, out=self._b_rewards, mode="clip")
         np.take(self.terminated, indices, out=self._b_terminated, mode="clip")
         np.take(self.discounts, indices, out=self._b_discounts, mode="clip")
         return ReplaySample(self._b_obs, self._b_actions, self._b_rewards, self._b_next_obs,
                             self._b_terminated, self._b_discounts, indices, self._b_weights)
+
+    def observations(self, slots: np.ndarray) -> np.ndarray:
+        """The observations stored in ``slots``, decoded (a new array)."""
+        return self._decoded(self.obs, slots)
+
+    def next_observations(self, slots: np.ndarray) -> np.ndarray:
+        """The next observations stored in ``slots``, decoded (a new array)."""
+        return self._decoded(self.next_obs, slots)
+
+    def _decoded(self, stored: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        out = np.empty((len(slots), *self.obs_shape), dtype=self.obs_dtype)
+        self.codec.gather(stored, slots, out)
+        return out
 
     # -------------------------------------------------------------- prioritized
     def _sample_proportional(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
@@ -249,6 +421,7 @@ class ReplayMemory:
         n = self.size
         state = {
             "capacity": self.capacity, "pos": self.pos, "size": n, "writes": self.writes,
+            "codec": self.codec.state_dict(),  # obs, next_obs and pending hold its stored form
             "obs": torch.from_numpy(self.obs[:n].copy()),
             "next_obs": torch.from_numpy(self.next_obs[:n].copy()),
             "actions": torch.from_numpy(self.actions[:n].copy()),
@@ -264,18 +437,43 @@ class ReplayMemory:
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore a :meth:`state_dict` of a memory with the same capacity and shapes."""
+        """Restore a :meth:`state_dict` of a memory with the same capacity and shapes.
+
+        A state from before the codecs (no ``"codec"``: observations as float32 or uint8) is
+        encoded on the way in, so an older checkpoint resumes to the same result.
+        """
         if int(state["capacity"]) != self.capacity:
             raise ValueError(f"replay state has capacity {state['capacity']}, this memory "
                              f"{self.capacity}; build the memory with the same config")
+        codec = state.get("codec", {"kind": "raw"})
+        if codec["kind"] == self.codec.kind:
+            self.codec.load_state_dict(codec)
+            stored = lambda array: array  # noqa: E731
+        elif codec["kind"] == "raw":
+            stored = self._encode_rows
+        else:
+            raise ValueError(f"replay state stores observations as {codec['kind']!r}, this memory "
+                             f"as {self.codec.kind!r}; build the memory for the same observation space")
         n = int(state["size"])
         self.pos, self.size = int(state["pos"]), n
         self.writes = int(state.get("writes", n))  # (older checkpoints lack it: a cache only loses its hits)
-        for name in ("obs", "next_obs", "actions", "rewards", "terminated", "discounts"):
+        for name in ("obs", "next_obs"):
+            getattr(self, name)[:n] = stored(state[name].numpy())
+        for name in ("actions", "rewards", "terminated", "discounts"):
             getattr(self, name)[:n] = state[name].numpy()
-        self._pending = [[(o.numpy().copy(), int(a), float(r), no.numpy().copy(), bool(t))
-                          for (o, a, r, no, t) in env_pending] for env_pending in state["pending"]]
+        def one(observation: torch.Tensor) -> np.ndarray:
+            return stored(observation.numpy()[None])[0].copy()
+
+        self._pending = [[(one(o), int(a), float(r), one(no), bool(t)) for (o, a, r, no, t) in env_pending]
+                         for env_pending in state["pending"]]
         if self.prioritized:
             self.priorities[:] = 0.0
             self.priorities[:n] = state["priorities"].numpy()
             self.max_priority = float(state["max_priority"])
+
+    def _encode_rows(self, observations: np.ndarray, chunk: int = 256) -> np.ndarray:
+        """Stored form of raw observations, a chunk at a time (an old checkpoint's 10^5 rows)."""
+        out = np.empty((len(observations), *self.codec.stored_shape), dtype=self.codec.stored_dtype)
+        for start in range(0, len(observations), chunk):
+            out[start:start + chunk] = self.codec.encode(observations[start:start + chunk])
+        return out

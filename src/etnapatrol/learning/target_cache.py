@@ -57,7 +57,7 @@ class TargetQCache:
         if missing.any():
             if len(memory) - self.n_valid <= self.eager_rows:
                 slots = np.flatnonzero(~self.valid[:len(memory)])
-                next_obs = memory.next_obs[slots]
+                next_obs = memory.next_observations(slots)
             else:
                 slots, first = np.unique(indices[missing], return_index=True)
                 next_obs = batch.next_obs[np.flatnonzero(missing)[first]]
