@@ -90,9 +90,11 @@ class PaletteCodec:
     Lossless by construction: vectors are told apart by their float32 bit patterns, and decoding
     gives back those bits. It pays because the patrol views take few distinct values per cell:
     flags, R/255 and R_abs/255 (from visit counts and whole recovery steps) and the battery
-    1 - t/T. The ego view on Etna, 5 x 31 x 29, goes from 17,980 bytes to 3,596, and its palette
-    holds some 10^5 vectors (a few MB). Nothing needs to be known up front: a map whose
-    interest takes many values grows the palette, never an error.
+    1 - t/T. The ego view on Etna, 5 x 31 x 29, goes from 17,980 bytes to 3,596, and a full
+    patrol memory's palette held 73,250 vectors (1.5 MB; ``benchmarks/patrol_checkpoint.py``).
+    Nothing needs to be known up front: a map whose interest takes many values grows the
+    palette, never an error. The palette is never pruned: it is bounded by the distinct vectors
+    the env can produce, not by the memory's capacity.
     """
 
     kind = "palette"
