@@ -47,9 +47,13 @@ def fill(memory: ReplayMemory, frames: np.ndarray, rng: np.random.Generator, sta
     memory.add(obs, rng.integers(0, 8, n), rng.random(n) - 0.5, next_obs, np.zeros(n, bool), done)
 
 
+def float32_storage():
+    """While active, memories keep observations as float32, as before the palette codec."""
+    return mock.patch.object(replay, "observation_codec", lambda s, d: RawCodec(tuple(s), np.float32))
+
+
 def float32_memory(capacity: int, shape: tuple[int, ...]) -> ReplayMemory:
-    """The memory as it was before the palette codec: observations kept as float32."""
-    with mock.patch.object(replay, "observation_codec", lambda s, d: RawCodec(tuple(s), np.float32)):
+    with float32_storage():
         return ReplayMemory(capacity, shape)
 
 
