@@ -169,6 +169,10 @@ class DQNAgent:
         self._best_state: dict[str, torch.Tensor] | None = None
         self._update_credit = 0.0  # fractional gradient steps owed (replay_ratio)
         self._wall_time = 0.0
+        self._allocate_episode_sums()
+
+    def _allocate_episode_sums(self) -> None:
+        """The sums of the episodes in flight, one per env."""
         self._episode_reward = np.zeros(self.n_envs)
         self._episode_steps = np.zeros(self.n_envs, dtype=np.int64)
         self._episode_loss = torch.zeros(self.n_envs, dtype=torch.float64, device=self.device)
@@ -211,6 +215,8 @@ class DQNAgent:
         if self.memory is None or collector.n_envs != self.n_envs:
             self.n_envs = collector.n_envs
             self._make_memory(self.n_envs)
+            if hasattr(self, "_episode_reward"):  # (an agent built without an env, or with another)
+                self._allocate_episode_sums()
         self.env, self._collector = env, collector
 
     # -------------------------------------------------------------- schedules
@@ -233,13 +239,22 @@ class DQNAgent:
         return q.cpu().numpy()
 
     def _explore_actions(self, obs: np.ndarray, epsilon: float, masks: np.ndarray | None = None) -> np.ndarray:
-        # Two draws per env and step, always: the RNG stream does not depend on the Q-values.
-        explore = self.rng.random(len(obs)) < epsilon
-        actions = self.rng.integers(0, self.n_actions, size=len(obs))
-        if not explore.all():
-            greedy = masked_argmax(self.q_values(obs), masks)
-            actions = np.where(explore, actions, greedy)
-        return actions
+        explore, actions = self._draw_exploration(len(obs), epsilon)
+        return self._greedy_where(explore, actions, lambda: self.q_values(obs), masks)
+
+    def _draw_exploration(self, n: int, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+        """Which of ``n`` envs explore, and their random moves. Two draws per env and step,
+        always: the RNG stream does not depend on the Q-values."""
+        return self.rng.random(n) < epsilon, self.rng.integers(0, self.n_actions, size=n)
+
+    @staticmethod
+    def _greedy_where(explore: np.ndarray, actions: np.ndarray, q_values: Callable[[], np.ndarray],
+                      masks: np.ndarray | None) -> np.ndarray:
+        """The random ``actions`` where ``explore``, the (masked) greedy ones elsewhere;
+        ``q_values()`` is called only when some env acts greedily."""
+        if explore.all():
+            return actions
+        return np.where(explore, actions, masked_argmax(q_values(), masks))
 
     def predict(self, obs: Any, deterministic: bool = True, action_mask: Any = None):
         """Action(s) for one observation or a batch, SB3 style: returns ``(action, None)``.
@@ -293,62 +308,103 @@ class DQNAgent:
         env_steps_total, gradient_steps_total, wall_time, sps and every number of the episode's
         final ``info``. Returning ``False`` stops learning.
         """
+        self._check_learn(total_episodes)
+        end_episode = self.episode + int(total_episodes)
+        clock = self._start_clock()
+        stopped = self.episode >= end_episode
+        while not stopped:
+            obs, epsilon = self._observe()
+            if self._only_resets():
+                actions = self._reset_actions()
+            else:
+                masks = None if self._legal_masks is None else self._legal_masks()
+                actions = self._explore_actions(obs, epsilon, masks)
+            step = self._collector.step(actions + self.action_start)
+            steps_before, n_valid = self._store(obs, actions, step)
+            for _ in range(self._owed_updates(n_valid)):
+                self._count_loss(self._gradient_step())
+            stopped = self._end_step(steps_before, step[-1], epsilon, clock, callback, end_episode)
+        self._stop_clock(clock)
+        return self
+
+    # The pieces of one step of learn(), also driven in lockstep for several agents by
+    # etnapatrol.learning.stacked.StackedLearner.
+    def _check_learn(self, total_episodes: int) -> None:
         if self._collector is None:
             raise ValueError("this agent has no environment; pass env= to DQNAgent(...) or "
                              "DQNAgent.load(path, env=...), or call agent.set_env(env)")
         if not is_int(total_episodes) or total_episodes < 0:
             raise ValueError(f"total_episodes={total_episodes!r} must be a non-negative integer")
+
+    def _start_clock(self) -> dict[str, Any]:
+        start = time.perf_counter()
+        self._episode_start[:] = start
+        return {"start": start, "offset": self._wall_time, "stopped": False}
+
+    def _stop_clock(self, clock: Mapping[str, Any]) -> None:
+        self._wall_time = clock["offset"] + time.perf_counter() - clock["start"]
+
+    def _observe(self) -> tuple[np.ndarray, float]:
+        """The current observations (resetting the env when it must) and this step's epsilon."""
+        obs = self._collector.observe(None if self._env_seeded else self.seed)
+        self._env_seeded = True
+        return obs, self.epsilon
+
+    def _only_resets(self) -> bool:
+        """Whether this step only resets every env (next-step autoreset): it ignores the actions."""
+        return bool(self._collector.vector and self._collector.autoreset.all())
+
+    def _reset_actions(self) -> np.ndarray:
+        # draw nothing, so that a run resumed with a fresh reset replays the same stream
+        return np.zeros(self._collector.n_envs, dtype=np.int64)
+
+    def _store(self, obs: np.ndarray, actions: np.ndarray, step: tuple) -> tuple[int, int]:
+        """Book a collector step: transitions into the memory, episode sums, counters. Returns
+        (env steps before it, valid transitions in it)."""
+        next_obs, rewards, terminated, truncated, valid, _ = step
+        n_valid = int(valid.sum())
+        if n_valid:
+            self._remember(obs, actions, rewards, next_obs, terminated, truncated, valid)
+        self._episode_reward += np.where(valid, rewards, 0.0)
+        self._episode_steps += valid
+        steps_before = self.env_steps
+        self.env_steps += n_valid
+        return steps_before, n_valid
+
+    def _owed_updates(self, n_valid: int) -> int:
+        """Gradient steps to take after ``n_valid`` new transitions (``replay_ratio`` per one,
+        once the memory holds ``learning_starts``)."""
+        if len(self.memory) < self.learning_starts:
+            return 0
+        self._update_credit += self.config.replay_ratio * n_valid
+        owed = 0
+        while self._update_credit >= 1.0:
+            self._update_credit -= 1.0
+            owed += 1
+        return owed
+
+    def _count_loss(self, loss: torch.Tensor) -> None:
+        self._episode_loss += loss
+        self._episode_updates += 1
+
+    def _end_step(self, steps_before: int, final_infos: Mapping[int, Any], epsilon: float,
+                  clock: dict[str, Any], callback: Any, end_episode: int) -> bool:
+        """Per-step target update, then the episodes that ended (records, callback). Returns
+        whether learning stops."""
         cfg = self.config
-        collector, memory = self._collector, self.memory
-        end_episode = self.episode + int(total_episodes)
-        learn_start = time.perf_counter()
-        wall_offset = self._wall_time
-        self._episode_start[:] = learn_start
-        stop, stopped = self.episode >= end_episode, False
-        while not stop:
-            obs = collector.observe(None if self._env_seeded else self.seed)
-            self._env_seeded = True
-            epsilon = self.epsilon
-            if collector.vector and collector.autoreset.all():
-                # a step that only resets every env (next-step autoreset) ignores the actions:
-                # draw nothing, so that a run resumed with a fresh reset replays the same stream
-                actions = np.zeros(collector.n_envs, dtype=np.int64)
-            else:
-                masks = None if self._legal_masks is None else self._legal_masks()
-                actions = self._explore_actions(obs, epsilon, masks)
-            next_obs, rewards, terminated, truncated, valid, final_infos = collector.step(
-                actions + self.action_start)
-            n_valid = int(valid.sum())
-            if n_valid:
-                self._remember(obs, actions, rewards, next_obs, terminated, truncated, valid)
-            self._episode_reward += np.where(valid, rewards, 0.0)
-            self._episode_steps += valid
-            steps_before = self.env_steps
-            self.env_steps += n_valid
-
-            if len(memory) >= self.learning_starts:
-                self._update_credit += cfg.replay_ratio * n_valid
-                while self._update_credit >= 1.0:
-                    self._update_credit -= 1.0
-                    loss = self._gradient_step()
-                    self._episode_loss += loss
-                    self._episode_updates += 1
-            if cfg.target_update_per == "step" and \
-                    self.env_steps // cfg.target_update_every > steps_before // cfg.target_update_every:
-                self._update_target()
-
-            # (with a vector env, every episode that ended in this step is booked, even past
-            # end_episode, so that no episode's reward leaks into the next)
-            for row, info in final_infos.items():
-                self.episode += 1
-                now = time.perf_counter()
-                self._wall_time = wall_offset + now - learn_start
-                record = self._end_episode(row, info, epsilon, now)
-                if callback is not None and not stopped and callback(self, record) is False:
-                    stopped = True
-            stop = stopped or self.episode >= end_episode
-        self._wall_time = wall_offset + time.perf_counter() - learn_start
-        return self
+        if cfg.target_update_per == "step" and \
+                self.env_steps // cfg.target_update_every > steps_before // cfg.target_update_every:
+            self._update_target()
+        # (with a vector env, every episode that ended in this step is booked, even past
+        # end_episode, so that no episode's reward leaks into the next)
+        for row, info in final_infos.items():
+            self.episode += 1
+            now = time.perf_counter()
+            self._wall_time = clock["offset"] + now - clock["start"]
+            record = self._end_episode(row, info, epsilon, now)
+            if callback is not None and not clock["stopped"] and callback(self, record) is False:
+                clock["stopped"] = True
+        return clock["stopped"] or self.episode >= end_episode
 
     def _remember(self, obs, actions, rewards, next_obs, terminated, truncated, valid) -> None:
         """Store the valid rows of a step (and their mirror images with ``augment="mirrors"``)."""
@@ -425,11 +481,15 @@ class DQNAgent:
 
     def _gradient_step(self) -> torch.Tensor:
         """One Adam step on the Huber loss of a sampled batch; returns the loss (detached)."""
+        return self._train_on_batch(*self._sample_batch())
+
+    def _sample_batch(self) -> tuple[ReplaySample, torch.Tensor | None]:
+        """A batch of the memory and, with the target cache, its Q(s', . ; theta^-)."""
         batch = self.memory.sample(self.config.batch_size, self.rng)
         q_next_target = None
         if self._target_cache is not None:
             q_next_target = self._target_cache.lookup(self.memory, batch, self._evaluate_target)
-        return self._train_on_batch(batch, q_next_target)
+        return batch, q_next_target
 
     def _evaluate_target(self, next_obs: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Q(s', . ; theta^-) of a batch (numpy or tensor), under autocast in bf16 mode."""
@@ -441,11 +501,7 @@ class DQNAgent:
         """Huber loss (eq. 3.16) of Q(s, a) against the TD target, one Adam step."""
         cfg = self.config
         dev = self.device
-        if cfg.learning_rate_final is not None:
-            fraction = min(1.0, self.env_steps / cfg.learning_rate_decay_steps)
-            learning_rate = cfg.learning_rate + fraction * (cfg.learning_rate_final - cfg.learning_rate)
-            for group in self.optimizer.param_groups:
-                group["lr"] = learning_rate
+        self._schedule_learning_rate()
         obs = torch.from_numpy(batch.obs).to(dev, torch.float32)
         next_obs = torch.from_numpy(batch.next_obs).to(dev, torch.float32)
         actions = torch.from_numpy(batch.actions).to(dev)
@@ -480,6 +536,15 @@ class DQNAgent:
         self.optimizer.step()
         self.gradient_steps += 1
         return loss.detach()
+
+    def _schedule_learning_rate(self) -> None:
+        """With ``learning_rate_final``: the linearly decayed learning rate of this env step."""
+        cfg = self.config
+        if cfg.learning_rate_final is not None:
+            fraction = min(1.0, self.env_steps / cfg.learning_rate_decay_steps)
+            learning_rate = cfg.learning_rate + fraction * (cfg.learning_rate_final - cfg.learning_rate)
+            for group in self.optimizer.param_groups:
+                group["lr"] = learning_rate
 
     @torch.no_grad()
     def _update_target(self) -> None:
