@@ -9,8 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -30,8 +28,9 @@ from etnapatrol.runs.budgets import BUDGETS, Budget, filter_rewards, get_budget
 from etnapatrol.runs.config import RunConfig, infer_preset
 from etnapatrol.runs.executors import TrainManyError, train_many
 from etnapatrol.runs.progress import progress_enabled
-from etnapatrol.runs.store import CheckpointError, EPISODE_COLUMNS, TIMING_COLUMNS, Run, format_runs_table, list_runs
+from etnapatrol.runs.store import CheckpointError, EPISODE_COLUMNS, Run, format_runs_table, list_runs
 from etnapatrol.runs.training import train
+from killed_runs import HANGING_SCRIPT_HEAD, csv_without_timing, kill_when_hanging
 
 torch.set_num_threads(1)
 
@@ -236,26 +235,9 @@ def test_resume_false_and_force_retrain(tmp_path):
     np.testing.assert_array_equal(again.episodes["reward"], before)  # same seed, same run
 
 
-_TRAIN_SCRIPT = textwrap.dedent(
+_TRAIN_SCRIPT = HANGING_SCRIPT_HEAD + textwrap.dedent(
     """
-    import json, os, sys, time
-    import torch
-    torch.set_num_threads(1)
-    from etnapatrol.runs import training
-    from etnapatrol.runs.config import RunConfig
-
     config = RunConfig.from_dict(json.load(open(sys.argv[1])))
-    runs_dir, hang_after = sys.argv[2], int(sys.argv[3])
-    if hang_after:
-        # Stand still after episode `hang_after` is logged, so the parent kills us mid-run.
-        original = training._EpisodeLog.__call__
-        def logged(self, agent, record):
-            out = original(self, agent, record)
-            if self.rows == hang_after:
-                open(os.path.join(runs_dir, "HANGING"), "w").close()
-                time.sleep(600)
-            return out
-        training._EpisodeLog.__call__ = logged
     training.train(config, runs_dir, checkpoint_every=3, progress=False)
     """
 )
@@ -264,13 +246,6 @@ _TRAIN_SCRIPT = textwrap.dedent(
 def _run_script(script: Path, config_file: Path, runs_dir: Path, hang_after: int = 0) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, str(script), str(config_file), str(runs_dir), str(hang_after)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _csv_without_timing(path: Path) -> list[list[str]]:
-    lines = path.read_text().splitlines()
-    header = lines[0].split(",")
-    keep = [j for j, name in enumerate(header) if name not in TIMING_COLUMNS]
-    return [[row.split(",")[j] for j in keep] for row in lines]
 
 
 def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path):
@@ -285,22 +260,10 @@ def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path):
 
     proc = _run_script(script, config_file, killed_dir, hang_after=7)
     clean = _run_script(script, config_file, clean_dir)  # the uninterrupted run, meanwhile
-    try:
-        deadline = time.monotonic() + 120
-        while not (killed_dir / "HANGING").exists():
-            assert proc.poll() is None, proc.communicate()[0]
-            assert time.monotonic() < deadline, "the training script never reached episode 7"
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+    kill_when_hanging(proc, killed_dir / "HANGING", 120, "episode 7")
     # killed after episode 7 was logged; the last checkpoint holds 6
     assert not (run_dir / "done.json").exists()
-    assert len(_csv_without_timing(run_dir / "episodes.csv")) == 1 + 7
+    assert len(csv_without_timing(run_dir / "episodes.csv")) == 1 + 7
     assert torch.load(run_dir / "checkpoint.pt", weights_only=True)["csv_rows"] == 6
     assert Run(run_dir).status == "partial"
 
@@ -309,8 +272,8 @@ def test_a_killed_run_resumes_to_exactly_the_uninterrupted_result(tmp_path):
     assert clean.wait(timeout=120) == 0, clean.communicate()[0]
 
     clean_run = clean_dir / config.run_hash()
-    assert _csv_without_timing(run_dir / "episodes.csv") == _csv_without_timing(clean_run / "episodes.csv")
-    assert len(_csv_without_timing(run_dir / "episodes.csv")) == 1 + 12
+    assert csv_without_timing(run_dir / "episodes.csv") == csv_without_timing(clean_run / "episodes.csv")
+    assert len(csv_without_timing(run_dir / "episodes.csv")) == 1 + 12
     mine = torch.load(run_dir / "agent.pt", weights_only=True)
     theirs = torch.load(clean_run / "agent.pt", weights_only=True)
     assert (mine["episode"], mine["env_steps"]) == (theirs["episode"], theirs["env_steps"]) == (12, 240)

@@ -28,7 +28,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -277,14 +277,28 @@ def train(
     return run
 
 
-def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, progress: bool,
-                  checkpoint_every: int, force: bool, keep_checkpoint: bool = True,
-                  on_episode: Any = None) -> None:
+def _train_locked(run: Run, run_config: RunConfig, agent: Any, **session: Any) -> None:
+    with _run_session(run, run_config, agent, **session) as log:
+        if log is not None:
+            remaining = run_config.budget.episodes - int(agent.episode)
+            if remaining > 0:
+                agent.learn(remaining, callback=log)
+
+
+@contextlib.contextmanager
+def _run_session(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, progress: bool,
+                 checkpoint_every: int, force: bool, keep_checkpoint: bool = True,
+                 on_episode: Any = None, stacked_with: tuple[str, ...] = ()) -> Iterator[Any]:
+    """A run's folder while it trains: locked, started afresh or restored from its checkpoint
+    into ``agent``; yields the learn callback (None when another process finished the run
+    meanwhile). On a clean exit: the final checkpoint and ``done.json`` (naming the runs it was
+    trained stacked with, if any: :mod:`etnapatrol.runs.stacking`)."""
     run_dir, run_hash = run.path, run.hash
     run_dir.mkdir(parents=True, exist_ok=True)
     with run_lock(run_dir):
         checkpoint_path = run_dir / CHECKPOINT_FILE
         if run.is_done and not force:  # finished by another process while we prepared
+            yield None
             return
         if force or not resume or not checkpoint_path.exists():
             _start_fresh(run_dir, run_config, run_hash)
@@ -310,9 +324,7 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
         log = _EpisodeLog(run_dir, run_hash, rows, filtered, wall_offset, checkpoint_every, bar,
                           n_envs=run_config.num_envs, evaluator=evaluator, total=total, listener=on_episode)
         try:
-            remaining = total - int(agent.episode)
-            if remaining > 0:
-                agent.learn(remaining, callback=log)
+            yield log
             if log.last_checkpoint_rows != log.rows or not checkpoint_path.exists():
                 log.checkpoint(agent)  # the final state (agent.pt too)
         finally:
@@ -330,6 +342,7 @@ def _train_locked(run: Run, run_config: RunConfig, agent: Any, *, resume: bool, 
                 "final_filtered_reward": float(episodes["filtered_reward"][-1]) if len(episodes["reward"]) else None,
                 "wall_time": log.wall_time(),
                 "finished": now(),
+                **({"stacked_with": list(stacked_with)} if stacked_with else {}),
             },
         )
         if not keep_checkpoint:
