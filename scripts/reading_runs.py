@@ -40,16 +40,15 @@ def main(argv=None) -> int:
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs")
     args = parser.parse_args(argv)
     configs = [tuned_run_config("appendix", "thesis", s) for s in args.seeds]
-    # train_many returns when all its runs are done: ``workers`` runs at a time, so that each
-    # run's record is written as its batch finishes
-    for i in range(0, len(configs), args.workers):
-        for run in train_many(configs[i:i + args.workers], args.runs_dir, workers=args.workers, progress=False,
-                              keep_checkpoint=False):
-            run.record = write_record(run, RESULTS)
-            reading_evaluations([run])
-            kept = keep_best_weights(run)
-            print(f"recorded {run.hash} (appendix settings, thesis budget, seed {run.config.seed}): {run.record}; "
-                  f"best weights: {kept}", flush=True)
+
+    def record(run) -> None:  # each run as it finishes, while the others train on
+        run.record = write_record(run, RESULTS)
+        reading_evaluations([run])
+        kept = keep_best_weights(run)
+        print(f"recorded {run.hash} (appendix settings, thesis budget, seed {run.config.seed}): {run.record}; "
+              f"best weights: {kept}", flush=True)
+
+    train_many(configs, args.runs_dir, workers=args.workers, progress=False, keep_checkpoint=False, on_run=record)
     return 0
 
 

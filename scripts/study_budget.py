@@ -73,15 +73,13 @@ def train(candidate: str, seeds, workers: int, runs_dir: Path) -> None:
 
     budget = STUDY_CANDIDATES[candidate]
     configs = [tuned_run_config("text", budget, s) for s in seeds]
-    # train_many returns when all its runs are done: ``workers`` runs at a time, so that each
-    # run's record is written as its batch finishes, not at the end of the whole command
-    for i in range(0, len(configs), workers):
-        for run in train_many(configs[i:i + workers], runs_dir, workers=workers, progress=False,
-                              keep_checkpoint=False):
-            record = write_record(run, RESULTS)
-            run.record = record
-            reading_evaluations([run])  # every protocol and start, into the record
-            print(f"recorded {run.hash} ({budget}, seed {run.config.seed}): {record}", flush=True)
+
+    def record(run) -> None:  # each run as it finishes, while the others train on
+        run.record = write_record(run, RESULTS)
+        reading_evaluations([run])  # every protocol and start, into the record
+        print(f"recorded {run.hash} ({budget}, seed {run.config.seed}): {run.record}", flush=True)
+
+    train_many(configs, runs_dir, workers=workers, progress=False, keep_checkpoint=False, on_run=record)
 
 
 def _summary(runs) -> dict:

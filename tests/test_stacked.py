@@ -219,3 +219,29 @@ def test_a_killed_stack_resumes_to_the_solo_results(tmp_path):
         solo = train(config, tmp_path / "solo", progress=False, checkpoint_every=4)
         _assert_same_run_folder(killed / config.run_hash(), solo.path)
 
+
+def test_train_many_stacks_the_runs_of_one_shape_and_reports_each_as_it_finishes(tmp_path, monkeypatch):
+    from etnapatrol.runs.executors import stacking_enabled, train_many
+
+    seeds = [patrol_config(s, episodes=4) for s in (0, 1, 2)]
+    alone = RunConfig.create(map=tiny_map(), preset="ddqn", obs="position", budget=Budget("tiny", 4, 20),
+                             agent={"batch_size": 8, "memory_size": 200, "network_size": 0.1})
+    cached = train(seeds[2], tmp_path / "stacked", progress=False)
+    reported = []
+
+    def on_run(run):
+        assert run.is_done  # reported once finished, not at the end of the plan
+        reported.append(run.hash)
+
+    runs = train_many(seeds + [alone], tmp_path / "stacked", workers=1, progress=False, on_run=on_run)
+    assert [r.hash for r in runs] == [c.run_hash() for c in seeds + [alone]]
+    assert reported[0] == cached.hash and sorted(reported) == sorted(r.hash for r in runs)
+    done = [json.loads((r.path / "done.json").read_text()) for r in runs]
+    assert done[0]["stacked_with"] == [runs[1].hash] and done[1]["stacked_with"] == [runs[0].hash]
+    assert "stacked_with" not in done[2] and "stacked_with" not in done[3]  # cached; not stackable
+    solo = train_many(seeds + [alone], tmp_path / "solo", workers=1, progress=False, stack=False)
+    monkeypatch.setenv("ETNAPATROL_STACK", "0")
+    assert not stacking_enabled() and stacking_enabled(True)
+    for mine, theirs in zip(runs, solo):
+        _assert_same_run_folder(mine.path, theirs.path)
+        assert "stacked_with" not in json.loads((theirs.path / "done.json").read_text())

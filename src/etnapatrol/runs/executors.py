@@ -5,7 +5,9 @@
 task per run (one CPU each) to a local Ray started on demand or to a cluster (``address``). Every
 backend calls the same :func:`etnapatrol.runs.training.train`, so a run has the same hash and the same
 result wherever it trains; finished runs are cache hits and a killed run resumes from its last
-checkpoint.
+checkpoint. On the local backend, runs of one shape (seeds, a sweep's scalar arms) train stacked
+in one process (:mod:`etnapatrol.runs.stacking`), to the same results. ``on_run`` hears of each
+run as it finishes.
 """
 
 from __future__ import annotations
@@ -15,11 +17,12 @@ import os
 from collections.abc import Iterable, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from .config import RunConfig
 from .progress import PlanBar, progress_enabled
 from .store import Run
+from .stacking import DEFAULT_MAX_STACK, memory_share, stack_groups, train_stacked
 from .training import apply_device, as_run_config, train
 
 __all__ = [
@@ -29,6 +32,7 @@ __all__ = [
     "RayExecutor",
     "TrainManyError",
     "make_executor",
+    "stacking_enabled",
     "train_many",
 ]
 
@@ -76,10 +80,17 @@ def _send_note(note: dict[str, Any]) -> None:
         _episode_queue.put_nowait(note)
 
 
-def _train_in_worker(config_data: dict[str, Any], runs_dir: str, kwargs: dict[str, Any]) -> str:
+def _train_group(configs: list[RunConfig], runs_dir: str | Path, kwargs: dict[str, Any], on_episode: Any) -> None:
+    """One run with :func:`train`, or a group of runs of one shape with :func:`train_stacked`."""
+    if len(configs) == 1:
+        train(configs[0], runs_dir, progress=False, on_episode=on_episode, **kwargs)
+    else:
+        train_stacked(configs, runs_dir, progress=False, on_episode=on_episode, **kwargs)
+
+
+def _train_in_worker(configs_data: list[dict[str, Any]], runs_dir: str, kwargs: dict[str, Any]) -> None:
     on_episode = _send_note if _episode_queue is not None else None
-    run = train(RunConfig.from_dict(config_data), runs_dir, progress=False, on_episode=on_episode, **kwargs)
-    return str(run.path)
+    _train_group([RunConfig.from_dict(c) for c in configs_data], runs_dir, kwargs, on_episode)
 
 
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
@@ -112,14 +123,16 @@ class Executor:
     :meth:`run` trains every config of ``pending`` (run hash -> :class:`RunConfig`) into
     ``runs_dir/<hash>/`` with :func:`etnapatrol.runs.training.train` and the keyword arguments
     ``kwargs``; it reports each logged episode with ``bar.episode(note, running)`` and each ended
-    run with ``bar.run_done(hash, failed)``, and puts the exception of each failed run into
-    ``failures`` by hash (one failing run does not stop the others).
+    run with ``bar.run_done(hash, failed)`` as soon as it ends, and puts the exception of each
+    failed run into ``failures`` by hash (one failing run does not stop the others). ``groups``
+    (lists of hashes of ``pending``, :func:`~etnapatrol.runs.stacking.stack_groups`) are the runs
+    to train stacked; None: every run alone.
     """
 
     name = "executor"
 
     def run(self, pending: Mapping[str, RunConfig], runs_dir: Path, kwargs: dict[str, Any],
-            failures: dict[str, BaseException], bar: PlanBar) -> None:
+            failures: dict[str, BaseException], bar: PlanBar, groups: list[list[str]] | None = None) -> None:
         raise NotImplementedError
 
     def __repr__(self) -> str:
@@ -127,8 +140,9 @@ class Executor:
 
 
 class LocalExecutor(Executor):
-    """Runs on this machine: in this process one after the other (``workers=1``, or a single run),
-    else in ``workers`` spawned processes with one torch thread each (safe in notebooks)."""
+    """Runs on this machine: in this process one after the other (``workers=1``, or a single run
+    or group), else in ``workers`` spawned processes with one torch thread each (safe in
+    notebooks); a group of runs of one shape trains stacked, in one process."""
 
     name = "local"
 
@@ -140,18 +154,20 @@ class LocalExecutor(Executor):
     def __repr__(self) -> str:
         return f"LocalExecutor(workers={self.workers})"
 
-    def run(self, pending, runs_dir, kwargs, failures, bar) -> None:
-        if self.workers == 1 or len(pending) <= 1:
-            for h, c in pending.items():
+    def run(self, pending, runs_dir, kwargs, failures, bar, groups=None) -> None:
+        groups = [[h] for h in pending] if groups is None else groups
+        if self.workers == 1 or len(groups) <= 1:
+            for group in groups:
                 try:
-                    train(c, runs_dir, progress=False, on_episode=bar.episode, **kwargs)
+                    _train_group([pending[h] for h in group], runs_dir, kwargs, bar.episode)
                 except Exception as exc:  # noqa: BLE001 - reported by train_many with its hash
-                    failures[h] = exc
-                bar.run_done(h, failed=h in failures)
+                    failures.update(_group_failures(group, runs_dir, pending, exc))
+                for h in group:
+                    bar.run_done(h, failed=h in failures)
         else:
-            self._run_in_pool(pending, runs_dir, kwargs, failures, bar)
+            self._run_in_pool(pending, runs_dir, kwargs, failures, bar, groups)
 
-    def _run_in_pool(self, pending, runs_dir, kwargs, failures, bar) -> None:
+    def _run_in_pool(self, pending, runs_dir, kwargs, failures, bar, groups) -> None:
         import multiprocessing
         from concurrent.futures import FIRST_COMPLETED, wait
 
@@ -160,13 +176,13 @@ class LocalExecutor(Executor):
         episode_queue = context.Queue()
         try:
             with ProcessPoolExecutor(
-                max_workers=min(workers, len(pending)),
+                max_workers=min(workers, len(groups)),
                 mp_context=context,
                 initializer=_init_worker,
                 initargs=(episode_queue,),
             ) as pool:
-                futures = {pool.submit(_train_in_worker, c.to_dict(), str(runs_dir), kwargs): h
-                           for h, c in pending.items()}
+                futures = {pool.submit(_train_in_worker, [pending[h].to_dict() for h in group],
+                                       str(runs_dir), kwargs): group for group in groups}
                 waiting = set(futures)
                 try:
                     while waiting:
@@ -174,11 +190,13 @@ class LocalExecutor(Executor):
                         for note in _drain(episode_queue):
                             bar.episode(note, running=min(workers, len(waiting) + len(done_now)))
                         for future in done_now:
+                            group = futures[future]
                             try:
                                 future.result()
                             except Exception as exc:  # noqa: BLE001 - reported with its hash
-                                failures[futures[future]] = exc
-                            bar.run_done(futures[future], failed=futures[future] in failures)
+                                failures.update(_group_failures(group, runs_dir, pending, exc))
+                            for h in group:
+                                bar.run_done(h, failed=h in failures)
                 except BaseException:
                     # Interrupted (Ctrl-C, a notebook's stop button): stop the workers now rather
                     # than wait for their runs; each resumes from its last checkpoint next time.
@@ -186,6 +204,12 @@ class LocalExecutor(Executor):
                     raise
         finally:
             episode_queue.close()
+
+
+def _group_failures(group: list[str], runs_dir: Path, pending: Mapping[str, RunConfig],
+                    exc: BaseException) -> dict[str, BaseException]:
+    """The runs of a group that ``exc`` stopped: those not finished (a stack fails together)."""
+    return {h: exc for h in group if len(group) == 1 or not Run(Path(runs_dir) / h, pending[h]).is_done}
 
 
 #: The files of a finished run that a Ray task sends back to the driver (not the checkpoint: a
@@ -264,7 +288,8 @@ class RayExecutor(Executor):
                         "or leave the address out to start a local Ray") from None
         return ray
 
-    def run(self, pending, runs_dir, kwargs, failures, bar) -> None:
+    def run(self, pending, runs_dir, kwargs, failures, bar, groups=None) -> None:
+        # one CPU a task: the runs train alone (``groups`` is ignored)
         ray = self.connect()
         from ray.util.queue import Queue
 
@@ -330,6 +355,34 @@ def make_executor(backend: str = "local", *, workers: int = 2, address: str | No
     raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
 
 
+def stacking_enabled(stack: bool | None = None) -> bool:
+    """``stack``, or when None the environment's ``ETNAPATROL_STACK`` (on unless 0/false/no/off)."""
+    if stack is not None:
+        return bool(stack)
+    return os.environ.get("ETNAPATROL_STACK", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+class _RunReporter:
+    """The plan's bar, and ``on_run`` for each run as it finishes (train_many)."""
+
+    def __init__(self, bar: PlanBar, on_run: Callable[[Run], Any] | None, runs_dir: Path,
+                 configs: Mapping[str, RunConfig]) -> None:
+        self.bar, self.on_run, self.runs_dir, self.configs = bar, on_run, runs_dir, configs
+        self.enabled = bar.enabled
+
+    def episode(self, note: Mapping[str, Any], running: int = 1) -> None:
+        self.bar.episode(note, running)
+
+    def run_done(self, run_hash: str, failed: bool = False) -> None:
+        self.bar.run_done(run_hash, failed)
+        if not failed:
+            self.finished(run_hash)
+
+    def finished(self, run_hash: str) -> None:
+        if self.on_run is not None:
+            self.on_run(Run(self.runs_dir / run_hash, self.configs[run_hash]))
+
+
 def train_many(
     run_configs: Iterable[RunConfig | Mapping[str, Any]],
     runs_dir: str | os.PathLike = "runs",
@@ -343,6 +396,9 @@ def train_many(
     checkpoint_every: int = 10,
     device: str | None = None,
     keep_checkpoint: bool = True,
+    stack: bool | None = None,
+    max_stack: int = DEFAULT_MAX_STACK,
+    on_run: Callable[[Run], Any] | None = None,
 ) -> list[Run]:
     """Train independent runs; return their Runs in input order.
 
@@ -359,6 +415,18 @@ def train_many(
     names each failed run's hash and carries the finished Runs. ``keep_checkpoint=False`` removes
     each finished run's ``checkpoint.pt`` (see :func:`~etnapatrol.runs.training.train`).
 
+    ``stack=True`` (the local backend): runs that differ only in their seed or in a sweep's scalar
+    hyperparameters train together in one process, ``max_stack`` at most a stack and at most
+    :func:`~etnapatrol.runs.stacking.memory_share` of replay memory
+    (:func:`~etnapatrol.runs.stacking.train_stacked`: each run's folder and result are those of
+    its solo run, bit for bit). ``stack=False``: every run alone. ``None`` (the default): on,
+    unless the environment sets ``ETNAPATROL_STACK=0`` (so that ``etnapatrol reproduce`` and the
+    notebooks it runs can be told without a flag of their own).
+
+    ``on_run(run)`` is called in this process with each run's :class:`Run` as soon as it is
+    finished (cached runs first), while the others train on: a caller can record or evaluate
+    runs as they come instead of waiting for the whole plan.
+
     In a script, call it under ``if __name__ == "__main__":`` (spawned workers import the script).
     """
     configs = [apply_device(as_run_config(c), device) for c in run_configs]
@@ -374,9 +442,18 @@ def train_many(
     kwargs = {"resume": resume, "checkpoint_every": checkpoint_every, "keep_checkpoint": keep_checkpoint}
     failures: dict[str, BaseException] = {}
     bar = PlanBar(progress_enabled(progress) and bool(pending), planned, planned - len(pending))
+    by_hash = dict(zip(hashes, configs))
+    reporter = _RunReporter(bar, on_run, runs_dir, by_hash)
+    for h in by_hash:
+        if h not in pending:
+            reporter.finished(h)
+    groups = None
+    if stacking_enabled(stack) and pending and isinstance(executor, LocalExecutor):
+        concurrent = 1 if executor.workers == 1 else executor.workers
+        groups = stack_groups(pending, max_stack, memory_limit=memory_share(concurrent))
     try:
         if pending:
-            executor.run(pending, runs_dir, kwargs, failures, bar)
+            executor.run(pending, runs_dir, kwargs, failures, reporter, groups)
     finally:
         bar.close()
     runs: list[Run | None] = [
