@@ -203,6 +203,16 @@ class ReplayMemory:
         self._b_discounts = np.zeros(batch_size, dtype=np.float32)
         self._b_weights = np.ones(batch_size, dtype=np.float32)
 
+    def use_batch_buffers(self, buffers: ReplaySample) -> None:
+        """Sample into ``buffers`` (arrays of one batch size: views of a larger array, say, as
+        the stacked learner's (K, B, ...) batch) instead of buffers of the memory's own."""
+        self._batch_size = len(buffers.actions)
+        self._b_obs, self._b_next_obs = buffers.obs, buffers.next_obs
+        self._b_actions, self._b_rewards = buffers.actions, buffers.rewards
+        self._b_terminated, self._b_discounts = buffers.terminated, buffers.discounts
+        self._b_weights = buffers.weights
+        self._b_weights[:] = 1.0
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> ReplaySample:
         """Draw ``batch_size`` transitions (with replacement) using ``rng``."""
         if self.size == 0:

@@ -45,6 +45,7 @@ from gymnasium.vector.utils import batch_space
 from torch import nn
 
 from .fused import _elu, _elu_grad_, _layers, td_target
+from .replay import ReplaySample
 
 __all__ = ["BlockVectorEnv", "PER_AGENT_FIELDS", "SharedVectorEnv", "StackedLearner", "StackedQUpdate",
            "move_env", "slice_infos", "stack_problem"]
@@ -316,6 +317,17 @@ class StackedLearner:
         self.agents, self.shared = list(agents), shared
         self.update = StackedQUpdate([a.q_net for a in agents])
         self.device = agents[0].device
+        # every memory samples into its slice of one (K, B, ...) batch: no copy to stack them
+        k, batch, memory = len(agents), agents[0].config.batch_size, agents[0].memory
+        self.batch = ReplaySample(
+            obs=np.zeros((k, batch, *memory.obs_shape), memory.obs_dtype),
+            actions=np.zeros((k, batch), np.int64), rewards=np.zeros((k, batch), np.float32),
+            next_obs=np.zeros((k, batch, *memory.obs_shape), memory.obs_dtype),
+            terminated=np.zeros((k, batch), np.float32), discounts=np.zeros((k, batch), np.float32),
+            indices=np.zeros((k, batch), np.int64), weights=np.ones((k, batch), np.float32))
+        for i, agent in enumerate(agents):
+            agent.memory.use_batch_buffers(ReplaySample(**{
+                name: getattr(self.batch, name)[i] for name in ReplaySample.__dataclass_fields__}))
 
     def _q_values(self, obs: Sequence[np.ndarray]) -> np.ndarray:
         with torch.inference_mode():
@@ -352,12 +364,12 @@ class StackedLearner:
         for _ in range(owed):
             batches, q_next = [], []
             for agent in agents:
-                batch, q = agent._sample_batch()
+                batch, q = agent._sample_batch()  # into its slice of self.batch
                 batches.append(batch)
                 q_next.append(agent._evaluate_target(batch.next_obs) if q is None else q)
 
             def stack(name: str) -> torch.Tensor:
-                return torch.from_numpy(np.stack([getattr(b, name) for b in batches])).to(dev)
+                return torch.from_numpy(getattr(self.batch, name)).to(dev)
 
             losses, errors = update.step(
                 stack("obs").float(), stack("actions"), stack("rewards"), stack("discounts"),
