@@ -28,6 +28,11 @@ optimizer and replay state against solo runs), and the training test checks the 
 Should a BLAS ever split a batched product differently, that test fails; the per-step losses
 would then differ by float32 rounding only (the test reports the largest difference).
 
+**What it saves.** The calls: one stacked product instead of K, one env step, one loop. The
+arithmetic stays: a batched product does each network's sums, and on this CPU the patrol
+preset's gradient step is compute-bound, so K stacked networks cost nearly K times one
+(benchmarks/bench_stacked.py measures both, and docs/benchmarks.md says what it found).
+
 Limits: float32 only (``bf16=False``), the conv and mlp networks of ``build_q_network`` without
 a dueling head, agents with the same observation shape, number of envs, episode length, batch
 size, replay ratio and learning start (:func:`etnapatrol.runs.stacking.stack_key` groups runs that way).
