@@ -16,14 +16,16 @@ class ReferencePatrol:
     def __init__(self, grid, interest0, start, *, recovery_rate=0.05, s_reset=0.0, visit_decay=0.2,
                  r_max=1.0, r_min=-0.5, illegal_penalty=5.0, first_visit_reward="gradient",
                  backtrack_reward="min", decay_floor=True, decay_cell="entered", interest_scale=255.0,
-                 zero_reward=None, reward="gradient"):
+                 zero_reward=None, reward="gradient", idleness_horizon=None):
         self.grid = np.asarray(grid, bool)
         self.interest0 = np.asarray(interest0, float)
         self.p = dict(recovery_rate=recovery_rate, s_reset=s_reset, visit_decay=visit_decay, r_max=r_max,
                       r_min=r_min, illegal_penalty=illegal_penalty, first_visit_reward=first_visit_reward,
                       backtrack_reward=backtrack_reward, decay_floor=decay_floor, decay_cell=decay_cell,
                       interest_scale=interest_scale,
-                      zero_reward=r_min if zero_reward is None else zero_reward, reward=reward)
+                      zero_reward=r_min if zero_reward is None else zero_reward, reward=reward,
+                      # reward="idleness": every flyable cell counts in the metrics here
+                      idleness_horizon=idleness_horizon or int(self.grid.sum()))
         self.S = np.ones(self.grid.shape)
         self.R_abs = self.interest0.copy()
         self.pos = tuple(start)
@@ -55,8 +57,14 @@ class ReferencePatrol:
         else:
             new = (r, c)
             # the reward line through (0, zero_reward) and (interest_scale, r_max)
-            x = self.R[new] if p["reward"] == "relevance" else self.R[new] - self.R[self.pos]
-            reward = p["zero_reward"] + (p["r_max"] - p["zero_reward"]) * x / p["interest_scale"]
+            if p["reward"] == "idleness":
+                h = p["idleness_horizon"]
+                idle = self.t - self.visit_times[new][-1] if new in self.visit_times else h
+                share = self.interest0[new] / self.interest0[self.grid].max() * min(idle / h, 1.0)
+                reward = p["zero_reward"] + (p["r_max"] - p["zero_reward"]) * share
+            else:
+                x = self.R[new] if p["reward"] == "relevance" else self.R[new] - self.R[self.pos]
+                reward = p["zero_reward"] + (p["r_max"] - p["zero_reward"]) * x / p["interest_scale"]
             reward = min(max(reward, p["r_min"]), p["r_max"])
             if p["backtrack_reward"] == "min" and new == self.prev:
                 reward = p["r_min"]

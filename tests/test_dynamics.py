@@ -116,6 +116,38 @@ def test_relevance_reward_by_hand():
     assert r == pytest.approx(0.0)
 
 
+@pytest.mark.parametrize("horizon", [4.0, None])  # None: the map's metric cells, 4 here
+def test_idleness_reward_by_hand(horizon):
+    """reward="idleness": -0.5 + 1.5 * w(p') * min(I(p') / horizon, 1), I the moves since the last
+    visit (the horizon before the first), w = R_abs0 / max R_abs0; previews say the same."""
+    interest = np.array([[255, 102, 255, 51]])  # weights 1, 0.4, 1, 0.2
+    env = corridor(interest=interest, reward="idleness", idleness_horizon=horizon,
+                   backtrack_reward="gradient", max_steps=20)
+    env.reset(seed=0)  # cell 0 visited at t = 0
+    expected = [
+        (E, 0.1),    # t=1, cell 1 never visited: 0.4 * 1
+        (E, 1.0),    # t=2, cell 2 never visited: 1 * 1
+        (W, -0.2),   # t=3, cell 1 last visited at 1: 0.4 * 2/4
+        (W, 1.0),    # t=4, cell 0 last visited at 0: 1 * 4/4
+        (N, -5.0),   # t=5, illegal: no visit
+        (E, -0.05),  # t=6, cell 1 last visited at 3: 0.4 * 3/4
+        (E, 1.0),    # t=7, cell 2 last visited at 2: 1 * min(5/4, 1)
+        (E, -0.2),   # t=8, cell 3 never visited: 0.2 * 1
+    ]
+    for t, (action, reward) in enumerate(expected, start=1):
+        preview = env.preview_rewards()[action]
+        _, r, *_ = env.step(action)
+        assert r == pytest.approx(reward, abs=1e-12), f"move {t}"
+        assert preview == r, f"move {t}"
+
+
+def test_idleness_reward_keeps_the_backtrack_and_first_visit_rules():
+    interest = np.array([[255, 102, 255, 51]])
+    env = corridor(interest=interest, reward="idleness", idleness_horizon=4.0, first_visit_reward="max")
+    env.reset(seed=0)
+    assert [env.step(a)[1] for a in (E, W, E, E, E)] == pytest.approx([1.0, -0.5, -0.5, 1.0, 1.0])
+
+
 @pytest.mark.parametrize("s_reset, same", [(0.0, True), (0.1, False)])
 def test_the_gradient_law_is_the_relevance_law_when_s_resets_to_zero(s_reset, same):
     """Finding: with s_reset = 0 the drone's own cell has R = 0 at every move (it was reset when
@@ -179,6 +211,8 @@ def test_neighbour_table_respects_mask_and_edges():
     {"visit_decay": 0.5, "r_max": 2.0, "r_min": -1.0, "illegal_penalty": 3.0},
     {"reward": "relevance", "r_min": 0.0},
     {"reward": "relevance", "zero_reward": -0.2, "backtrack_reward": "gradient"},
+    {"reward": "idleness", "backtrack_reward": "gradient"},
+    {"reward": "idleness", "idleness_horizon": 7.0, "first_visit_reward": "max", "zero_reward": 0.0},
 ])
 def test_kernels_match_the_reference_model(params):
     rng = np.random.default_rng(len(params))

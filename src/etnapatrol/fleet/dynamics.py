@@ -116,7 +116,7 @@ def _fleet_step_kernel(actions, active, cells_i, cells_f, env_i, env_f, drones, 
             else:
                 illegal[b, k] = False
                 env_i[b, _PREV] = drones[b, k, _D_PREV]  # the backtrack rule reads the drone's own last cell
-                rewards[b, k] = _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p)
+                rewards[b, k] = _move_reward(cells_i, cells_f, env_i, weight, b, pos, target, t, p)
         # 2. Updates: S resets under every drone; each cell entered decays and is logged once.
         for k in range(n_drones):
             pos = drones[b, k, _D_POS]

@@ -87,11 +87,21 @@ class PatrolParams:
     (thesis 4.2.1: 0 -> -0.5). The reward is the line through (0, zero_reward) and
     (interest_scale, r_max), clipped to [r_min, r_max]; the ancestor's law,
     r = (5.505 / 255) (dR - 255) + 5 clipped to [-6, 5], is ``zero_reward=-0.505``."""
-    reward: Literal["gradient", "relevance"] = "gradient"
+    reward: Literal["gradient", "relevance", "idleness"] = "gradient"
     """What the reward line is read at: "gradient" = R(p') - R(p), the thesis' law (eqs. 4.3-4.4);
     "relevance" = R(p'), the relevance the move collects. With the thesis' s_reset = 0 the two are
     the same law: the drone's own cell was reset when it arrived, so R(p) is 0 at every move (a
-    finding, tested). They differ where s_reset > 0 (the ancestor's 0.1)."""
+    finding, tested). They differ where s_reset > 0 (the ancestor's 0.1). "idleness" (beyond the
+    thesis; issue 21) = the drop in weighted idleness the visit causes, as a share of the
+    largest: w(p') * min(I(p') / idleness_horizon, 1), with w = R_abs0 / max(R_abs0) and I the
+    moves since p' was last visited (the horizon before its first visit), the weights and
+    idleness of ``weighted_idleness`` (etnapatrol.problem.metrics). The line then runs through
+    (0, zero_reward) and (1, r_max); S and the visit decay do not enter it."""
+    idleness_horizon: float | None = None
+    """``reward="idleness"``: the idleness (moves since the last visit) at which a visit earns the
+    cell's full weight; None = the number of cells counted in the metrics, the period of a tour
+    that visits each once (174 on Etna, whose shortest tour is 174 moves), where the relevance law
+    saturates after 1 / recovery_rate = 20 moves."""
     illegal_penalty: float = 5.0
     """C_illegal in eq. 4.4: an illegal move is rewarded -C_illegal (five times a new cell, thesis 4.2)."""
     first_visit_reward: Literal["gradient", "max"] = "gradient"
@@ -136,8 +146,10 @@ class PatrolParams:
             raise bad("r_max", f"r_max must be larger than r_min={self.r_min}")
         if self.zero_reward is not None and not self.zero_reward < self.r_max:
             raise bad("zero_reward", f"a zero gradient must earn less than r_max={self.r_max}")
-        if self.reward not in ("gradient", "relevance"):
-            raise bad("reward", 'use "gradient" (thesis) or "relevance"')
+        if self.reward not in ("gradient", "relevance", "idleness"):
+            raise bad("reward", 'use "gradient" (thesis), "relevance" or "idleness"')
+        if self.idleness_horizon is not None and not self.idleness_horizon > 0:
+            raise bad("idleness_horizon", "use a positive number of moves (or None: the map's metric cells)")
         if self.illegal_penalty < 0:
             raise bad("illegal_penalty", "it is the size of a penalty: use a value >= 0")
         if self.first_visit_reward not in ("gradient", "max"):
@@ -159,6 +171,7 @@ class PatrolParams:
             float(self.first_visit_reward == "max"), float(self.backtrack_reward == "min"),
             float(self.decay_floor), float(self.decay_cell == "left"),
             self.r_min if self.zero_reward is None else self.zero_reward, float(self.reward == "relevance"),
+            float(self.reward == "idleness"), 0.0 if self.idleness_horizon is None else self.idleness_horizon,
         ], dtype=np.float64)
 
 
@@ -172,7 +185,8 @@ _POS, _PREV, _T, _COVERED, _ILLEGAL, _FULL_COVERAGE_STEP = 0, 1, 2, 3, 4, 5
 _KAPPA_NUM, _MU_W_SUM, _IDLE_CLOSED = 0, 1, 2
 # parameters (PatrolParams.as_kernel_array):
 (_P_DELTA, _P_S_RESET, _P_DECAY, _P_RMAX, _P_RMIN, _P_ILLEGAL, _P_SCALE,
- _P_FIRST_MAX, _P_BACKTRACK_MIN, _P_FLOOR, _P_DECAY_LEFT, _P_RZERO, _P_RELEVANCE) = range(13)
+ _P_FIRST_MAX, _P_BACKTRACK_MIN, _P_FLOOR, _P_DECAY_LEFT, _P_RZERO, _P_RELEVANCE,
+ _P_IDLENESS, _P_IDLE_HORIZON) = range(15)
 
 
 @njit(cache=True, inline="always")
@@ -206,17 +220,24 @@ def _log_visit(cells_i, env_i, env_f, b, c, t, rabs0, weight, metric, n_metric):
 
 
 @njit(cache=True, inline="always")
-def _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p):
+def _move_reward(cells_i, cells_f, env_i, weight, b, pos, target, t, p):
     """Reward of the legal move pos -> target at step t: the gradient of R = S * R_abs
     (eqs. 4.3, 4.4; or R(target) alone, ``reward="relevance"``), taken before this step's
-    updates, on the line through (0, zero_reward) and (scale, r_max), clipped to [r_min, r_max]."""
-    delta = p[_P_DELTA]
-    r_target = _recovery(cells_i, cells_f, b, target, t - 1, delta) * cells_f[b, _INTEREST, target]
-    if p[_P_RELEVANCE] > 0:
-        x = r_target
+    updates, on the line through (0, zero_reward) and (scale, r_max), clipped to [r_min, r_max];
+    or, ``reward="idleness"``, the share w * min(I / horizon, 1) of the largest idleness drop on
+    the line through (0, zero_reward) and (1, r_max) (``PatrolParams.reward``)."""
+    if p[_P_IDLENESS] > 0:
+        horizon = p[_P_IDLE_HORIZON]
+        idle = horizon if cells_i[b, _VISITS, target] == 0 else t - cells_i[b, _LAST_VISIT, target]
+        rho = p[_P_RZERO] + (p[_P_RMAX] - p[_P_RZERO]) * weight[target] * min(idle / horizon, 1.0)
     else:
-        x = r_target - _recovery(cells_i, cells_f, b, pos, t - 1, delta) * cells_f[b, _INTEREST, pos]
-    rho = p[_P_RZERO] + (p[_P_RMAX] - p[_P_RZERO]) * x / p[_P_SCALE]
+        delta = p[_P_DELTA]
+        r_target = _recovery(cells_i, cells_f, b, target, t - 1, delta) * cells_f[b, _INTEREST, target]
+        if p[_P_RELEVANCE] > 0:
+            x = r_target
+        else:
+            x = r_target - _recovery(cells_i, cells_f, b, pos, t - 1, delta) * cells_f[b, _INTEREST, pos]
+        rho = p[_P_RZERO] + (p[_P_RMAX] - p[_P_RZERO]) * x / p[_P_SCALE]
     rho = min(max(rho, p[_P_RMIN]), p[_P_RMAX])
     if p[_P_BACKTRACK_MIN] > 0 and target == env_i[b, _PREV]:
         rho = p[_P_RMIN]
@@ -226,14 +247,15 @@ def _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p):
 
 
 @njit(cache=True)
-def _preview_rewards_kernel(cells_i, cells_f, env_i, neighbours, p, out):
+def _preview_rewards_kernel(cells_i, cells_f, env_i, neighbours, weight, p, out):
     """out (B, 8): the reward each move would get now, without moving (for one-step planners)."""
     for b in range(out.shape[0]):
         pos = env_i[b, _POS]
         t = env_i[b, _T] + 1
         for a in range(neighbours.shape[1]):
             target = neighbours[pos, a]
-            out[b, a] = -p[_P_ILLEGAL] if target < 0 else _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p)
+            out[b, a] = (-p[_P_ILLEGAL] if target < 0
+                         else _move_reward(cells_i, cells_f, env_i, weight, b, pos, target, t, p))
 
 
 @njit(cache=True)
@@ -291,7 +313,7 @@ def _step_kernel(actions, active, cells_i, cells_f, env_i, env_f, neighbours, ra
             continue
         illegal[b] = False
         # 2. Reward of the legal move (eq. 4.4 scaled as in Table 4.1).
-        rewards[b] = _move_reward(cells_i, cells_f, env_i, b, pos, target, t, p)
+        rewards[b] = _move_reward(cells_i, cells_f, env_i, weight, b, pos, target, t, p)
         # 3. Updates: S resets under the agent (the others recover lazily); a visit decays R_abs.
         cells_f[b, _S_ANCHOR, target] = p[_P_S_RESET]
         cells_i[b, _T_ANCHOR, target] = t
@@ -470,6 +492,8 @@ class PatrolDynamics:
         self.start_cells = np.flatnonzero(self.metric_mask if self.n_metric else self.flyable)
         self.takeoff_cell = patrol_map.takeoff[0] * self.width + patrol_map.takeoff[1]
         self._p = self.params.as_kernel_array()
+        if self.params.idleness_horizon is None:  # the map's own: one visit of each metric cell
+            self._p[_P_IDLE_HORIZON] = max(self.n_metric, 1)
 
         B, N = self.num_envs, self.n_cells
         self.cells_i = np.zeros((B, 4, N), dtype=np.int64)
@@ -568,7 +592,7 @@ class PatrolDynamics:
     def preview_rewards(self) -> np.ndarray:
         """(B, 8): the reward each move would get from the current state (the state is unchanged)."""
         out = np.empty((self.num_envs, N_ACTIONS), dtype=np.float64)
-        _preview_rewards_kernel(self.cells_i, self.cells_f, self.env_i, self.neighbours, self._p, out)
+        _preview_rewards_kernel(self.cells_i, self.cells_f, self.env_i, self.neighbours, self.weight, self._p, out)
         return out
 
     def legal_moves(self) -> np.ndarray:
