@@ -64,7 +64,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     table = render()
     if args.write:
-        DOC.write_text(with_block(DOC.read_text(encoding="utf-8"), table), encoding="utf-8")
+        from etnapatrol.files import write_between
+
+        write_between(DOC, START, END, table)
     sys.stdout.write(table)
     return 0
 

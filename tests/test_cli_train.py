@@ -111,6 +111,15 @@ def test_train_then_list_then_evaluate(capsys, tmp_path):
     code, out, err = run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--episodes", "2",
                              "--epsilon", "0.5")
     assert code == 0 and "protocol greedy@eps0.5: epsilon-greedy at epsilon 0.5" in out
+    # the agent searching two moves ahead on the dynamics (issue 21)
+    report = tmp_path / "lookahead.json"
+    code, out, err = run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--episodes", "2",
+                             "--lookahead", "2", "--json", str(report))
+    assert code == 0, err
+    assert "best weights, lookahead 2" in out
+    assert json.loads(report.read_text())["policy"].endswith("+ lookahead 2")
+    code, out, err = run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--lookahead", "9")
+    assert code == 2 and "depth=9" in err and "Traceback" not in err
     with pytest.raises(SystemExit) as exit_:
         run_cli(capsys, "evaluate", run_dir.name, "--dir", str(out_dir), "--epsilon", "2")
     err = capsys.readouterr().err

@@ -302,6 +302,14 @@ def test_export_command_writes_all_four_formats(capsys, tmp_path, user_map, trai
         assert metres_between(ANCHOR[1], ANCHOR[0], lon0, lat0) == pytest.approx(50 * 2 ** 0.5, abs=0.2)
 
 
+def test_export_flies_a_run_with_lookahead(capsys, tmp_path, trained_runs):
+    out = tmp_path / "look.geojson"
+    assert main(["export", str(trained_runs["etna"]), "--lookahead", "2", "--moves", "10", "-o", str(out)]) == 0
+    assert "weights, lookahead 2) on etna, 10 moves" in capsys.readouterr().out
+    assert main(["export", "--policy", "tour", "--lookahead", "2", "-o", str(tmp_path / "x.plan")]) == 2
+    assert "--lookahead searches a trained single-drone RUN" in capsys.readouterr().err
+
+
 def test_export_errors_are_one_line(capsys, tmp_path, trained_runs):
     cases = [
         (["--policy", "tour", "-o", str(tmp_path / "x.kml")], "add --format"),

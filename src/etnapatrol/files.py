@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "replace_between", "torch_save_atomic", "write_json_atomic"]
+__all__ = ["atomic_path", "replace_between", "torch_save_atomic", "write_between", "write_json_atomic"]
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -69,3 +69,10 @@ def replace_between(text: str, start: str, end: str, block: str, *, where: str =
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
     return f"{head}{start}\n{block}{end}{tail}"
+
+
+def write_between(path: Path, start: str, end: str, block: str) -> None:
+    """Rewrite the file ``path`` with :func:`replace_between` (a generated table's ``--write``)."""
+    path = Path(path)
+    path.write_text(replace_between(path.read_text(encoding="utf-8"), start, end, block, where=str(path)),
+                    encoding="utf-8")

@@ -44,6 +44,9 @@ def register(subparsers) -> None:
                         "`etnapatrol baselines` knows")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
+    p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
+                   help="a run's agent searching D moves ahead on the map's dynamics (D in 1..4; "
+                        "default: its greedy act)")
     add_map_changed(p)
     p.add_argument("--map", default=None,
                    help="map name or folder (default: the run's own map; etna for a --policy)")
@@ -96,6 +99,9 @@ def run_export(args) -> int:
                         "`etnapatrol export --policy tour --map etna -o tour.plan`")
     if args.out.is_dir():
         raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
+    if args.lookahead is not None and (args.policy is not None or args.drones is not None):
+        raise UserError("--lookahead searches a trained single-drone RUN's Q-values; leave it out "
+                        "for --policy and --drones")
     output_file(args.out, "-o")
     fmt = _format(args)
     if args.drones is not None:
@@ -167,7 +173,7 @@ def _run_path(args):
     from ..field.export import patrol_path
     from ..problem.env import PatrolEnv
     from ..problem.maps import load_map, map_frame
-    from .train import load_run_agent, open_run
+    from .train import load_run_agent, open_run, with_lookahead
 
     try:
         run = open_run(args.run, args.dir)
@@ -193,5 +199,9 @@ def _run_path(args):
                             f"or train on this map")
     finally:
         trained_env.close()
+    name = f"run {run.hash} ({args.which} weights)"
+    if args.lookahead is not None:
+        agent = with_lookahead(agent, args.lookahead, run.config)
+        name = f"run {run.hash} ({args.which} weights, lookahead {args.lookahead})"
     return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed,
-                       name=f"run {run.hash} ({args.which} weights)", **env_kwargs)
+                       name=name, **env_kwargs)

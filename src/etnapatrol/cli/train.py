@@ -344,6 +344,14 @@ _METRICS = (("kappa", "kappa"), ("t_mean", "T_mean"), ("t_eff", "T_eff"),
             ("return", "return"))
 
 
+def with_lookahead(policy: Any, depth: int, config: Any) -> Any:
+    """``policy`` searched ``depth`` moves ahead on the env's dynamics, at its run's discount
+    (:class:`etnapatrol.learning.lookahead.LookaheadPolicy`)."""
+    from etnapatrol.learning.lookahead import LookaheadPolicy
+
+    return LookaheadPolicy(policy, depth=depth, gamma=config.agent.gamma)
+
+
 def _as_policy(agent: Any) -> Any:
     """The agent, if it speaks the PatrolPolicy protocol (reset, act)."""
     if callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None)):
@@ -374,6 +382,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             policy = _as_policy(load_run_agent(run, args.which, env))
             config, run_hash, which = run.config, run.hash, f"{args.which} weights"
             policy.training_epsilon = config.final_epsilon()
+        if args.lookahead is not None:
+            policy = with_lookahead(policy, args.lookahead, config)
+            which += f", lookahead {args.lookahead}"
     except user_errors as exc:
         return _error("evaluate", exc)
     result = evaluate_policy(policy, env, n_episodes=args.episodes, seed=args.seed, masked=args.masked,
@@ -548,6 +559,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--start", choices=("random", "takeoff"), default=None,
                    help="where episodes start: seeded random cells or the map's take-off cell "
                         "(default: the run's own start rule)")
+    p.add_argument("--lookahead", type=_positive_int, default=None, metavar="D",
+                   help="search D moves ahead on the env's own dynamics, the agent's Q at the leaves "
+                        "(8**D move sequences a move; D in 1..4); default: the agent's greedy act")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
     add_map_changed(p)
     _set_handler(p, _cmd_evaluate)
