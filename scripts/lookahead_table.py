@@ -64,7 +64,9 @@ def _load(run: str, runs_dir: str):
 
 
 def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 20, note: str = "",
-            out: Path = RECORDS) -> None:
+            out: Path = RECORDS, kinds=("agent", "classical")) -> None:
+    """Fly the rows of ``kinds`` (``agent``: its greedy act and lookaheads; ``classical``: the
+    zero-Q searches and the classical policies, on both laws) and write their records."""
     from etnapatrol.classical import make_baseline
     from etnapatrol.learning.lookahead import LookaheadPolicy
     from etnapatrol.measures.evaluation import evaluate_policy
@@ -73,16 +75,18 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
     agent, env, run_hash, gamma = _load(run, runs_dir)
     if env.params.max_steps != 300:
         env = PatrolEnv(**{**env.init_kwargs, "max_steps": 300})
-    rows = [("agent", "agent", "the agent's greedy act", lambda: agent)]
-    rows += [("agent", f"agent_lookahead{d}", f"the agent + lookahead {d}",
-              lambda d=d: LookaheadPolicy(agent, depth=d, gamma=gamma)) for d in depths]
-    for law in LAWS:
-        rows += [(law, f"search{d}_zero_q", f"lookahead {d}, Q = 0 (the reward alone)",
+    rows = []
+    if "agent" in kinds:
+        rows += [("agent", "agent", "the agent's greedy act", (0, 0), lambda: agent)]
+        rows += [("agent", f"agent_lookahead{d}", f"the agent + lookahead {d}", (0, d),
+                  lambda d=d: LookaheadPolicy(agent, depth=d, gamma=gamma)) for d in depths]
+    for k, law in enumerate(LAWS if "classical" in kinds else ()):
+        rows += [(law, f"search{d}_zero_q", f"lookahead {d}, Q = 0 (the reward alone)", (k, 10 + d),
                   lambda d=d: LookaheadPolicy(ZeroQ(), depth=d, gamma=gamma)) for d in depths]
-        rows += [(law, name, name, lambda name=name: make_baseline(name))
-                 for name in (CLASSICAL if law == "agent" else ("greedy",))]
+        rows += [(law, name, name, (k, 20 + i), lambda name=name: make_baseline(name))
+                 for i, name in enumerate(CLASSICAL if law == "agent" else ("greedy",))]
     out.mkdir(parents=True, exist_ok=True)
-    for order, (law, slug, label, make) in enumerate(rows):
+    for law, slug, label, order, make in rows:
         law_env = env if not LAWS[law] else PatrolEnv(**{**env.init_kwargs, **LAWS[law]})
         start = time.perf_counter()
         result = evaluate_policy(make(), law_env, n_episodes=n_episodes, seed=0)
@@ -100,7 +104,7 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
 
 def render(folder: Path = RECORDS) -> str:
     """The table of every record in ``folder``, in the order they were measured, as markdown."""
-    records = sorted((json.loads(p.read_text()) for p in folder.glob("*.json")), key=lambda r: r["order"])
+    records = sorted((json.loads(p.read_text()) for p in folder.glob("*.json")), key=lambda r: tuple(r["order"]))
     if not records:
         return "(no records yet: run `python scripts/lookahead_table.py --measure RUN`)\n"
     runs = sorted({r["run"] for r in records})
@@ -134,11 +138,14 @@ def main(argv=None) -> int:
     parser.add_argument("--depths", type=int, nargs="+", default=[2, 3], help="lookahead depths (default: 2 3)")
     parser.add_argument("--episodes", type=int, default=20, help="episodes a policy (default: 20)")
     parser.add_argument("--note", default="", help="what ran beside, for the records")
+    parser.add_argument("--only", choices=("agent", "classical"), default=None,
+                        help="measure only the agent's rows or only the others (default: both)")
     parser.add_argument("--records", type=Path, default=RECORDS, help="folder of the records")
     parser.add_argument("--write", action="store_true", help="write the table into docs/planners.md")
     args = parser.parse_args(argv)
     if args.measure:
-        measure(args.measure, args.dir, tuple(args.depths), args.episodes, args.note, args.records)
+        measure(args.measure, args.dir, tuple(args.depths), args.episodes, args.note, args.records,
+                ("agent", "classical") if args.only is None else (args.only,))
     table = render(args.records)
     if args.write:
         write_between(DOC, START, END, table)

@@ -119,11 +119,16 @@ class LookaheadPolicy:
             running = active & (sim.elapsed < params.max_steps)
             if params.terminate_on_illegal:
                 running &= ~illegal
-        q = self.policy.q_values(sim.observe(base_env.obs_kind, self._obs)).astype(np.float64)
-        if masked:
-            q = np.where(sim.legal_moves(), q, -np.inf)
-        leaf = q.max(axis=1)
-        returns += np.where(running, discount * np.where(np.isfinite(leaf), leaf, 0.0), 0.0)
+        # Q only where a leaf counts: a searched sequence whose episode goes on (the network's
+        # forward pass is most of the cost).
+        leaves = np.flatnonzero(running & allowed)
+        if leaves.size:
+            obs = sim.observe(base_env.obs_kind, self._obs)[leaves]
+            q = np.asarray(self.policy.q_values(obs), dtype=np.float64)
+            if masked:
+                q = np.where(sim.legal_moves()[leaves], q, -np.inf)
+            leaf = q.max(axis=1)
+            returns[leaves] += discount * np.where(np.isfinite(leaf), leaf, 0.0)
         values = np.where(allowed, returns, -np.inf)
         return values.reshape(N_ACTIONS, -1).max(axis=1)
 
