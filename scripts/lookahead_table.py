@@ -89,7 +89,8 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
     for law, slug, label, order, make in rows:
         law_env = env if not LAWS[law] else PatrolEnv(**{**env.init_kwargs, **LAWS[law]})
         start = time.perf_counter()
-        result = evaluate_policy(make(), law_env, n_episodes=n_episodes, seed=0)
+        # one episode after the other for every row, so that the seconds compare (same result)
+        result = evaluate_policy(make(), law_env, n_episodes=n_episodes, seed=0, batched=False)
         seconds = (time.perf_counter() - start) / n_episodes
         record = {"order": order, "law": law, "label": label, "run": run_hash, "gamma": gamma,
                   "env": {k: v for k, v in law_env.init_kwargs.items() if k != "map"},

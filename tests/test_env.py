@@ -22,9 +22,10 @@ def small_map():
     return PatrolMap.from_arrays(grid, interest=interest, name="small", takeoff=(3, 3))
 
 
-@pytest.mark.parametrize("obs", ["rgb", "position", "channels", "ego"])
-def test_gymnasium_check_env_without_warnings(small_map, obs):
-    env = gymnasium.make("etnapatrol/Patrol-v0", map=small_map, obs=obs, render_mode="rgb_array")
+@pytest.mark.parametrize("obs, reward", [("rgb", "gradient"), ("position", "gradient"), ("channels", "gradient"),
+                                         ("ego", "gradient"), ("ego", "relevance"), ("ego", "idleness")])
+def test_gymnasium_check_env_without_warnings(small_map, obs, reward):
+    env = gymnasium.make("etnapatrol/Patrol-v0", map=small_map, obs=obs, reward=reward, render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped)
