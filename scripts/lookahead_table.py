@@ -103,6 +103,10 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
               f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {seconds:.2f} s/episode", flush=True)
 
 
+def with_block(doc: str, table: str) -> str:
+    return replace_between(doc, START, END, table, where=str(DOC))
+
+
 def render(folder: Path = RECORDS) -> str:
     """The table of every record in ``folder``, in the order they were measured, as markdown."""
     records = sorted((json.loads(p.read_text()) for p in folder.glob("*.json")), key=lambda r: tuple(r["order"]))
@@ -125,10 +129,6 @@ def render(folder: Path = RECORDS) -> str:
         lines.append(f"| {LAW_LABELS[r['law']]} | {r['label']} | {cell('kappa', 3)} | {cell('t_eff')} | "
                      f"{cell('weighted_idleness')} | {r['seconds_per_episode']:.2f} |")
     return "\n".join(lines) + "\n"
-
-
-def with_block(doc: str, table: str) -> str:
-    return replace_between(doc, START, END, table, where=str(DOC))
 
 
 def main(argv=None) -> int:
