@@ -8,7 +8,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from etnapatrol.runs.store import TIMING_COLUMNS
+from etnapatrol.runs.store import rows_without_timing
 
 
 #: The head of a training script run as ``script CONFIG RUNS_DIR HANG_AFTER``: with HANG_AFTER > 0
@@ -34,12 +34,8 @@ if hang_after:
 """
 
 
-def csv_without_timing(path: Path) -> list[list[str]]:
-    """The rows of an episodes.csv without its timing columns (which differ from run to run)."""
-    lines = path.read_text().splitlines()
-    header = lines[0].split(",")
-    keep = [j for j, name in enumerate(header) if name not in TIMING_COLUMNS]
-    return [[row.split(",")[j] for j in keep] for row in lines]
+#: The rows of an episodes.csv without its timing columns (which differ from run to run).
+csv_without_timing = rows_without_timing
 
 
 def kill_when_hanging(proc: subprocess.Popen, marker: Path, timeout: float, what: str) -> None:

@@ -60,13 +60,24 @@ def test_a_record_of_another_training_of_the_config_is_replaced(finished, tmp_pa
     (folder / "derived" / "evaluation-x.json").write_text("{}")  # a result of those weights
     assert study.write_record(run, tmp_path / "results") == folder and (folder / "derived").is_dir()
 
-    again = tmp_path / "again" / run.hash  # the same config trained again: another done.json
+    again = tmp_path / "again" / run.hash  # the same config trained again, to the same episodes
     shutil.copytree(run.path, again)
     done = json.loads((again / "done.json").read_text())
     (again / "done.json").write_text(json.dumps({**done, "finished": "2099-01-01T00:00:00+00:00"}))
+    episodes = (again / "episodes.csv").read_text().splitlines()
+    header = episodes[0].split(",")
+    timing = [header.index("wall_time"), header.index("sps")]
+    retimed = [",".join("9" if j in timing else v for j, v in enumerate(row.split(","))) for row in episodes[1:]]
+    (again / "episodes.csv").write_text("\n".join([episodes[0], *retimed]) + "\n")
+    assert study.write_record(Run(again, config), tmp_path / "results") == folder
+    assert (folder / "derived").is_dir()  # the same training: its record and results stay
+
+    learned_otherwise = [row.split(",") for row in retimed]
+    learned_otherwise[-1][header.index("loss")] = "0.5"
+    (again / "episodes.csv").write_text("\n".join([episodes[0], *map(",".join, learned_otherwise)]) + "\n")
     assert study.write_record(Run(again, config), tmp_path / "results") == folder
     assert json.loads((folder / "done.json").read_text())["finished"].startswith("2099")
-    assert not (folder / "derived").exists()
+    assert not (folder / "derived").exists()  # another training's results went with its record
 
 
 def test_results_of_the_weights_come_back_from_the_record(finished, monkeypatch):

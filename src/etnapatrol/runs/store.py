@@ -48,6 +48,7 @@ __all__ = [
     "one_line",
     "package_versions",
     "read_episodes",
+    "rows_without_timing",
     "recorded_map_folder",
     "RESTART_FIX",
     "Run",
@@ -218,6 +219,17 @@ def read_episodes(path: str | os.PathLike) -> dict[str, np.ndarray]:
         else:
             out[name] = np.array([float(c) if c else np.nan for c in cells], dtype=np.float64)
     return out
+
+
+def rows_without_timing(path: str | os.PathLike) -> list[list[str]]:
+    """The rows of an ``episodes.csv`` (header first) without its timing columns: what one
+    training learned, equal between two trainings of a config that learn the same."""
+    path = Path(path)
+    lines = path.read_text(encoding="utf-8").splitlines() if path.is_file() else []
+    if not lines:
+        return []
+    keep = [j for j, name in enumerate(lines[0].split(",")) if name not in TIMING_COLUMNS]
+    return [[row.split(",")[j] for j in keep] for row in lines]
 
 
 def truncate_episodes(path: Path, n_rows: int) -> None:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..files import atomic_path
-from ..runs.store import AGENT_FILE, CONFIG_FILE, DONE_FILE, EPISODES_FILE, EVALUATIONS_FILE, Run
+from ..runs.store import AGENT_FILE, CONFIG_FILE, DONE_FILE, EPISODES_FILE, EVALUATIONS_FILE, Run, rows_without_timing
 from .records import jsonable
 
 __all__ = [
@@ -65,16 +65,17 @@ def write_record(run: Run, results_dir: str | Path) -> Path:
     """Copy a finished run's small files into its record (each atomically, ``done.json`` last);
     a record already whole of this training is left as it is. Returns the record folder.
 
-    A record of another training of the same config (its ``done.json`` differs: the run folder
-    was trained again, e.g. by a later version of the package) is replaced, results of its
-    weights included: they were not these weights'."""
+    A record of another training of the same config (its episodes differ, timing columns aside:
+    the run folder was trained again by a version of the package that learns otherwise) is
+    replaced, results of its weights included: they were not these weights'. A retraining that
+    learned the same episodes keeps the record and its results."""
     if not run.is_done:
         raise ValueError(f"run {run.hash} is not finished: only finished runs have records")
     folder = record_path(results_dir, run.hash)
     if folder.resolve() == run.path.resolve():
         return folder
     if (folder / DONE_FILE).is_file():
-        if (folder / DONE_FILE).read_bytes() == (run.path / DONE_FILE).read_bytes():
+        if rows_without_timing(folder / EPISODES_FILE) == rows_without_timing(run.path / EPISODES_FILE):
             return folder
         shutil.rmtree(folder)  # another training's record: its files and derived results go
     folder.mkdir(parents=True, exist_ok=True)
