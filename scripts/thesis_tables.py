@@ -91,10 +91,12 @@ def reading_section(results: Path) -> list[str]:
         best = closest_reading(rows)
         lines.append(f"Closest so far: **{best['setting']} settings, `{best['protocol']}` protocol, "
                      f"`{best['start']}` starts** (distance {best['distance']:.3f}, {best['n_seeds']} seeds). "
-                     "The study's thesis figures use the reading `etnapatrol.study.CHOSEN_READING` names: "
-                     f"{CHOSEN_READING['setting']} settings, `{CHOSEN_READING['protocol']}` protocol, "
-                     f"`{CHOSEN_READING['start']}` starts (a test checks that it is the closest measured), "
-                     "with the greedy test beside it as the strict one.")
+                     "`etnapatrol.study.CHOSEN_READING` names it "
+                     f"({CHOSEN_READING['setting']} settings, `{CHOSEN_READING['protocol']}` protocol, "
+                     f"`{CHOSEN_READING['start']}` starts; a test checks that it is the closest measured). "
+                     "The study's thesis figures test its runs, which train in the text's settings, "
+                     f"under its `{CHOSEN_READING['protocol']}` protocol from `{CHOSEN_READING['start']}` "
+                     "starts, with the greedy test beside it as the strict one.")
     if missing:
         lines.append(f"Not measured yet (no recorded thesis-budget run with that evaluation): {', '.join(missing)}.")
     lines.append("")

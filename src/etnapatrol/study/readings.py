@@ -50,8 +50,10 @@ START_READINGS: tuple[str, ...] = ("random", "takeoff")
 #: The reading the study's thesis figures use: the combination of settings, protocol and start
 #: that the reading table of results/thesis_vs_ours.md measures closest to the thesis' numbers
 #: (tests/test_thesis_tables.py fails when the records name another). The greedy test is drawn
-#: beside it in every merit figure as the strict one.
-CHOSEN_READING: dict[str, str] = {"setting": "text", "protocol": "thesis", "start": "takeoff"}
+#: beside it in every merit figure as the strict one. The figures read its protocol and start
+#: only: the study's runs train in the text's settings (the ``study`` budget was chosen on them),
+#: whatever settings come closest at the thesis budget.
+CHOSEN_READING: dict[str, str] = {"setting": "appendix", "protocol": "thesis", "start": "takeoff"}
 
 #: The thesis' numbers of its tuned DDQN on Etna, the ones a reading is scored on.
 READING_CLAIMS: tuple[Claim, ...] = tuple(c for c in THESIS_CLAIMS if c.experiment == "tuned_etna")
