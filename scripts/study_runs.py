@@ -36,26 +36,12 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seeds=None) -> list:
     """The run configs of shard ``K/N`` of the plan that have no record under ``results`` yet."""
-    import ast
-
-    import papermill
-
-    from etnapatrol.runs.budgets import get_budget
-    from etnapatrol.study.experiments import STUDY_SEEDS, notebook_run_configs
-    from etnapatrol.study.reproduce import default_notebooks_dir, select_notebooks
+    from etnapatrol.study.reproduce import plan_configs
     from etnapatrol.study.run_records import open_record
 
-    b = get_budget(budget)
-    seeds = seeds if seeds is not None else STUDY_SEEDS.get(budget)
-    unique: dict[str, object] = {}
-    for name in select_notebooks(only):
-        nb_seeds = seeds
-        if nb_seeds is None:
-            declared = papermill.inspect_notebook(str(default_notebooks_dir() / f"{name}.ipynb"))
-            nb_seeds = list(ast.literal_eval(declared["seeds"]["default"]))
-        for configs in notebook_run_configs(name, b, nb_seeds).values():
-            for config in configs:
-                unique.setdefault(config.run_hash(), config)
+    unique = {}
+    for _, _, config in plan_configs(budget, only=only, seeds=seeds):
+        unique.setdefault(config.run_hash(), config)
     k, n = shard  # shards of the whole plan, so that a run's shard never moves as others finish
     return [c for c in list(unique.values())[k::n] if open_record(results, c) is None]
 

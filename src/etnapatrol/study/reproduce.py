@@ -43,6 +43,7 @@ __all__ = [
     "format_plan",
     "notebook_parameters",
     "plan",
+    "plan_configs",
     "reproduce",
     "select_notebooks",
     "write_manifest",
@@ -390,35 +391,46 @@ class _PlanBar:
         self.bar.close()
 
 
-def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Sequence[int] | None = None,
-         runs_dir: str | os.PathLike = "runs", notebooks_dir: str | os.PathLike | None = None,
-         results_dir: str | os.PathLike | None = None) -> list[dict[str, Any]]:
-    """What a reproduce would train, without running anything: per notebook, each experiment's
-    runs (hash, seed, cached or not: finished in ``runs_dir`` or recorded under ``results_dir``)
-    and the environment steps still to train. The seeds are :data:`etnapatrol.study.STUDY_SEEDS`
-    of the budget, else a notebook's own default from its ``parameters`` cell, unless ``seeds``
-    is given."""
+def plan_configs(budget: str = "quick", *, only: Iterable[str] | None = None,
+                 seeds: Sequence[int] | None = None, notebooks_dir: str | os.PathLike | None = None
+                 ) -> list[tuple[str, str, Any]]:
+    """``(notebook, experiment, RunConfig)`` of every run a reproduce would train, in study order
+    (a run shared by notebooks appears once per notebook). The seeds are
+    :data:`etnapatrol.study.STUDY_SEEDS` of the budget, else a notebook's own default from its
+    ``parameters`` cell, unless ``seeds`` is given."""
     import papermill
 
     from ..runs.budgets import get_budget
-    from ..runs.store import Run
 
     b = get_budget(budget)
     nb_dir = Path(notebooks_dir).resolve() if notebooks_dir else default_notebooks_dir()
     if seeds is None:
         seeds = STUDY_SEEDS.get(budget)
-    rows = []
+    out = []
     for name in select_notebooks(only):
         declared = papermill.inspect_notebook(str(nb_dir / f"{name}.ipynb"))
         nb_seeds = list(seeds) if seeds is not None else list(ast.literal_eval(declared["seeds"]["default"]))
         for experiment, configs in notebook_run_configs(name, b, nb_seeds).items():
-            for config in configs:
-                h = config.run_hash()
-                recorded = results_dir is not None and open_record(results_dir, config) is not None
-                done = recorded or Run(Path(runs_dir) / h, config).is_done
-                rows.append({"notebook": name, "experiment": experiment, "seed": config.seed, "hash": h,
-                             "cached": done, "recorded": recorded,
-                             "env_steps": 0 if done else config.budget.episodes * config.budget.max_steps})
+            out.extend((name, experiment, config) for config in configs)
+    return out
+
+
+def plan(budget: str = "quick", *, only: Iterable[str] | None = None, seeds: Sequence[int] | None = None,
+         runs_dir: str | os.PathLike = "runs", notebooks_dir: str | os.PathLike | None = None,
+         results_dir: str | os.PathLike | None = None) -> list[dict[str, Any]]:
+    """What a reproduce would train, without running anything: per notebook, each experiment's
+    runs (:func:`plan_configs`: hash, seed, cached or not: finished in ``runs_dir`` or recorded
+    under ``results_dir``) and the environment steps still to train."""
+    from ..runs.store import Run
+
+    rows = []
+    for name, experiment, config in plan_configs(budget, only=only, seeds=seeds, notebooks_dir=notebooks_dir):
+        h = config.run_hash()
+        recorded = results_dir is not None and open_record(results_dir, config) is not None
+        done = recorded or Run(Path(runs_dir) / h, config).is_done
+        rows.append({"notebook": name, "experiment": experiment, "seed": config.seed, "hash": h,
+                     "cached": done, "recorded": recorded,
+                     "env_steps": 0 if done else config.budget.episodes * config.budget.max_steps})
     return rows
 
 
