@@ -34,16 +34,27 @@ def parse_shard(text: str) -> tuple[int, int]:
     return k, n
 
 
-def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seeds=None) -> list:
-    """The run configs of shard ``K/N`` of the plan that have no record under ``results`` yet."""
+def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seeds=None, order: str = "seed") -> list:
+    """The run configs of shard ``K/N`` of the plan that have no record under ``results`` yet.
+
+    ``order="seed"`` (the default) takes the headline arms first (those the plan gives the most
+    seeds: five, against the sweeps' three), and within each tier every arm's seed 0, then every
+    arm's seed 1, and so on, so that each arm has two seeds, and each trend an interval, before any
+    arm gets its third. A session can lose the run it is on, never the order of the rest.
+    ``order="plan"`` keeps the plan's order (every seed of an arm before the next arm)."""
     from etnapatrol.study.reproduce import plan_configs
     from etnapatrol.study.run_records import open_record
 
-    unique = {}
-    for _, _, config in plan_configs(budget, only=only, seeds=seeds):
-        unique.setdefault(config.run_hash(), config)
+    unique, arm_seeds = {}, {}
+    for notebook, experiment, config in plan_configs(budget, only=only, seeds=seeds):
+        unique.setdefault(config.run_hash(), (config, (notebook, experiment)))
+        arm_seeds.setdefault((notebook, experiment), set()).add(config.seed)
+    pairs = list(unique.values())
+    if order == "seed":  # stable: the plan's order within a tier and seed
+        pairs.sort(key=lambda pair: (-len(arm_seeds[pair[1]]), pair[0].seed))
+    configs = [config for config, _ in pairs]
     k, n = shard  # shards of the whole plan, so that a run's shard never moves as others finish
-    return [c for c in list(unique.values())[k::n] if open_record(results, c) is None]
+    return [c for c in configs[k::n] if open_record(results, c) is None]
 
 
 def main(argv=None) -> int:
@@ -53,6 +64,8 @@ def main(argv=None) -> int:
     parser.add_argument("--shard", type=parse_shard, default=(0, 1), help="K/N: this process's share of the plan")
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs")
     parser.add_argument("--results-dir", type=Path, default=ROOT / "results", help="where the records go")
+    parser.add_argument("--order", choices=("seed", "plan"), default="seed",
+                        help="seed: every arm's seed 0 first, then seed 1, ... (default); plan: the plan's order")
     parser.add_argument("--dry-run", action="store_true", help="list this shard's runs and stop")
     args = parser.parse_args(argv)
 
@@ -60,7 +73,7 @@ def main(argv=None) -> int:
     from etnapatrol.study.readings import reading_evaluations
     from etnapatrol.study.run_records import write_record
 
-    configs = shard_configs(args.budget, args.only, args.shard, args.results_dir)
+    configs = shard_configs(args.budget, args.only, args.shard, args.results_dir, order=args.order)
     if args.dry_run:
         for c in configs:
             print(c.run_hash(), c.describe())
