@@ -6,7 +6,7 @@ BUDGET ?= quick
 WORKERS ?= 2
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup kernel kernel-user test test-fast reproduce reproduce-smoke benchmarks lab-check lock strip clean-venv
+.PHONY: setup kernel kernel-user test test-fast reproduce reproduce-smoke tables benchmarks lab-check lock strip clean-venv
 
 # The project kernel the notebooks name (scripts/notebook_metadata.py holds the same two strings).
 KERNEL_NAME    := etnapatrol
@@ -46,6 +46,12 @@ reproduce: setup
 
 reproduce-smoke: setup
 	$(VENV)/bin/etnapatrol reproduce --budget smoke --workers $(WORKERS) --results-dir /tmp/etnapatrol-smoke
+
+# the tables generated from the committed run records (results/thesis_vs_ours.md, the README's
+# thesis table and study status, docs/study.md's times table): run after new records land
+tables: setup
+	$(PY) scripts/thesis_tables.py
+	$(PY) scripts/times_table.py --write
 
 benchmarks: setup
 	$(PY) benchmarks/bench_env.py
