@@ -13,11 +13,18 @@ run waiting for another. A killed shard resumes its run from the last checkpoint
 command runs again. Each finished run's record (config, CSVs, done.json, and its evaluations under
 every protocol and start reading, from its best weights) goes to ``<results-dir>/records/runs/<hash>/``;
 the weights stay in the runs folder for the notebooks' other results.
+
+``--until HH:MM`` (UTC, today) starts a run only if its estimated time left (the mean wall time of
+the recorded runs of its cost class, ``etnapatrol.study.costs``, less what its checkpoint has
+done, with a 10% margin) ends before then: a session that will end takes the shard's next run
+that fits instead of one it would lose, and stops when none fits.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import datetime as dt
 import sys
 from pathlib import Path
 
@@ -57,6 +64,46 @@ def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seed
     return [c for c in configs[k::n] if open_record(results, c) is None]
 
 
+def parse_until(text: str) -> dt.datetime:
+    try:
+        hour, minute = (int(x) for x in text.split(":"))
+        return dt.datetime.now(dt.timezone.utc).replace(hour=hour, minute=minute, second=0, microsecond=0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--until {text!r}: write HH:MM (UTC, today), e.g. 20:15") from None
+
+
+def seconds_left(config, runs_dir: Path, measured) -> float | None:
+    """The estimated wall time still to train ``config``: its cost class's recorded mean, times the
+    share of its episodes its run folder has not done yet; None with nothing recorded to go by."""
+    from etnapatrol.study.costs import estimate_seconds
+
+    estimate = estimate_seconds(config, measured)
+    if estimate is None:
+        return None
+    episodes = runs_dir / config.run_hash() / "episodes.csv"
+    done = 0
+    if episodes.is_file():
+        with open(episodes, newline="") as f:
+            done = max(0, sum(1 for _ in csv.reader(f)) - 1)
+    return estimate[0] * max(0.0, 1.0 - done / config.budget.episodes)
+
+
+def fitting(configs: list, deadline: dt.datetime | None, runs_dir: Path, results: Path, budget: str):
+    """The first config whose estimated time left ends before ``deadline`` (10% margin), or None."""
+    if deadline is None:
+        return configs[0] if configs else None
+    from etnapatrol.runs.budgets import get_budget
+    from etnapatrol.study.costs import measured_times
+
+    measured = measured_times(results, get_budget(budget))
+    left = (deadline - dt.datetime.now(dt.timezone.utc)).total_seconds()
+    for config in configs:
+        seconds = seconds_left(config, runs_dir, measured)
+        if seconds is not None and 1.1 * seconds < left:
+            return config
+    return None
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", default="study")
@@ -66,6 +113,8 @@ def main(argv=None) -> int:
     parser.add_argument("--results-dir", type=Path, default=ROOT / "results", help="where the records go")
     parser.add_argument("--order", choices=("seed", "plan"), default="seed",
                         help="seed: every arm's seed 0 first, then seed 1, ... (default); plan: the plan's order")
+    parser.add_argument("--until", type=parse_until, default=None, metavar="HH:MM",
+                        help="start only runs estimated to end before HH:MM UTC today (the session's end)")
     parser.add_argument("--dry-run", action="store_true", help="list this shard's runs and stop")
     args = parser.parse_args(argv)
 
@@ -79,11 +128,17 @@ def main(argv=None) -> int:
             print(c.run_hash(), c.describe())
         print(f"shard {args.shard[0]}/{args.shard[1]}: {len(configs)} runs without a record")
         return 0
-    for i, config in enumerate(configs, 1):
+    todo, total = list(configs), len(configs)
+    while todo:
+        config = fitting(todo, args.until, args.runs_dir, args.results_dir, args.budget)
+        if config is None:
+            print(f"no run of the {len(todo)} left fits before {args.until:%H:%M} UTC: stopping", flush=True)
+            break
+        todo.remove(config)
         run, = train_many([config], args.runs_dir, workers=1, progress=False, keep_checkpoint=False)
         run.record = write_record(run, args.results_dir)
         reading_evaluations([run])  # every protocol and start reading, into the record
-        print(f"[{i}/{len(configs)}] recorded {run.hash} ({config.describe()}): {run.record}", flush=True)
+        print(f"[{total - len(todo)}/{total}] recorded {run.hash} ({config.describe()}): {run.record}", flush=True)
     return 0
 
 

@@ -208,47 +208,26 @@ def progress_section(results: Path) -> list[str]:
     lines += ["", f"`etnapatrol reproduce --budget study` (notebooks 02-05) plans {len(unique)} runs at "
               f"{BUDGETS['study']}; {len(unique) - len(todo)} are recorded, {len(todo)} remain."]
     if chosen_times and todo:
-        lines.append(_remaining_cost(results, records, todo))
+        lines.append(_remaining_cost(results, todo))
     lines.append("")
     return lines
 
 
-def _cost_class(obs: str, batch_size: int, network_size: float) -> str:
-    """What a gradient step costs depends on the network's input, its size and the batch."""
-    return f"{obs} obs, batch {batch_size}, network x{network_size:g}"
-
-
-def _remaining_cost(results: Path, records: list, todo: set) -> str:
+def _remaining_cost(results: Path, todo: set) -> str:
     """The remaining runs' cost, each at the measured mean wall time of the recorded study runs of
     its cost class (observation, batch, network size), else of all of them."""
     from etnapatrol.runs.budgets import BUDGETS
+    from etnapatrol.study.costs import estimate_seconds, measured_times
     from etnapatrol.study.reproduce import plan_configs
 
-    measured: dict[str, list[float]] = {}
-    for r in records:
-        if r["budget"] != "study" or r["episodes"] != BUDGETS["study"].episodes:
-            continue
-        config = json.loads((results / "records" / "runs" / r["hash"] / "config.json").read_text())
-        agent = config["agent_config_scaled"]
-        time = _wall_time(results, r["hash"])
-        if time:
-            key = _cost_class(config["env_kwargs"]["obs"], agent["batch_size"], agent["network_size"])
-            measured.setdefault(key, []).append(time)
-    overall = float(np.mean([t for times in measured.values() for t in times]))
+    measured = measured_times(results, BUDGETS["study"])
     names = [n for n in ex.NOTEBOOK_EXPERIMENTS if n not in ("01_gridmap", "06_beyond")]
-    remaining: dict[str, int] = {}
-    for _, _, config in plan_configs("study", only=names):
-        if config.run_hash() in todo:
-            agent = config.agent_config()
-            key = _cost_class(config.env["obs"], agent.batch_size, agent.network_size)
-            remaining[config.run_hash()] = key
-    total, like = 0.0, 0
-    for key in remaining.values():
-        if key in measured:
-            total += float(np.mean(measured[key]))
-            like += 1
-        else:
-            total += overall
+    remaining = {config.run_hash(): config for _, _, config in plan_configs("study", only=names)
+                 if config.run_hash() in todo}
+    estimates = [estimate_seconds(config, measured) for config in remaining.values()]
+    total = sum(seconds for seconds, _ in estimates)
+    like = sum(like_for_like for _, like_for_like in estimates)
+    overall = np.mean([t for times in measured.values() for t in times])
     classes = "; ".join(f"{key}: {np.mean(times) / 60:.0f} min (mean of {len(times)})"
                         for key, times in sorted(measured.items()))
     return (f"Measured a run at study, by what a gradient step costs: {classes}. At those times "

@@ -50,3 +50,54 @@ def test_bad_shard_is_named(text):
 
     with pytest.raises(argparse.ArgumentTypeError, match="--shard"):
         study_runs.parse_shard(text)
+
+
+def _record(results, config, wall_time):
+    import json
+
+    folder = results / "records" / "runs" / config.run_hash()
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"run": config.to_dict()}))
+    (folder / "done.json").write_text(json.dumps({"wall_time": wall_time}))
+
+
+def test_until_takes_the_next_run_that_fits_and_counts_what_its_checkpoint_did(tmp_path):
+    import datetime as dt
+
+    from etnapatrol.runs.config import RunConfig
+
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    long = RunConfig.create(map="etna", preset="dqn", obs="rgb", budget="study", seed=0)
+    short = RunConfig.create(map="etna", preset="tuned", obs="rgb", budget="study", seed=0)
+    _record(results, long.replace(seed=9), 7200.0)   # batch 256: two hours
+    _record(results, short.replace(seed=9), 2400.0)  # batch 32: forty minutes
+    now = dt.datetime.now(dt.timezone.utc)
+    in_an_hour = now + dt.timedelta(hours=1)
+    assert study_runs.fitting([long, short], None, runs, results, "study") is long
+    assert study_runs.fitting([long, short], in_an_hour, runs, results, "study") is short
+    assert study_runs.fitting([long], in_an_hour, runs, results, "study") is None
+    # a long run three quarters done fits: 30 of its 120 minutes are left
+    folder = runs / long.run_hash()
+    folder.mkdir(parents=True)
+    rows = ["episode,reward"] + [f"{i},0" for i in range(1, 451)]
+    (folder / "episodes.csv").write_text("\n".join(rows) + "\n")
+    assert abs(study_runs.seconds_left(long, runs, {"x": [1.0]}) - 0.25) < 1e-9  # the mean of all, 1 s
+    assert study_runs.fitting([long, short], in_an_hour, runs, results, "study") is long
+
+
+def test_until_with_no_record_to_go_by_starts_nothing(tmp_path):
+    import datetime as dt
+
+    from etnapatrol.runs.config import RunConfig
+
+    config = RunConfig.create(map="etna", preset="dqn", obs="rgb", budget="study")
+    later = dt.datetime.now(dt.timezone.utc) + dt.timedelta(hours=10)
+    assert study_runs.fitting([config], later, tmp_path / "runs", tmp_path / "results", "study") is None
+
+
+@pytest.mark.parametrize("text", ["8pm", "20", "25:00"])
+def test_bad_until_is_named(text):
+    import argparse
+
+    with pytest.raises(argparse.ArgumentTypeError, match="--until"):
+        study_runs.parse_until(text)
