@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from etnapatrol.files import write_between
+
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "records" / "fleet"
 OUT = ROOT / "results" / "fleet"
@@ -178,6 +180,15 @@ def report(records: Path = RECORDS, budget: str = BUDGET) -> str:
     return text
 
 
+README_BEGIN = "<!-- fleet-learned: begin (scripts/fleet_study.py --report) -->"
+README_END = "<!-- fleet-learned: end -->"
+
+
+def readme_table(report_text: str) -> str:
+    """The README's copy of the report's table (its header, separator and rows)."""
+    return "\n".join(line for line in report_text.splitlines() if line.startswith("|")) + "\n"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--train", action="store_true", help="train and record every run that has no record")
@@ -193,6 +204,7 @@ def main(argv=None) -> int:
         text = report()
         OUT.mkdir(parents=True, exist_ok=True)
         (OUT / "README.md").write_text(text)
+        write_between(ROOT / "README.md", README_BEGIN, README_END, readme_table(text))
         print(text)
     return 0
 

@@ -6,6 +6,9 @@ markdown table a map between the markers in docs/fleet.md, with the ideal 1/N li
     python scripts/fleet_table.py --from-records  # rewrite the block from results/fleet/table_*.json
     python scripts/fleet_table.py --check         # exit 1 if docs/fleet.md's block is not the records'
 
+The README gets the same records' weighted idleness, strategy by strategy for N = 2, 3, 4 beside
+the ideal 1/N line (:func:`readme_table`, between its own markers).
+
 The measurement is recorded in results/fleet/table_<map>.json (each row's summary: mean, std
 and 95% bootstrap interval over the 20 episodes of every fleet metric), so that the block is
 checked against the record (tests/test_fleet_table.py) without measuring again.
@@ -24,6 +27,9 @@ ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "fleet"
 DOC = ROOT / "docs" / "fleet.md"
 BEGIN, END = "<!-- fleet-table: begin (scripts/fleet_table.py) -->", "<!-- fleet-table: end -->"
+README = ROOT / "README.md"
+README_BEGIN = "<!-- fleet-readme: begin (scripts/fleet_table.py) -->"
+README_END = "<!-- fleet-readme: end -->"
 MAPS = {"etna": "Etna", "alps": "Alps"}
 DRONES = (1, 2, 3, 4)
 STRATEGIES = ("cyclic", "partition", "planner", "greedy")
@@ -95,6 +101,25 @@ def block(records: list[dict]) -> str:
     return "\n\n".join([BEGIN, setting, commands, *(table(r) for r in records), END])
 
 
+def readme_table(records: list[dict]) -> str:
+    """The README's fleet table: weighted idleness of every classical strategy at N = 2, 3, 4 on
+    each map, mean [95% interval over the episodes], beside the ideal (the best single drone / N)."""
+    lines = ["| map | N | " + " | ".join(STRATEGIES) + " | ideal: best single drone / N |",
+             "|---|---|" + "---|" * (len(STRATEGIES) + 1)]
+    for record in records:
+        rows = {(r["strategy"], r["n_drones"]): r["summary"]["weighted_idleness"] for r in record["rows"]}
+        best = min(wi["mean"] for (_, n), wi in rows.items() if n == 1)
+        for n in sorted({n for _, n in rows if n > 1}):
+            cells = []
+            for strategy in STRATEGIES:
+                wi = rows[(strategy, n)]
+                lowest = wi["mean"] == min(rows[(s, n)]["mean"] for s in STRATEGIES)
+                cells.append(f"**{_cell(wi, 1)}**" if lowest else _cell(wi, 1))
+            lines.append(f"| {MAPS.get(record['map'], record['map'])} | {n} | " + " | ".join(cells)
+                         + f" | {best / n:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_block(text: str) -> None:
     doc = DOC.read_text()
     if BEGIN not in doc or END not in doc:
@@ -119,6 +144,13 @@ def main(argv=None) -> int:
     group.add_argument("--check", action="store_true", help="exit 1 if the committed block is not the records'")
     args = parser.parse_args(argv)
     if args.check:
+        readme = README.read_text(encoding="utf-8")
+        same_readme = README_BEGIN in readme and readme.split(README_BEGIN, 1)[1].split(README_END, 1)[0] \
+            == "\n" + readme_table(load_records())
+        if not same_readme:
+            print("README.md: the fleet table differs from results/fleet/table_*.json; run "
+                  "python scripts/fleet_table.py --from-records")
+            return 1
         same = committed_block() == block(load_records())
         print("docs/fleet.md: the fleet table is the records'" if same else
               "docs/fleet.md: the fleet table differs from results/fleet/table_*.json; run "
@@ -131,7 +163,10 @@ def main(argv=None) -> int:
             record_file(map_name).write_text(json.dumps(record, indent=1) + "\n")
             print(f"recorded {record_file(map_name).relative_to(ROOT)} ({record['wall_time_s']:.0f} s)", flush=True)
     write_block(block(load_records()))
-    print(f"wrote the fleet table into {DOC.relative_to(ROOT)}")
+    from etnapatrol.files import write_between
+
+    write_between(README, README_BEGIN, README_END, readme_table(load_records()))
+    print(f"wrote the fleet table into {DOC.relative_to(ROOT)} and README.md")
     return 0
 
 

@@ -45,3 +45,13 @@ def test_the_verdict_says_by_how_much_the_goal_is_missed():
         "not met: kappa 0.030 short of 0.95; weighted idleness 16% above cyclic's 77.4 (the interval's upper end)")
     assert fleet_study._verdict(5, five + 0.06, 70.0, "cyclic", 77.4) == "met"
     assert fleet_study._verdict(3, five, 70.0, "cyclic", 77.4) == "pending (3 of 5 seeds)"
+
+
+def test_the_committed_reports_are_the_records():
+    """results/fleet/README.md and the README's learned-fleet table are what the records give."""
+    text = fleet_study.report()
+    assert (fleet_study.OUT / "README.md").read_text() == text, "run python scripts/fleet_study.py --report"
+    readme = (fleet_study.ROOT / "README.md").read_text()
+    block = readme.split(fleet_study.README_BEGIN, 1)[1].split(fleet_study.README_END, 1)[0]
+    assert block == "\n" + fleet_study.readme_table(text), "run python scripts/fleet_study.py --report"
+    assert fleet_study.readme_table(text).count("\n") == 2 + len(fleet_study.MAPS) * len(fleet_study.DRONES)
