@@ -47,11 +47,15 @@ reproduce: setup
 reproduce-smoke: setup
 	$(VENV)/bin/etnapatrol reproduce --budget smoke --workers $(WORKERS) --results-dir /tmp/etnapatrol-smoke
 
-# the tables generated from the committed run records (results/thesis_vs_ours.md, the README's
-# thesis table and study status, docs/study.md's times table): run after new records land
+# the tables generated from the committed records (results/thesis_vs_ours.md, the README's
+# thesis, fleet and patrol-goal tables, docs/study.md's times table, results/fleet/README.md):
+# run after new records land; nothing is measured or trained
 tables: setup
-	$(PY) scripts/thesis_tables.py
+	$(PY) scripts/thesis_tables.py > /dev/null
 	$(PY) scripts/times_table.py --write
+	$(PY) scripts/fleet_table.py --from-records
+	$(PY) scripts/fleet_study.py --report > /dev/null
+	$(PY) scripts/patrol_goal.py --write
 
 benchmarks: setup
 	$(PY) benchmarks/bench_env.py

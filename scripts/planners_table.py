@@ -10,7 +10,6 @@ committed block to what this script measures.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -59,17 +58,9 @@ def with_block(doc: str, table: str) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", action="store_true", help="write the table into docs/planners.md")
-    args = parser.parse_args(argv)
-    table = render()
-    if args.write:
-        from etnapatrol.files import write_between
+    from etnapatrol.files import table_script
 
-        write_between(DOC, START, END, table)
-    sys.stdout.write(table)
-    return 0
-
+    return table_script(__doc__.splitlines()[0], render, DOC, START, END, argv)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "replace_between", "torch_save_atomic", "write_between", "write_json_atomic"]
+__all__ = ["atomic_path", "replace_between", "table_script", "torch_save_atomic", "write_between", "write_json_atomic"]
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -76,3 +76,20 @@ def write_between(path: Path, start: str, end: str, block: str) -> None:
     path = Path(path)
     path.write_text(replace_between(path.read_text(encoding="utf-8"), start, end, block, where=str(path)),
                     encoding="utf-8")
+
+
+def table_script(description: str, render, path: Path, start: str, end: str, argv=None) -> int:
+    """The ``main`` of a script that generates one table: print ``render()``, or with ``--write``
+    put it between the markers ``start`` and ``end`` of ``path`` (:func:`write_between`)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--write", action="store_true", help=f"write the table into {Path(path).name}")
+    args = parser.parse_args(argv)
+    table = render()
+    if args.write:
+        write_between(path, start, end, table)
+        print(f"wrote the table into {path}")
+    else:
+        print(table, end="")
+    return 0
