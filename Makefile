@@ -61,6 +61,7 @@ benchmarks: setup
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_replay.py
 	$(PY) benchmarks/bench_train.py
+	$(PY) benchmarks/bench_gemm.py
 
 # open and run every notebook as they are through a JupyterLab server (see scripts/lab_check.py)
 lab-check: setup

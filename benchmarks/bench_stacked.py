@@ -69,6 +69,25 @@ def same_run(a: Path, b: Path) -> bool:
     return all(torch.equal(wa[w][k], wb[w][k]) for w in wb for k in wb[w])
 
 
+def step_flops(obs_shape: tuple[int, ...]) -> float:
+    """Floating-point operations of one solo gradient step (FusedQUpdate, Double DQN, the patrol
+    network, batch 64), counted by ``torch.utils.flop_counter`` (matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from etnapatrol.learning.config import DQNConfig
+    from etnapatrol.learning.fused import FusedQUpdate
+    from etnapatrol.learning.networks import build_q_network
+
+    cfg = DQNConfig.preset("patrol")
+    net = build_q_network("conv", obs_shape, 8, cfg.network_size)
+    update = FusedQUpdate(net, torch.optim.Adam(net.parameters()))
+    b = cfg.batch_size
+    with FlopCounterMode(display=False) as counter:
+        update.step(torch.rand(b, *obs_shape), torch.randint(0, 8, (b,)), torch.randn(b), torch.full((b,), cfg.gamma),
+                    torch.rand(b, *obs_shape), torch.randn(b, 8), double=True, huber_delta=cfg.huber_delta)
+    return float(counter.get_total_flops())
+
+
 def gradient_step_ms(k: int, obs_shape: tuple[int, ...], rounds: int = 20) -> tuple[float, float]:
     """Milliseconds of K solo gradient steps (FusedQUpdate + Adam, one network after the other)
     and of one stacked step of K (StackedQUpdate + the K Adams), on the patrol network, batch 64:
@@ -153,6 +172,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{'met' if args.seeds >= 5 and ratio <= 2 else 'not met' if args.seeds >= 5 else 'n/a, K < 5'})")
     print(f"gradient step alone, {args.seeds} networks: {solo_ms:.1f} ms one after the other, "
           f"{stacked_ms:.1f} ms stacked ({solo_ms / stacked_ms:.2f}x)")
+    flops = step_flops(obs_shape)
+    solo_rate, stacked_rate = solo_steps * flops / solo_s, steps * flops / stacked_s
+    floor = steps * flops / max(solo_rate, stacked_rate) / solo_s
+    print(f"compute: {flops / 1e6:.0f} MFLOP a gradient step (torch.utils.flop_counter); the gradient steps ran "
+          f"{solo_rate / 1e9:.1f} GFLOP/s solo, {stacked_rate / 1e9:.1f} GFLOP/s stacked. At the faster of the "
+          f"two, the {args.seeds} seeds' gradient steps alone take {floor:.2f}x the solo run's time: "
+          f"{'below' if floor <= 2 else 'above'} the goal's 2x")
     print(f"stacked seed 0 identical to the solo seed 0: {'yes' if identical else 'NO'} "
           f"(done.json stacked_with: {len(done.get('stacked_with', []))} runs)")
     print("command: python benchmarks/bench_stacked.py " + " ".join(sys.argv[1:] if argv is None else argv))
