@@ -276,8 +276,8 @@ class FleetDynamics(PatrolDynamics):
         for k in range(self.n_drones):
             # The ego kernel draws the view around env_i's agent cell: drone k's, for a moment.
             self.env_i[:, _POS] = self.drones[:, k, _D_POS]
-            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, delta, scale,
-                            float(self.params.max_steps), out[:, k, :shape[0] - 1])
+            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, self.width,
+                            delta, scale, float(self.params.max_steps), out[:, k, :shape[0] - 1])
         self.env_i[:, _POS] = self.drones[:, 0, _D_POS]
         _others_obs_kernel(self.drones, self.height, self.width, out[:, :, shape[0] - 1])
         return out

@@ -84,8 +84,7 @@ class LookaheadPolicy:
         if self._sim_of is not base:
             self._sim = PatrolDynamics(base.map, base.params, len(self.sequences), base.relevance)
             self._sim_of = base
-            self._obs = np.zeros((len(self.sequences), *base.observation_shape(env.unwrapped.obs_kind)),
-                                 dtype=np.float32)
+            self._obs = np.zeros((len(self.sequences), *env.unwrapped.observation_space.shape), dtype=np.float32)
         return self._sim
 
     def action_values(self, env: Any, action_mask: Any = None) -> np.ndarray:

@@ -391,19 +391,22 @@ def _channels_obs_kernel(cells_i, cells_f, env_i, flyable, delta, scale, out):
 
 
 @njit(cache=True)
-def _ego_obs_kernel(cells_i, cells_f, env_i, flyable, height, delta, scale, max_steps, out):
-    """The drone-centred view, out (B, 5, 2H-1, 2W-1): flyable mask, visited mask, R/255 and
-    R_abs/255 shifted so that the drone sits at the centre (H-1, W-1), and the battery left
+def _ego_obs_kernel(cells_i, cells_f, env_i, flyable, height, width, delta, scale, max_steps, out):
+    """The drone-centred view, out (B, 5, 2Hw-1, 2Ww-1) for a window of Hw x Ww cells
+    (Hw >= H, Ww >= W; the map's own size by default): flyable mask, visited mask, R/255 and
+    R_abs/255 shifted so that the drone sits at the centre (Hw-1, Ww-1), and the battery left
     (1 - t / max_steps, the same everywhere). Everything beyond the map's edge reads as
     impassable (flyable 0), so every cell of the map is in view from anywhere and a move's
     effect looks the same wherever the drone is; with the battery, the state is Markov in the
-    episode's time limit."""
-    width = (out.shape[3] + 1) // 2
+    episode's time limit. A window larger than the map is the same view with more blocked cells
+    around it, so one network reads every map up to the window's size."""
+    window_h = (out.shape[2] + 1) // 2
+    window_w = (out.shape[3] + 1) // 2
     for b in range(out.shape[0]):
         t = env_i[b, _T]
         pos = env_i[b, _POS]
-        row0 = height - 1 - pos // width
-        col0 = width - 1 - pos % width
+        row0 = window_h - 1 - pos // width
+        col0 = window_w - 1 - pos % width
         out[b] = 0.0
         out[b, 4] = 1.0 - t / max_steps
         for c in range(flyable.shape[0]):
@@ -548,7 +551,12 @@ class PatrolDynamics:
     def illegal_moves(self) -> np.ndarray:
         return self.env_i[:, _ILLEGAL]
 
-    def observation_shape(self, kind: str) -> tuple[int, ...]:
+    def observation_shape(self, kind: str, window: tuple[int, int] | None = None) -> tuple[int, ...]:
+        """The shape of one observation of ``kind``; ``window`` (``"ego"`` only): the (rows,
+        columns) of the largest map the view must hold (default: this map's own size)."""
+        if window is not None and kind != "ego":
+            raise ValueError(f"window={tuple(window)!r} sizes the drone-centred view only; use obs=\"ego\" "
+                             f"or leave window out")
         if kind == "position":
             return (2,)
         if kind == "rgb":
@@ -556,11 +564,31 @@ class PatrolDynamics:
         if kind == "channels":
             return (5, self.height, self.width)
         if kind == "ego":
-            return (5, 2 * self.height - 1, 2 * self.width - 1)
+            rows, cols = self.check_window(window)
+            return (5, 2 * rows - 1, 2 * cols - 1)
         raise ValueError(f"unknown observation {kind!r}: choose one of {self.OBS_KINDS}")
 
+    def check_window(self, window: tuple[int, int] | None) -> tuple[int, int]:
+        """The ego window (rows, columns): ``window``, or the map's own size for None; raises
+        ValueError naming the map and the fix when the map does not fit in it."""
+        if window is None:
+            return self.height, self.width
+        try:
+            rows, cols = (int(v) for v in window)
+        except (TypeError, ValueError):
+            raise ValueError(f"window={window!r}: give the largest map's (rows, columns), e.g. (20, 20)") from None
+        if rows < 1 or cols < 1:
+            raise ValueError(f"window={window!r}: use at least one row and one column")
+        if self.height > rows or self.width > cols:
+            raise ValueError(f"map {self.map.name!r} has {self.height} x {self.width} cells, more than the "
+                             f"observation window of {rows} x {cols}: use a map of at most {rows} x {cols} "
+                             f"cells (a larger cell size in `etnapatrol gridmap --cell-size`), or an agent "
+                             f"trained with a larger window")
+        return rows, cols
+
     def observe(self, kind: str, out: np.ndarray) -> np.ndarray:
-        """Write the observations of every env into ``out`` (B, *observation_shape(kind))."""
+        """Write the observations of every env into ``out`` (B, *observation_shape(kind)); the
+        ego view's window is ``out``'s own size."""
         delta, scale = self._p[_P_DELTA], self._p[_P_SCALE]
         if kind == "position":
             _position_obs_kernel(self.env_i, self.width, 1.0 / max(self.height - 1, 1),
@@ -570,8 +598,8 @@ class PatrolDynamics:
         elif kind == "channels":
             _channels_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, delta, scale, out)
         elif kind == "ego":
-            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, delta, scale,
-                            float(self.params.max_steps), out)
+            _ego_obs_kernel(self.cells_i, self.cells_f, self.env_i, self.flyable, self.height, self.width,
+                            delta, scale, float(self.params.max_steps), out)
         else:
             raise ValueError(f"unknown observation {kind!r}: choose one of {self.OBS_KINDS}")
         return out
