@@ -1,4 +1,4 @@
-"""``etnapatrol gridmap`` (make a map folder from an image) and ``etnapatrol maps list|show``."""
+"""``etnapatrol gridmap`` (make a map folder from an image) and ``etnapatrol maps list|show|generate``."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def register(subparsers) -> None:
     m = subparsers.add_parser("maps", help="list the shipped maps or show one",
                               description="List the maps under the maps folder ($ETNAPATROL_MAPS or the "
                                           "repository's maps/) or show one.")
-    msub = m.add_subparsers(dest="maps_command", metavar="{list,show}", required=True)
+    msub = m.add_subparsers(dest="maps_command", metavar="{list,show,generate}", required=True)
     ml = msub.add_parser("list", help="list the maps")
     ml.set_defaults(handler=run_list)
     ms = msub.add_parser("show", help="print a map's grid, interest levels, take-off and provenance")
@@ -92,6 +92,30 @@ def register(subparsers) -> None:
                          "metadata, else exclude)")
     ms.add_argument("--png", type=Path, metavar="FILE", help="also draw the map into a PNG file")
     ms.set_defaults(handler=run_show)
+    mg = msub.add_parser("generate", help="write a map folder drawn from a seed, or a shipped map turned or mirrored",
+                         description="Write a map the package did not ship, as a map folder (grid.csv, "
+                                     "interest.csv, metadata.json, preview.png): a random area and relevance "
+                                     "field from --seed (etnapatrol.problem.mapgen.random_map), or, with "
+                                     "--from, a map under one of its 8 symmetries. An unseen map for a "
+                                     "general agent (`etnapatrol export --policy general --map DIR`).")
+    mg.add_argument("-o", "--out", type=Path, required=True, metavar="DIR", help="the map folder to write")
+    mg.add_argument("--seed", type=int, default=0, help="random map: its seed (default 0)")
+    mg.add_argument("--shape", type=comma_ints(2, "ROWS,COLS (two integers, e.g. 16,14)"), default=(16, 16),
+                    metavar="ROWS,COLS", help="random map: rows and columns (default 16,16)")
+    mg.add_argument("--fill", type=float, default=0.6, metavar="F",
+                    help="random map: about this share of the cells is flyable (default 0.6)")
+    mg.add_argument("--from", dest="source", metavar="MAP", default=None,
+                    help="turn or mirror this map (a name or folder) instead of drawing one")
+    mg.add_argument("--symmetry", default="rot90", metavar="NAME",
+                    help="with --from: identity, rot90, rot180, rot270, mirror, rot90-mirror, rot180-mirror "
+                         "or rot270-mirror (default rot90)")
+    mg.add_argument("--cell-size", type=float, default=500.0, metavar="M",
+                    help="random map: cell side in metres (default 500)")
+    mg.add_argument("--anchor", type=_latlon, metavar="LAT,LON",
+                    help="WGS84 latitude, longitude of the grid's NW corner, so that missions can be exported")
+    mg.add_argument("--name", help="map name (default: the folder name)")
+    mg.add_argument("--force", action="store_true", help="write into DIR even if it exists (overwrites its files)")
+    mg.set_defaults(handler=run_generate)
 
 
 # make_map's keyword names, as the flags of `etnapatrol gridmap` that set them
@@ -117,12 +141,7 @@ def run_gridmap(args) -> int:
         raise UserError(f"gridmap needs {', '.join(missing)}; `etnapatrol gridmap {args.image} --pick` prints "
                         f"the image's main colours with their HSV values to choose the range from")
 
-    if args.out.exists() and not args.out.is_dir():
-        raise MapError(f"{args.out} is a file, not a map folder; give a new folder with -o")
-    output_folder(args.out, "-o")
-    if args.out.is_dir() and any(args.out.iterdir()) and not args.force:
-        raise MapError(f"map folder {args.out} already exists; give a new folder with -o, or add --force "
-                       f"to overwrite it (runs cached on that map then no longer match it)")
+    _check_new_map_folder(args.out, args.force)
 
     if len(args.hsv_lower) != len(args.hsv_upper):
         raise MapError(f"give as many --hsv-lower as --hsv-upper (got {len(args.hsv_lower)} and "
@@ -150,6 +169,40 @@ def run_gridmap(args) -> int:
     print(f"wrote {args.out}: {m.shape[0]} rows x {m.shape[1]} columns of {m.cell_size_m:g} m, "
           f"{m.n_flyable} flyable cells, take-off {m.takeoff}"
           + ("" if args.no_preview else f"; preview {args.out / 'preview.png'}"))
+    print(areas_line(m))
+    return 0
+
+
+def _check_new_map_folder(out: Path, force: bool) -> None:
+    """``-o DIR`` of a command that writes a map folder: a folder that can be written, new or ``--force``."""
+    if out.exists() and not out.is_dir():
+        raise MapError(f"{out} is a file, not a map folder; give a new folder with -o")
+    output_folder(out, "-o")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise MapError(f"map folder {out} already exists; give a new folder with -o, or add --force "
+                       f"to overwrite it (runs cached on that map then no longer match it)")
+
+
+def run_generate(args) -> int:
+    from dataclasses import replace
+
+    from ..problem.mapgen import random_map, symmetry
+
+    _check_new_map_folder(args.out, args.force)
+    name = args.name or args.out.resolve().name
+    if args.source is not None:
+        m = symmetry(load_map(args.source), args.symmetry)
+        if args.anchor is not None:
+            m = replace(m, metadata={**m.metadata, "anchor": {"corner": "NW", "lat": args.anchor[0],
+                                                              "lon": args.anchor[1]}})
+        m = replace(m, name=name)
+    else:
+        m = random_map(args.seed, args.shape, fill=args.fill, name=name, cell_size_m=args.cell_size,
+                       anchor=args.anchor)
+    m.save(args.out)
+    _draw_png(m, args.out / "preview.png")
+    print(f"wrote {args.out}: {m.shape[0]} rows x {m.shape[1]} columns of {m.cell_size_m:g} m, "
+          f"{m.n_flyable} flyable cells, take-off {m.takeoff}; preview {args.out / 'preview.png'}")
     print(areas_line(m))
     return 0
 
@@ -235,25 +288,30 @@ def run_show(args) -> int:
     m = load_map(args.map, connectors=args.connectors, components=args.components)
     print(format_map(m))
     if args.png:
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-
-        from ..problem.gridmap import draw_map
-
-        fig, ax = plt.subplots(figsize=(6.4, 6))
-        im = draw_map(m, ax)
-        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, label="interest R_abs0")
-        fig.tight_layout()
-        try:
-            fig.savefig(args.png, dpi=120, bbox_inches="tight")
-        except OSError as exc:
-            raise MapError(f"cannot write {args.png}: {exc}") from exc
-        finally:
-            plt.close(fig)
+        _draw_png(m, args.png)
         print(f"\nwrote {args.png}")
     return 0
+
+
+def _draw_png(m: PatrolMap, png: Path) -> None:
+    """The map's cells and interest as a PNG (``maps show --png``, ``maps generate``)."""
+    import matplotlib
+
+    from ..problem.gridmap import draw_map
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 6))
+    im = draw_map(m, ax)
+    fig.colorbar(im, ax=ax, fraction=0.046, pad=0.03, label="interest R_abs0")
+    fig.tight_layout()
+    try:
+        fig.savefig(png, dpi=120, bbox_inches="tight")
+    except OSError as exc:
+        raise MapError(f"cannot write {png}: {exc}") from exc
+    finally:
+        plt.close(fig)
 
 
 def _pick(image: Path, k: int) -> int:

@@ -303,6 +303,8 @@ def evaluate_policy(policy, env: PatrolEnv, n_episodes: int = 20, seed: int = 0,
     eps = protocol.resolve_epsilon(policy)
     if protocol.start is not None and protocol.start != env.params.start:
         env = PatrolEnv(**{**env.init_kwargs, "start": protocol.start})
+    elif env.pool is not None:  # a pool env is tested on its own map (PatrolEnv's pool=)
+        env = PatrolEnv(**env.init_kwargs)
     masked = bool(masked) or bool(getattr(policy, "masks_illegal", False))
     if batched is None:
         batched = hasattr(policy, "predict")
