@@ -3,6 +3,7 @@ WPL file or a PNG (:mod:`etnapatrol.field.export`).
 
     etnapatrol export RUN [--dir runs] [--which best|last] [--map MAP] ... -o patrol.plan
     etnapatrol export --policy tour --map etna --moves 300 --start 14,7 --altitude 60 -o tour.plan
+    etnapatrol export --policy general --map my_area [--weights RUN_OR_AGENT_PT] -o patrol.plan
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import UserError, add_map_changed, comma_ints, int_at_least, output_file
+from . import UserError, add_map_changed, comma_ints, int_at_least, one_line, output_file
 
 
 _cell = comma_ints(2, "ROW,COL (two integers, e.g. 14,7)")
@@ -41,7 +42,10 @@ def register(subparsers) -> None:
                    help="a trained run: its folder, its hash (prefix) under --dir, or latest; or give --policy")
     p.add_argument("--policy", metavar="NAME",
                    help="a baseline instead of a run: random, greedy, lawnmower, tour, or any name "
-                        "`etnapatrol baselines` knows")
+                        "`etnapatrol baselines` knows; or general: a trained general agent (--weights, "
+                        "else the latest finished general run under --dir) on any map that fits its window")
+    p.add_argument("--weights", type=Path, default=None, metavar="PATH",
+                   help="--policy general: a general run's folder or its agent.pt")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
     p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
@@ -111,7 +115,11 @@ def run_export(args) -> int:
     if args.start is not None and len(args.start) > 1:
         raise UserError(f"--start names {len(args.start)} cells for one drone; give one, or --drones {len(args.start)}")
     args.start = args.start[0] if args.start else None
-    if args.policy is not None:
+    if args.weights is not None and args.policy != "general":
+        raise UserError("--weights names a general agent's weights; use it with --policy general")
+    if args.policy == "general":
+        path = _general_path(args)
+    elif args.policy is not None:
         from ..classical import make_baseline
 
         patrol_map = load_map(args.map or "etna")
@@ -184,10 +192,11 @@ def _run_path(args):
     if not run.is_done:
         print(f"etnapatrol export: warning: run {run.hash} is not finished ({run.status}): its weights "
               f"are not those of a trained agent", file=sys.stderr)
-    env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start")}
+    # one map, the one flown: a general run's training pool stays out
+    env_kwargs = {k: v for k, v in run.env_kwargs.items() if k not in ("map", "max_steps", "start", "pool")}
     patrol_map = load_map(args.map if args.map is not None else run.config.env.get("map", "etna"))
     map_frame(patrol_map)
-    trained_env = run.make_env()
+    trained_env = run.make_env(pool=None)  # its network's shape; a general run's pool is not needed
     try:
         agent = load_run_agent(run, args.which, trained_env)
         export_env = PatrolEnv(map=patrol_map, **env_kwargs)
@@ -205,3 +214,65 @@ def _run_path(args):
         name = f"run {run.hash} ({args.which} weights, lookahead {args.lookahead})"
     return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed,
                        name=name, **env_kwargs)
+
+
+GENERAL_FIX = ("train one with `etnapatrol train --preset general --out runs`, or give --weights RUN_FOLDER "
+               "or --weights AGENT.pt")
+
+
+def _general_path(args):
+    """``--policy general``: fly a general agent (a run of the ``general`` preset) on ``--map``."""
+    from ..runs.store import AGENT_FILE, CONFIG_FILE, Run
+
+    if args.lookahead is not None:
+        raise UserError("--lookahead searches a trained RUN's Q-values; give the general run as RUN instead "
+                        "of --policy general")
+    weights = args.weights
+    if weights is None:
+        runs_dir = Path(args.dir)
+        folders = sorted((p.parent for p in runs_dir.glob(f"*/{CONFIG_FILE}") if (p.parent / AGENT_FILE).is_file()),
+                         key=lambda f: (f / AGENT_FILE).stat().st_mtime_ns) if runs_dir.is_dir() else []
+        general = [f for f in folders if "pool" in Run(f).config.env]
+        if not general:
+            raise UserError(f"no trained general agent under {runs_dir}: {GENERAL_FIX}")
+        weights = general[-1]
+    if not weights.exists():
+        raise UserError(f"--weights {weights} does not exist: {GENERAL_FIX}")
+    if weights.is_dir():
+        if not (weights / CONFIG_FILE).is_file():
+            raise UserError(f"--weights {weights} is a folder but not a run folder (no {CONFIG_FILE}): {GENERAL_FIX}")
+        if "pool" not in Run(weights).config.env:
+            raise UserError(f"run {weights} is not a general run (it trained on one map, "
+                            f"{Run(weights).config.describe()}); export it as `etnapatrol export {weights}` on "
+                            f"its own map, or {GENERAL_FIX}")
+        args.run = str(weights)
+        args.map = args.map or "etna"
+        return _run_path(args)
+    return _general_file_path(args, weights)
+
+
+def _general_file_path(args, weights: Path):
+    """Fly a general agent's weights file: the general preset's environment, at the window its
+    network reads (from the weights' observation shape)."""
+    from ..field.export import patrol_path
+    from ..learning.agent import DQNAgent
+    from ..problem.env import PatrolEnv
+    from ..problem.maps import load_map, map_frame
+    from ..runs.config import preset_env
+
+    patrol_map = load_map(args.map or "etna")
+    map_frame(patrol_map)
+    try:
+        agent = DQNAgent.load(weights, weights=args.which)
+    except Exception as exc:  # noqa: BLE001 - a file that is not weights: one line, not a traceback
+        raise UserError(f"--weights {weights} cannot be read as an agent's weights ({one_line(exc)[:200]}): "
+                        f"{GENERAL_FIX}") from None
+    shape = agent.observation_space.shape
+    if len(shape) != 3 or shape[0] != 5:
+        raise UserError(f"--weights {weights}: the agent reads observations of shape {shape}, not a general "
+                        f"agent's drone-centred window (5, rows, columns): {GENERAL_FIX}")
+    env_kwargs = {k: v for k, v in preset_env("general").items() if k != "pool"}
+    env_kwargs["window"] = ((shape[1] + 1) // 2, (shape[2] + 1) // 2)
+    PatrolEnv(map=patrol_map, **env_kwargs).close()  # a map larger than the window fails here, in one line
+    return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed,
+                       name=f"general agent {weights.name} ({args.which} weights)", **env_kwargs)

@@ -517,7 +517,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--map", default="etna", help="map name under maps/ or a map folder (default: etna)")
     p.add_argument("--preset", default="ddqn",
                    help="agent preset: dqn, ddqn, tuned (thesis), appendix, appendix-tuned (the thesis' "
-                        "code) or patrol (beyond the thesis) (default: ddqn)")
+                        "code), patrol (beyond the thesis) or general (the patrol on a pool of maps, flies any map "
+                        "of at most 20 x 20 cells; docs/general.md) (default: ddqn)")
     p.add_argument("--obs", default=None,
                    help="observation: rgb, channels, position or ego (default: the preset's, else rgb)")
     p.add_argument("--relevance", default="interest", help="interest or homogeneous (default: interest)")

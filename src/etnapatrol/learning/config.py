@@ -301,3 +301,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 # The fleet (issue 20, etnapatrol.fleet.learning): the patrol agent read per drone, one network
 # shared by every drone of a FleetVectorEnv (`etnapatrol train --drones N`).
 PRESETS["fleet"] = dict(PRESETS["patrol"])
+# The general patrol (issue 21, item 6): the patrol agent trained on a pool of maps through a
+# fixed window (etnapatrol.runs.config.PRESET_RUN["general"]); the learning is the patrol's.
+PRESETS["general"] = dict(PRESETS["patrol"])

@@ -257,8 +257,11 @@ class RunConfig:
 
     def describe(self) -> str:
         """One line for messages: map, preset, obs, relevance, budget, seed."""
+        preset = infer_preset(self.agent)
+        if "pool" in self.env and preset == "patrol":  # the general preset: the patrol's agent on a pool
+            preset = "general"
         return (
-            f"map={map_label(self.env.get('map'))} preset={infer_preset(self.agent)} "
+            f"map={map_label(self.env.get('map'))} preset={preset} "
             f"obs={self.env.get('obs', '?')} relevance={self.env.get('relevance', '?')} "
             f"budget={self.budget.name} seed={self.seed}"
         )
@@ -283,6 +286,16 @@ PRESET_RUN: dict[str, dict[str, Any]] = {
                "num_envs": 8, "episodes": {"quick": 160}},
 }
 PRESET_RUN["fleet"] = PRESET_RUN["patrol"]  # per drone (etnapatrol.fleet.learning)
+#: The general patrol (issue 21, item 6; docs/general.md): the patrol agent on a pool of maps, each
+#: reset drawing one (the shipped maps in their 8 symmetries and 16 random maps of 10 to 20 cells a
+#: side), through a drone-centred window of 20 x 20 cells, so that it flies any map that fits the
+#: window without retraining. Its figures on unseen maps are not measured yet.
+GENERAL_WINDOW = (20, 20)
+PRESET_RUN["general"] = {
+    "env": {**PRESET_RUN["patrol"]["env"], "window": list(GENERAL_WINDOW),
+            "pool": {"shipped": ["etna", "alps"], "symmetric": True, "generated": 16, "seed": 0,
+                     "sides": [10, 20], "window": list(GENERAL_WINDOW)}},
+    "num_envs": 8, "episodes": {"quick": 160}}
 
 
 def preset_budget(preset: str, budget: str | Budget) -> Budget:
