@@ -23,7 +23,6 @@ that fits instead of one it would lose, and stops when none fits.
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime as dt
 import sys
 from pathlib import Path
@@ -80,11 +79,9 @@ def seconds_left(config, runs_dir: Path, measured) -> float | None:
     estimate = estimate_seconds(config, measured)
     if estimate is None:
         return None
-    episodes = runs_dir / config.run_hash() / "episodes.csv"
-    done = 0
-    if episodes.is_file():
-        with open(episodes, newline="") as f:
-            done = max(0, sum(1 for _ in csv.reader(f)) - 1)
+    from etnapatrol.runs.store import read_episodes
+
+    done = len(read_episodes(runs_dir / config.run_hash())["episode"])  # 0 with no run folder yet
     return estimate[0] * max(0.0, 1.0 - done / config.budget.episodes)
 
 

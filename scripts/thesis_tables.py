@@ -208,12 +208,12 @@ def progress_section(results: Path) -> list[str]:
     lines += ["", f"`etnapatrol reproduce --budget study` (notebooks 02-05) plans {len(unique)} runs at "
               f"{BUDGETS['study']}; {len(unique) - len(todo)} are recorded, {len(todo)} remain."]
     if chosen_times and todo:
-        lines.append(_remaining_cost(results, todo))
+        lines.append(_remaining_cost(results, todo, names))
     lines.append("")
     return lines
 
 
-def _remaining_cost(results: Path, todo: set) -> str:
+def _remaining_cost(results: Path, todo: set, names: list[str]) -> str:
     """The remaining runs' cost, each at the measured mean wall time of the recorded study runs of
     its cost class (observation, batch, network size), else of all of them."""
     from etnapatrol.runs.budgets import BUDGETS
@@ -221,7 +221,6 @@ def _remaining_cost(results: Path, todo: set) -> str:
     from etnapatrol.study.reproduce import plan_configs
 
     measured = measured_times(results, BUDGETS["study"])
-    names = [n for n in ex.NOTEBOOK_EXPERIMENTS if n not in ("01_gridmap", "06_beyond")]
     remaining = {config.run_hash(): config for _, _, config in plan_configs("study", only=names)
                  if config.run_hash() in todo}
     estimates = [estimate_seconds(config, measured) for config in remaining.values()]
