@@ -14,7 +14,7 @@ command runs again. Each finished run's record (config, CSVs, done.json, and its
 every protocol and start reading, from its best weights) goes to ``<results-dir>/records/runs/<hash>/``;
 the weights stay in the runs folder for the notebooks' other results.
 
-``--until HH:MM`` (UTC, today) starts a run only if its estimated time left (the mean wall time of
+``--until HH:MM`` (UTC, the next such time) starts a run only if its estimated time left (the mean wall time of
 the recorded runs of its cost class, ``etnapatrol.study.costs``, less what its checkpoint has
 done, with a 10% margin) ends before then: a session that will end takes the shard's next run
 that fits instead of one it would lose, and stops when none fits.
@@ -66,9 +66,12 @@ def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seed
 def parse_until(text: str) -> dt.datetime:
     try:
         hour, minute = (int(x) for x in text.split(":"))
-        return dt.datetime.now(dt.timezone.utc).replace(hour=hour, minute=minute, second=0, microsecond=0)
+        now = dt.datetime.now(dt.timezone.utc)
+        deadline = now.replace(hour=hour, minute=minute, second=0, microsecond=0)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--until {text!r}: write HH:MM (UTC, today), e.g. 20:15") from None
+        raise argparse.ArgumentTypeError(f"--until {text!r}: write HH:MM (UTC), e.g. 20:15") from None
+    # the next such time: a session that starts at 22:30 and ends at 01:30 writes --until 01:15
+    return deadline if deadline > now else deadline + dt.timedelta(days=1)
 
 
 def seconds_left(config, runs_dir: Path, measured) -> float | None:
@@ -111,7 +114,7 @@ def main(argv=None) -> int:
     parser.add_argument("--order", choices=("seed", "plan"), default="seed",
                         help="seed: every arm's seed 0 first, then seed 1, ... (default); plan: the plan's order")
     parser.add_argument("--until", type=parse_until, default=None, metavar="HH:MM",
-                        help="start only runs estimated to end before HH:MM UTC today (the session's end)")
+                        help="start only runs estimated to end before the next HH:MM UTC (the session's end)")
     parser.add_argument("--dry-run", action="store_true", help="list this shard's runs and stop")
     args = parser.parse_args(argv)
 

@@ -101,3 +101,16 @@ def test_bad_until_is_named(text):
 
     with pytest.raises(argparse.ArgumentTypeError, match="--until"):
         study_runs.parse_until(text)
+
+
+def test_until_is_the_next_such_time_even_past_midnight():
+    """A session that starts at 22:26 and ends at 01:21 writes --until 01:05: that is tomorrow's
+    01:05, not this morning's (this read as the past once and started nothing)."""
+    import datetime as dt
+
+    now = dt.datetime.now(dt.timezone.utc)
+    for minutes in (1, 60, 23 * 60 + 58):
+        target = now + dt.timedelta(minutes=minutes)
+        deadline = study_runs.parse_until(f"{target:%H:%M}")
+        assert now < deadline <= now + dt.timedelta(days=1)
+        assert (deadline.hour, deadline.minute) == (target.hour, target.minute)
