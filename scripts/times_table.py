@@ -23,7 +23,7 @@ END = "<!-- /times-table -->"
 
 def run_times(results: Path) -> dict[tuple[str, str, str, int, int], list[float]]:
     """(preset, budget, map, episodes, moves) -> the training wall times (s) of the run records."""
-    from etnapatrol.runs.config import RunConfig, infer_preset
+    from etnapatrol.runs.config import RunConfig
 
     groups: dict[tuple[str, str, str, int, int], list[float]] = defaultdict(list)
     for config_file in sorted((results / "records" / "runs").glob("*/config.json")):
@@ -31,7 +31,7 @@ def run_times(results: Path) -> dict[tuple[str, str, str, int, int], list[float]
         if not done.is_file():
             continue
         config = RunConfig.from_dict(json.loads(config_file.read_text(encoding="utf-8"))["run"])
-        key = (infer_preset(config.agent), config.budget.name, str(config.env.get("map", "etna")),
+        key = (config.preset, config.budget.name, str(config.env.get("map", "etna")),
                config.budget.episodes, config.budget.max_steps)
         groups[key].append(float(json.loads(done.read_text(encoding="utf-8"))["wall_time"]))
     return dict(groups)

@@ -252,3 +252,32 @@ def test_export_general_errors_are_one_line_with_the_fix(general_run, unseen_map
             assert "etnapatrol train --preset general" in lines[0]
     assert main(["export", "--policy", "tour", "--weights", str(general_run), *out]) == 2
     assert "--policy general" in capsys.readouterr().err
+
+
+def test_evaluate_flies_the_general_agent_on_a_map_it_never_saw(general_run, unseen_map, capsys):
+    assert main(["evaluate", str(general_run), "--map", str(unseen_map), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "preset=general" in out and "flown on map 'random-101' (--map)" in out and "kappa" in out
+
+
+def test_evaluate_on_another_map_names_what_cannot_work(general_run, tmp_path, capsys):
+    big = random_map(3, (24, 24), anchor=(46.5, 9.8)).save(tmp_path / "big")
+    cases = [([str(general_run), "--map", "atlantis"], "unknown map 'atlantis'"),
+             ([str(general_run), "--map", str(big)], "more than the observation window")]
+    # a per-map agent's view is its own map's size: the Alps (15 x 16) are not Etna (the smoke run's map)
+    per_map = tmp_path / "runs"
+    assert main(["train", "--preset", "patrol", "--budget", "smoke", "--no-progress", "--out", str(per_map)]) == 0
+    capsys.readouterr()
+    (run,) = [p for p in per_map.iterdir() if p.is_dir()]
+    cases.append(([str(run), "--map", "alps"], "evaluate it on its own map (leave out --map)"))
+    for argv, message in cases:
+        assert main(["evaluate", *argv, "--episodes", "1"]) == 2
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("etnapatrol evaluate: error:") and message in lines[0], lines
+    assert "--preset general" in lines[0]  # the per-map agent's error points at the general agent
+
+
+def test_runs_list_names_a_general_run_general(general_run, capsys):
+    assert main(["runs", "list", "--dir", str(general_run.parent)]) == 0
+    out = capsys.readouterr().out
+    assert "general" in out and "patrol" not in out

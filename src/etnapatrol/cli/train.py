@@ -250,6 +250,28 @@ def load_run_agent(run: Any, which: str, env: Any) -> Any:
                          f"train it again with `etnapatrol train ... --restart`") from None
 
 
+def env_on_map(config: Any, map_arg: str, run_hash: str) -> Any:
+    """The run's env (``config.make_env``) on another map, ``map_arg`` (a name under maps/ or a map
+    folder), without a general run's training pool; a UsageError when the agent's network cannot
+    read that map's observations (a per-map agent's view is as large as its own map)."""
+    trained = config.make_env(pool=None)
+    try:
+        env = config.make_env(map=str(map_arg), pool=None)  # loaded with the run's own map options
+    finally:
+        wanted = trained.observation_space.shape
+        trained.close()
+    got = env.observation_space.shape
+    if wanted != got:
+        name = env.patrol_map.name
+        env.close()
+        general = "" if config.preset == "general" else \
+            ", or train a general agent (--preset general), which flies any map up to its window"
+        raise UsageError(f"run {run_hash} ({config.describe()}) reads observations of shape {wanted}; map "
+                         f"{name!r} gives {got}: evaluate it on its own map (leave out --map), train on this "
+                         f"map{general}")
+    return env
+
+
 def _build_run_config(args: argparse.Namespace) -> Any:
     from etnapatrol.runs.budgets import BUDGETS, Budget, get_budget
     from etnapatrol.runs.config import RunConfig
@@ -368,6 +390,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from .fleet import evaluate as evaluate_fleet, is_fleet_run
 
     if is_fleet_run(args.run):
+        if args.map is not None:
+            return _error("evaluate", f"--map flies a single drone's run on another map; {args.run} is a fleet "
+                                      f"run: leave out --map to test it on its own map")
         return evaluate_fleet(args)
     try:
         if Path(args.run).suffix == ".pt" and Path(args.run).is_file():  # a kept policy (results/weights)
@@ -375,13 +400,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
             policy, env = load_kept_policy(args.run)
             config, run_hash, which = policy.run_config, policy.run_hash, f"kept ({Path(args.run).name})"
+            if args.map is not None:
+                env.close()
+                env = env_on_map(config, args.map, run_hash)
         else:
             run = open_run(args.run, args.dir)
-            run.check_map(allow_changed=args.map_changed == "ok")
-            env = run.make_env()
+            if args.map is None:
+                run.check_map(allow_changed=args.map_changed == "ok")
+                env = run.make_env()
+            else:
+                env = env_on_map(run.config, args.map, run.hash)
             policy = _as_policy(load_run_agent(run, args.which, env))
             config, run_hash, which = run.config, run.hash, f"{args.which} weights"
             policy.training_epsilon = config.final_epsilon()
+        if args.map is not None:
+            which += f", flown on map {env.patrol_map.name!r} (--map)"
         if args.lookahead is not None:
             policy = with_lookahead(policy, args.lookahead, config)
             which += f", lookahead {args.lookahead}"
@@ -563,6 +596,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lookahead", type=_positive_int, default=None, metavar="D",
                    help="search D moves ahead on the env's own dynamics, the agent's Q at the leaves "
                         "(8**D move sequences a move; D in 1..4); default: the agent's greedy act")
+    p.add_argument("--map", default=None, metavar="MAP",
+                   help="fly the run on another map (a name under maps/ or a map folder): any map for a general "
+                        "run (--preset general) up to its window, a map of the same size for a per-map run; "
+                        "default: the run's own map")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the per-episode results as JSON")
     add_map_changed(p)
     _set_handler(p, _cmd_evaluate)

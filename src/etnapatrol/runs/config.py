@@ -255,13 +255,17 @@ class RunConfig:
             text += " (not the budget's " + ", ".join(f"{k}={v!r}" for k, v in dropped) + ")"
         return text + ")"
 
+    @property
+    def preset(self) -> str:
+        """The preset the run was made from: :func:`infer_preset` of its agent, and ``general``
+        for the patrol's agent trained on a pool of maps (the two share their agent config)."""
+        preset = infer_preset(self.agent)
+        return "general" if preset == "patrol" and "pool" in self.env else preset
+
     def describe(self) -> str:
         """One line for messages: map, preset, obs, relevance, budget, seed."""
-        preset = infer_preset(self.agent)
-        if "pool" in self.env and preset == "patrol":  # the general preset: the patrol's agent on a pool
-            preset = "general"
         return (
-            f"map={map_label(self.env.get('map'))} preset={preset} "
+            f"map={map_label(self.env.get('map'))} preset={self.preset} "
             f"obs={self.env.get('obs', '?')} relevance={self.env.get('relevance', '?')} "
             f"budget={self.budget.name} seed={self.seed}"
         )

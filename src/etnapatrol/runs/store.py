@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..files import atomic_path
-from .config import RunConfig, infer_preset, map_label
+from .config import RunConfig, map_label
 
 __all__ = [
     "AGENT_FILE",
@@ -495,7 +495,7 @@ def list_runs(runs_dir: str | os.PathLike = "runs") -> list[dict[str, Any]]:
             {
                 "hash": folder.name,
                 "map": map_label(config.env.get("map")),
-                "preset": infer_preset(config.agent),
+                "preset": config.preset,
                 "obs": config.env.get("obs", ""),
                 "relevance": config.env.get("relevance", ""),
                 "budget": config.budget.name,

@@ -98,7 +98,7 @@ def open_record(results_dir: str | Path, config: Any) -> Run | None:
 def list_records(results_dir: str | Path) -> list[dict[str, Any]]:
     """One row per run record under ``results_dir`` (SB3 records aside): hash, map, preset, obs,
     budget, seed, episodes, and the study experiment it is (None for a run of its own)."""
-    from ..runs.config import RunConfig, infer_preset
+    from ..runs.config import RunConfig
     from .experiments import EXPERIMENTS
 
     root = Path(results_dir) / RUN_RECORDS_DIR
@@ -113,7 +113,7 @@ def list_records(results_dir: str | Path) -> list[dict[str, Any]]:
                           None)
         with open(folder / EPISODES_FILE) as f:
             episodes = max(0, sum(1 for _ in f) - 1)
-        rows.append({"hash": folder.name, "map": str(config.env.get("map")), "preset": infer_preset(config.agent),
+        rows.append({"hash": folder.name, "map": str(config.env.get("map")), "preset": config.preset,
                      "obs": config.env.get("obs"), "budget": config.budget.name, "seed": config.seed,
                      "episodes": episodes, "experiment": experiment})
     return rows
