@@ -35,3 +35,32 @@ def test_the_verdict_names_each_miss_against_the_right_policy():
     assert "WI +0% against tour's 141.0" in verdict  # its interval reaches the tour's mean
     # greedy's T_eff 20 does not count: greedy does not reach kappa 0.95
     assert "T_eff +18% against planner's 34.0" in verdict
+
+
+def test_the_general_verdict_holds_it_to_the_per_map_agent():
+    per_map = {"kappa": (0.98, 0.97, 0.99), "t_eff": (50.0, 48.0, 52.0), "weighted_idleness": (120.0, 118.0, 122.0)}
+    close = {"kappa": (0.97, 0.96, 0.98), "t_eff": (55.0, 53.0, 57.0), "weighted_idleness": (128.0, 126.0, 131.0)}
+    assert patrol_goal._general_verdict(close, per_map) == "item 6 **met** (WI +7% against the per-map agent)"
+    far = {"kappa": (0.90, 0.88, 0.92), "t_eff": (55.0, 53.0, 57.0), "weighted_idleness": (130.0, 126.0, 133.0)}
+    verdict = patrol_goal._general_verdict(far, per_map)  # its interval reaches 1.1 x 120 = 132
+    assert verdict.startswith("item 6 not met: kappa 0.050 short")
+    assert "WI +8% against the per-map agent's 120.0 (goal: within 10%)" in verdict
+    assert "not measured" in patrol_goal._general_verdict(close, None)
+
+
+def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
+    import json
+
+    def record(kappa, t_eff, wi):
+        return {"summary": {m: {"mean": v, "ci_low": v - 1e-3, "ci_high": v + 1e-3}
+                            for m, v in (("kappa", kappa), ("t_eff", t_eff), ("weighted_idleness", wi))}}
+
+    monkeypatch.setattr(patrol_goal, "GENERAL", tmp_path)
+    assert "not measured" in patrol_goal._unseen_rows()[0]
+    (tmp_path / "general_seed0.json").write_text(json.dumps(record(0.96, 60.0, 125.0)))
+    (tmp_path / "per_map_seed0.json").write_text(json.dumps(record(0.99, 50.0, 120.0)))
+    (tmp_path / "baselines_unseen.json").write_text(json.dumps({"tour": record(1.0, 58.0, 110.0), "lower_bounds": {}}))
+    rows = patrol_goal._unseen_rows()
+    assert len(rows) == 3 and "`general` agent, never trained on this map (1 seed)" in rows[0]
+    assert "item 6 **met** (WI +4% against the per-map agent)" in rows[0] and "WI +14% against tour's 110.0" in rows[0]
+    assert "`patrol` agent trained on this map (1 seed)" in rows[1] and "| tour |" in rows[2]
