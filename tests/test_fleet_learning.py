@@ -7,7 +7,7 @@ import torch
 
 from etnapatrol.learning.agent import DQNAgent
 from etnapatrol.fleet import FleetEnv, SharedPolicy, evaluate_fleet
-from etnapatrol.fleet.learning import fleet_config, fleet_num_envs, make_fleet_learner, train_fleet
+from etnapatrol.fleet.learning import fleet_config, fleet_env_kwargs, fleet_num_envs, make_fleet_learner, train_fleet
 from etnapatrol.problem.maps import PatrolMap
 
 # 3 x 5 cells, the corners worth 255, the rest 64: two drones should cover it in 20 moves.
@@ -56,3 +56,51 @@ def test_a_fleet_run_resumes_from_its_checkpoint(tmp_path):
     assert len(resumed.memory) > len(first.memory)  # the replay memory came back with the checkpoint
     rows = (tmp_path / "run" / "episodes.csv").read_text().splitlines()
     assert len(rows) == 1 + 32 and [int(r.split(",")[0]) for r in rows[1:]] == list(range(1, 33))
+
+
+def _obs_policy(obs, mask):
+    """A deterministic function of one drone's observation, as one shared greedy network is: step
+    towards another drone two cells away, else the legal move that a hash of the view picks."""
+    from etnapatrol.problem.dynamics import ACTION_DELTAS
+
+    others = np.argwhere(obs[-1] > 0) - (np.array(obs.shape[1:]) - 1) // 2
+    near = [d for d in others if np.abs(d).max() == 2]
+    if near:
+        step = np.sign(near[0])
+        wanted = [a for a, delta in enumerate(ACTION_DELTAS) if (delta == step).all() and mask[a]]
+        if wanted:
+            return wanted[0]
+    scores = np.random.default_rng(int(obs[2].sum() * 1e6) % 2**32).random(8)
+    return int(np.argmax(np.where(mask, scores, -np.inf)))
+
+
+@pytest.mark.parametrize("same_cell", ["penalized", "illegal"])
+def test_two_drones_in_one_cell_see_the_same_view_so_the_preset_forbids_it(same_cell):
+    """Why the fleet preset flies under "illegal": under "penalized" two drones that meet see one
+    view, so any shared deterministic policy keeps them together to the end; under "illegal"
+    they never meet."""
+    env = FleetEnv("etna", n_drones=2, same_cell=same_cell, starts=[(8, 4), (8, 6)], max_steps=100, **ENV)
+    obs, infos = env.reset(seed=0)
+    together = []
+    while env.agents:
+        a, b = env.dynamics.positions[0]
+        together.append(bool(a == b))
+        if a == b:
+            np.testing.assert_array_equal(obs["drone_0"], obs["drone_1"])
+        actions = {k: _obs_policy(obs[k], infos[k]["action_mask"]) for k in env.agents}
+        obs, _, _, _, infos = env.step(actions)
+    if same_cell == "penalized":  # they met on the first move and never parted
+        assert together[0] is False and all(together[1:])
+    else:
+        assert not any(together)
+    assert fleet_env_kwargs()["same_cell"] == "illegal"
+
+
+def test_a_folder_of_another_run_is_not_resumed(tmp_path):
+    torch.set_num_threads(1)
+    kwargs = dict(budget="smoke", seed=1, agent=SMALL, max_steps=20, checkpoint_every=2, **ENV)
+    train_fleet(tmp_path / "run", TINY, 2, episodes=4, **kwargs)
+    with pytest.raises(ValueError, match=r"holds another run \(env same_cell='illegal' there, 'penalized' now\)"):
+        train_fleet(tmp_path / "run", TINY, 2, episodes=8, same_cell="penalized", **kwargs)
+    with pytest.raises(ValueError, match="seed: 1 there, 2 now"):
+        train_fleet(tmp_path / "run", TINY, 2, episodes=8, **{**kwargs, "seed": 2})

@@ -55,3 +55,21 @@ def test_the_committed_reports_are_the_records():
     block = readme.split(fleet_study.README_BEGIN, 1)[1].split(fleet_study.README_END, 1)[0]
     assert block == "\n" + fleet_study.readme_table(text), "run python scripts/fleet_study.py --report"
     assert fleet_study.readme_table(text).count("\n") == 2 + len(fleet_study.MAPS) * len(fleet_study.DRONES)
+
+
+def test_an_earlier_presets_run_is_split_by_whether_its_drones_met(tmp_path, monkeypatch):
+    import json
+
+    folder = tmp_path / "fleet-earlier" / "penalized-x"
+    folder.mkdir(parents=True)
+    data = {"same_cell": "penalized", "moves": 300,
+            "per_episode": {"kappa": [0.5, 1.0, 0.9], "weighted_idleness": [200.0, 100.0, 120.0]},
+            "drone_per_episode": {"shared_steps": [[250.0, 250.0], [0.0, 0.0], [0.0, 0.0]]}}
+    (folder / "evaluation.json").write_text(json.dumps(data))
+    lines = fleet_study.earlier_section(tmp_path / "fleet-earlier")
+    assert lines[-1] == ("| penalized-x | penalized | 0.800 | 140.0 | 1 of 3 | 250-250 of 300 | 0.500 / 200.0 "
+                         "| 0.950 / 110.0 |")
+    assert fleet_study.earlier_section(tmp_path / "none") == []
+    # the README copies the goal table only
+    text = "| a |\n|---|\n| 1 |\n\n## more\n\n| b |\n|---|\n"
+    assert fleet_study.readme_table(text) == "| a |\n|---|\n| 1 |\n"

@@ -15,9 +15,15 @@ weights of the best periodic evaluation), read per drone:
   ``episodes`` below are drone-episodes, and epsilon reaches its floor at the same share of them;
 * a run collects with about 8 rows like ``patrol`` (``num_envs = max(1, 8 // N)`` fleet episodes
   at once) and trains for ``patrol``'s 160 drone-episodes at ``quick`` (48,000 transitions and
-  gradient steps, 160 / N fleet episodes), as many steps as a single ``patrol`` run. Measured:
-  Etna, N = 2, seed 0 took 55 minutes beside two other training runs on 2 cores, and did not
-  learn (kappa 0.81; docs/fleet.md).
+  gradient steps, 160 / N fleet episodes), as many steps as a single ``patrol`` run;
+* the same-cell rule is ``"illegal"``, not the env's default ``"penalized"``: two drones in one
+  cell see the same view (the others' channel marks the centre for both), so one shared greedy
+  network moves them alike, and once together they fly as one drone to the episode's end, whatever
+  the penalty. The one run measured under ``"penalized"`` (Etna, N = 2, seed 0: 55 minutes beside
+  two other training runs on 2 cores) did that: 84 of its 300 test steps shared, kappa 0.81, a
+  weighted idleness of one drone (docs/fleet.md). Under ``"illegal"`` no two drones share a cell.
+  The classical strategies' figures are measured under ``"penalized"``, which never constrains
+  them more, so the comparison cannot flatter the learned fleet.
 
 :func:`train_fleet` trains one such run into a folder (``agent.pt``, ``checkpoint.pt`` every
 ``checkpoint_every`` fleet episodes, ``episodes.csv``, ``evaluations.csv``) and resumes from
@@ -55,7 +61,7 @@ EVAL_SEED = 1_000_003
 
 def fleet_env_kwargs(**overrides: Any) -> dict[str, Any]:
     """The fleet env's parameters of the ``fleet`` preset: the patrol preset's (its ``obs`` is the
-    fleet's only one), then ``overrides``."""
+    fleet's only one) and the same-cell rule ``"illegal"``, then ``overrides``."""
     env = {k: v for k, v in preset_env("fleet").items() if k != "obs"}
     return {**env, **overrides}
 
@@ -135,6 +141,27 @@ def save_checkpoint(agent: DQNAgent, folder: Path) -> None:
     os.replace(tmp, folder / "checkpoint.pt")
 
 
+def _check_same_run(folder: Path, env: FleetVectorEnv, map: Any, n_drones: int, budget: str, seed: int) -> None:
+    """A folder that holds another run (another map, fleet, budget, seed or env parameter, such as
+    an earlier preset's same-cell rule) is not resumed: a ValueError says so and how to go on."""
+    path = folder / "config.json"
+    if not path.is_file():
+        return
+    saved = json.loads(path.read_text())
+    wanted = {"map": getattr(env.patrol_map, "name", str(map)), "n_drones": n_drones, "budget": budget, "seed": seed,
+              "env": json.loads(json.dumps({k: v for k, v in env.init_kwargs.items() if k != "map"}, default=str))}
+    differ = [k for k, v in wanted.items() if saved.get(k) != v]
+    if differ:
+        detail = "; ".join(f"{k}: {saved.get(k)!r} there, {wanted[k]!r} now" for k in differ if k != "env")
+        if "env" in differ:
+            keys = sorted(k for k in set(saved.get("env", {})) | set(wanted["env"])
+                          if saved.get("env", {}).get(k) != wanted["env"].get(k))
+            detail = "; ".join(filter(None, [detail, "env " + ", ".join(
+                f"{k}={saved.get('env', {}).get(k)!r} there, {wanted['env'].get(k)!r} now" for k in keys)]))
+        raise ValueError(f"fleet run folder {folder} holds another run ({detail}): move or delete it to train "
+                         f"this one there, or give another folder")
+
+
 def train_fleet(folder: str | os.PathLike, map: Any = "etna", n_drones: int = 2, *, budget: str = "quick",
                 seed: int = 0, episodes: int | None = None, num_envs: int | None = None,
                 agent: dict | None = None, checkpoint_every: int = 5, **env_params: Any) -> DQNAgent:
@@ -150,6 +177,7 @@ def train_fleet(folder: str | os.PathLike, map: Any = "etna", n_drones: int = 2,
                                                        agent=agent, **env_params)
     total = preset_episodes if episodes is None else int(episodes)
     checkpoint = folder / "checkpoint.pt"
+    _check_same_run(folder, env, map, n_drones, budget, seed)
     if checkpoint.exists():
         learner.restore_checkpoint(torch.load(checkpoint, weights_only=False))
         for name in ("episodes.csv", "evaluations.csv"):  # drop the rows written after the checkpoint
