@@ -9,9 +9,10 @@ policies on the agent's own law.
 
 The two ``train`` commands are separate processes, so that they train side by side on two cores
 (one thread each); each resumes from its checkpoint like any ``etnapatrol train``. ``evaluate``
-tests each run's best weights on the unseen map (20 episodes of 300 moves from held-out starts,
-legal moves only, interest relevance), the classical policies on the patrol law beside them, and
-writes what ``scripts/patrol_goal.py`` turns into the README's unseen-map rows.
+records each run (its small files, under ``results/general/records/runs/<hash>/``), tests each
+run's best weights on the unseen map (20 episodes of 300 moves from held-out starts, legal moves
+only, interest relevance), the classical policies on the patrol law beside them, and writes what
+``scripts/patrol_goal.py`` turns into the README's unseen-map rows.
 
 The unseen map is drawn here, not by scripts/draw_maps.py: a horseshoe-shaped valley (an
 outline no shipped or generated map has) whose interest falls off from two sites in four colour
@@ -125,7 +126,12 @@ def evaluate(seed: int, budget: str = "quick", out: Path = FOLDER, episodes: int
     """Test both runs of ``seed`` and the classical policies on the unseen map, into ``out``."""
     from etnapatrol.cli import main as etnapatrol
 
+    from etnapatrol.runs.store import Run
+    from etnapatrol.study.run_records import write_record
+
     out.mkdir(parents=True, exist_ok=True)
+    for which in ("general", "per-map"):  # the runs' small files (config, episodes, evaluations, done)
+        write_record(Run(_run_folder(which, seed, budget)), out)
     commands = {
         f"general_seed{seed}.json": ["evaluate", str(_run_folder("general", seed, budget)), "--map", str(UNSEEN)],
         f"per_map_seed{seed}.json": ["evaluate", str(_run_folder("per-map", seed, budget))],

@@ -53,3 +53,6 @@ def test_train_and_evaluate_at_smoke_write_what_the_goal_table_reads(tmp_path, m
     assert general["map"] == per_map["map"] == "unseen" and general["n_episodes"] == 2
     classical = json.loads((out / "baselines_unseen.json").read_text())
     assert {"tour", "planner-revisit"} <= set(classical)
+    recorded = sorted(p.name for p in (out / "records" / "runs").iterdir())
+    assert recorded == sorted([general["run"], per_map["run"]])
+    assert all((out / "records" / "runs" / h / "done.json").is_file() for h in recorded)
