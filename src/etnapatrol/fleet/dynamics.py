@@ -24,7 +24,9 @@ The same-cell rule (``same_cell``, :data:`SAME_CELL_RULES`):
   vehicle's reward by its collision penalty. It is the default because it teaches a shared
   network to spread the drones out (two drones on one cell collect its relevance once) while it
   leaves the flight dynamics of the single env untouched: visits, metrics and the classical
-  strategies do not depend on it, only the reward does.
+  strategies do not depend on it, only the reward does. The learned fleet's preset does not fly
+  under it: two drones in one cell see the same view, so one shared greedy network moves them
+  alike and the penalty cannot part them (:mod:`etnapatrol.fleet.learning`).
 * ``"allowed"``: drones may share a cell at no cost (the reward ignores the others).
 * ``"illegal"``: a move into a cell another drone holds is an illegal move (the drone stays and
   is paid -C_illegal). Drones are resolved in order: drone k may not enter a cell that a drone
