@@ -120,7 +120,7 @@ def _unseen_rows() -> list[str]:
     """The unseen map's rows: the general agent, the patrol agent trained on the map, the classical
     policies; or one line saying what is not measured yet."""
     general, per_map = _seed_files(GENERAL, "general"), _seed_files(GENERAL, "per_map")
-    label = "unseen (a map from an image no agent trained on: scripts/general_goal.py)"
+    label = "unseen"  # a map from an image that no agent trained on (scripts/general_goal.py)
     if not general or not (GENERAL / "baselines_unseen.json").is_file():
         return [f"| {label} | a general agent (one network for every map) | | | | not measured: no general agent "
                 f"is trained yet |"]
