@@ -51,8 +51,11 @@ from ..runs.config import preset_budget, preset_env, scale_agent_config
 from .env import FleetEnv, FleetVectorEnv
 from .evaluation import SharedPolicy, evaluate_fleet
 
-__all__ = ["FLEET_ROWS", "fleet_config", "fleet_env_kwargs", "fleet_num_envs", "make_fleet_learner", "train_fleet"]
+__all__ = ["FLEET_ROWS", "FLEET_SAME_CELL", "fleet_config", "fleet_env_kwargs", "fleet_num_envs", "make_fleet_learner", "train_fleet"]
 
+#: The fleet preset's same-cell rule (module docstring: with one shared network, two drones in one
+#: cell see the same view and make the same move, so under "penalized" they never part again).
+FLEET_SAME_CELL = "illegal"
 #: Rows (drones of parallel fleet episodes) a fleet run collects with, like the patrol preset's 8 envs.
 FLEET_ROWS = 8
 #: Seed of the first held-out start of the periodic evaluations (as training.EVAL_SEED).
@@ -63,7 +66,7 @@ def fleet_env_kwargs(**overrides: Any) -> dict[str, Any]:
     """The fleet env's parameters of the ``fleet`` preset: the patrol preset's (its ``obs`` is the
     fleet's only one) and the same-cell rule ``"illegal"``, then ``overrides``."""
     env = {k: v for k, v in preset_env("fleet").items() if k != "obs"}
-    return {**env, **overrides}
+    return {**env, "same_cell": FLEET_SAME_CELL, **overrides}
 
 
 def fleet_num_envs(n_drones: int) -> int:

@@ -289,12 +289,7 @@ PRESET_RUN: dict[str, dict[str, Any]] = {
     "patrol": {"env": {"obs": "ego", "reward": "relevance", "r_min": -0.5, "first_visit_reward": "max"},
                "num_envs": 8, "episodes": {"quick": 160}},
 }
-# The fleet (etnapatrol.fleet.learning): the patrol per drone, under the same-cell rule "illegal".
-# With one network for every drone, two drones in one cell see the same view and so make the same
-# move: once together, a greedy fleet flies as one drone for the rest of the episode, whatever
-# the penalty (tests/test_fleet_learning.py). The one run under "penalized" did that (84 of 300
-# steps shared, weighted idleness 149: one drone's). Under "illegal" no two drones share a cell.
-PRESET_RUN["fleet"] = {**PRESET_RUN["patrol"], "env": {**PRESET_RUN["patrol"]["env"], "same_cell": "illegal"}}
+PRESET_RUN["fleet"] = PRESET_RUN["patrol"]  # per drone; its same-cell rule: etnapatrol.fleet.learning
 #: The general patrol (issue 21, item 6; docs/general.md): the patrol agent on a pool of maps, each
 #: reset drawing one (the shipped maps in their 8 symmetries and 16 random maps of 10 to 20 cells a
 #: side), through a drone-centred window of 20 x 20 cells, so that it flies any map that fits the
