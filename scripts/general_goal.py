@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import json
 import os
 import sys
 from pathlib import Path
@@ -46,7 +45,7 @@ CLASSES = ((64, (28, 200, 235), (24, 120, 150), (34, 255, 255)),
 SITES_PX = ((150, 400), (500, 140))  # (row, column) of the two sites the interest falls off from
 ANCHOR = (46.2, 7.4)
 PATROL_LAW = ("--set", "r_min=-0.5", "--set", "first_visit_reward=max")
-EPISODES, MOVES = 20, 300
+EPISODES = 20  # test episodes (of the env's 300 moves)
 
 
 def gridmap_args(image: Path = UNSEEN / "source.png", out: Path = UNSEEN) -> list[str]:
