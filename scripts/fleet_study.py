@@ -44,15 +44,10 @@ SEEDS = (0, 1, 2, 3, 4)
 BUDGET = "quick"
 TEST_EPISODES, TEST_MOVES = 20, 300
 KAPPA_GOAL = 0.95
-METRICS = (("kappa", 3), ("t_eff", 1), ("weighted_idleness", 1))
 CLASSICAL = ("cyclic", "partition", "planner", "greedy")
 RUN_FILES = ("config.json", "episodes.csv", "evaluations.csv")
 
-from etnapatrol.measures.evaluation import seed_interval  # noqa: E402
-
-
-def run_name(map_name: str, n_drones: int, seed: int, budget: str = BUDGET) -> str:
-    return f"{map_name}-n{n_drones}-{budget}-s{seed}"
+from etnapatrol.study.fleet import FLEET_METRICS as METRICS, fleet_run_name as run_name, learned_fleet  # noqa: E402
 
 
 def _commit() -> str:
@@ -150,32 +145,29 @@ def report(records: Path = RECORDS, budget: str = BUDGET) -> str:
              "results/fleet/table_<map>.json, scripts/fleet_table.py) at the same N.", "",
              "| map | N | seeds | train s/run | kappa | T_eff | weighted idleness | best classical WI | verdict |",
              "|---|---|---|---|---|---|---|---|---|"]
+    learned = learned_fleet(records, MAPS, DRONES, SEEDS, budget)
     for map_name in MAPS:
         classical = _classical(map_name)
         for n in DRONES:
-            done = [records / run_name(map_name, n, s, budget) for s in SEEDS]
-            done = [d for d in done if (d / "done.json").is_file()]
             by_n = classical.get(n, {})
             best_name = min(by_n, key=by_n.get) if by_n else None
             best = by_n.get(best_name) if best_name else None
             best_cell = f"{best:.1f} ({best_name})" if best is not None else "not recorded"
-            if not done:
+            fleet = learned.get((map_name, n))
+            if fleet is None:
                 lines.append(f"| {map_name} | {n} | - | - | not trained | | | {best_cell} | "
                              f"pending (0 of {len(SEEDS)} seeds) |")
                 continue
-            tests = [json.loads((d / "evaluation.json").read_text())["summary"] for d in done]
-            times = [json.loads((d / "done.json").read_text())["train_wall_time_s"] for d in done]
-            seeds = [int(d.name.rsplit("-s", 1)[1]) for d in done]
-            cells, values = [], {}
+            cells = []
             for metric, digits in METRICS:
-                means = np.array([t[metric]["mean"] for t in tests])
-                low, high = seed_interval(means) if len(means) > 1 else (float("nan"), float("nan"))
-                values[metric] = (means, high)
+                means = fleet.seed_means[metric]
+                low, high = fleet.interval(metric)
                 interval = f" [{low:.{digits}f}, {high:.{digits}f}]" if len(means) > 1 else ""
                 cells.append(f"{means.mean():.{digits}f}{interval} ({', '.join(f'{m:.{digits}f}' for m in means)})")
-            wi_high = values["weighted_idleness"][1] if len(done) > 1 else values["weighted_idleness"][0].mean()
-            verdict = _verdict(len(done), values["kappa"][0], wi_high, best_name, best)
-            lines.append(f"| {map_name} | {n} | {', '.join(map(str, seeds))} | {min(times):.0f}-{max(times):.0f} | "
+            wi_high = fleet.interval("weighted_idleness")[1] if len(fleet.seeds) > 1 else fleet.mean("weighted_idleness")
+            verdict = _verdict(len(fleet.seeds), fleet.seed_means["kappa"], wi_high, best_name, best)
+            lines.append(f"| {map_name} | {n} | {', '.join(map(str, fleet.seeds))} | "
+                         f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")
     lines += earlier_section(records.parent / "fleet-earlier")
     text = "\n".join(lines) + "\n"

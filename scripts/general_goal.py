@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from etnapatrol.runs.config import preset_law_args
+
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = Path("results") / "general"  # relative to the repository root (main() works from there), so
 UNSEEN = FOLDER / "unseen"              # that the runs' configs name the map the same on every clone
@@ -44,7 +46,7 @@ CLASSES = ((64, (28, 200, 235), (24, 120, 150), (34, 255, 255)),
            (255, (1, 230, 220), (0, 150, 120), (5, 255, 255)))
 SITES_PX = ((150, 400), (500, 140))  # (row, column) of the two sites the interest falls off from
 ANCHOR = (46.2, 7.4)
-PATROL_LAW = ("--set", "r_min=-0.5", "--set", "first_visit_reward=max")
+PATROL_LAW = preset_law_args("patrol")  # the patrol preset's reward law as --set arguments
 EPISODES = 20  # test episodes (of the env's 300 moves)
 
 

@@ -53,8 +53,17 @@ def fix(path: Path, check: bool = False) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    check = "--check" in argv
-    paths = [Path(a) for a in argv if a != "--check"] or sorted((ROOT / "notebooks").glob("*.ipynb"))
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="change nothing; exit 1 when a notebook differs")
+    parser.add_argument("notebooks", nargs="*", type=Path, help="default: every notebook under notebooks/")
+    args = parser.parse_args(argv)
+    check = args.check
+    paths = args.notebooks or sorted((ROOT / "notebooks").glob("*.ipynb"))
+    missing = [p for p in paths if not p.is_file()]
+    if missing:
+        parser.error(f"no such notebook: {', '.join(map(str, missing))}")
     changed = [p for p in paths if fix(p, check)]
     for p in changed:
         print(f"{p}: {'metadata differs from what JupyterLab writes' if check else 'metadata set'}")

@@ -6,8 +6,9 @@
 
 The files differ only in the reward law, which the episodes' ``return`` reads (the classical
 policies fly alike under every law, except greedy, which follows the reward): the patrol preset's
-law (r_min = -0.5, r_max for a first visit) beside the patrol agents and their ``80ep`` and
-``firstmax`` variants, the thesis' own law beside the ``thesislaw`` variant.
+law (``etnapatrol.runs.config.preset_law("patrol")``: the relevance reward, r_max for a first
+visit) beside the patrol agents and their ``80ep`` and ``firstmax`` variants, the thesis' own law
+beside the ``thesislaw`` variant.
 """
 
 from __future__ import annotations
@@ -21,10 +22,11 @@ import tempfile
 from pathlib import Path
 
 from etnapatrol.cli import main as etnapatrol
+from etnapatrol.runs.config import preset_law_args
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = ROOT / "results" / "patrol"
-PATROL_LAW = ("--set", "r_min=-0.5", "--set", "first_visit_reward=max")
+PATROL_LAW = preset_law_args("patrol")  # the patrol preset's reward law as --set arguments
 #: file -> the baselines command's arguments that made it
 FILES = {
     "baselines_etna.json": ("--map", "etna", *PATROL_LAW),

@@ -34,12 +34,8 @@ def _read(name: str):
 # ---------------------------------------------------------------------------------- hygiene
 
 
-#: Notebooks beside the study's: the fleet (issue 20), not yet run by `etnapatrol reproduce`.
-OTHER_NOTEBOOKS = ("07_fleet",)
-
-
 def test_the_notebooks_are_the_study_notebooks():
-    assert sorted(p.stem for p in NOTEBOOKS_DIR.glob("*.ipynb")) == sorted(study.NOTEBOOKS + OTHER_NOTEBOOKS)
+    assert sorted(p.stem for p in NOTEBOOKS_DIR.glob("*.ipynb")) == sorted(study.NOTEBOOKS)
 
 
 def _stripped_with_one_parameters_cell(name: str):
@@ -53,11 +49,6 @@ def _stripped_with_one_parameters_cell(name: str):
     tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.metadata.get("tags", [])]
     assert len(tagged) == 1, f"{name}: exactly one cell must be tagged 'parameters'"
     return nb, tagged
-
-
-@pytest.mark.parametrize("name", OTHER_NOTEBOOKS)
-def test_other_notebooks_are_stripped_and_parameterized(name):
-    _stripped_with_one_parameters_cell(name)
 
 
 @pytest.mark.parametrize("name", study.NOTEBOOKS)

@@ -42,6 +42,8 @@ __all__ = [
     "binary_vs_grid",
     "episode_panels",
     "figure_png",
+    "fleet_joint_visits",
+    "fleet_vs_size",
     "grid_map",
     "gridmap_pipeline",
     "heatmap_panels",
@@ -118,6 +120,9 @@ POLICY_COLOURS: dict[str, str] = {
     "dqn": "#1f77b4", "ddqn": "#d62728", "tuned ddqn": "#2ca02c", "patrol ddqn": "#ff7f0e",
     # a bar that is a map (Fig. 5.33: one agent on each), in colours no policy takes
     "etna": "#a6611a", "alps": "#5e3c99",
+    # the fleet strategies of notebook 07 (its planner with reservations and greedy keep the
+    # single drone's colours)
+    "cyclic": "#6b8e23", "partition": "#b8860b", "learned fleet": "#d95f02",
 }
 _HASHED = ("#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354",
            "#756bb1", "#636363", "#6baed6", "#fd8d3c", "#74c476", "#9e9ac8", "#969696", "#9c9ede")
@@ -684,6 +689,85 @@ def heatmap_panels(fields: Mapping[str, np.ndarray], patrol_map, *, kind: str = 
         ax.set_title(f"({chr(97 + j)}) {label}" + (f"\n{sub}" if sub else ""), fontsize=9)
     fig.colorbar(im, ax=list(axes[0]), shrink=0.85,
                  label="R = S * R_abs (blue: interest left)" if kind == "R" else "visits")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def fleet_vs_size(tables: Mapping[str, Sequence[Mapping[str, Any]]], learned: Mapping[tuple[str, int], Any] | None = None,
+                  metrics: Sequence[str] = ("weighted_idleness", "t_eff")) -> Figure:
+    """Notebook 07: each metric against the fleet size N, one row of panels a map. Every strategy
+    (rows of :func:`etnapatrol.fleet.fleet_table`) with its 95% band over episodes, the ideal
+    I(1)/N from the best single drone (dashed), and the learned fleet (``learned``: (map, N) ->
+    :class:`etnapatrol.study.LearnedFleet`) as its seed means with their interval over seeds."""
+    labels = {"weighted_idleness": "weighted idleness (moves)", "t_eff": "T_eff (moves)", "kappa": "kappa"}
+    learned = learned or {}
+    fig, axes = new_figure(len(tables), len(metrics), figsize=(5.2 * len(metrics), 3.9 * len(tables)), squeeze=False)
+    for i, (map_name, rows) in enumerate(tables.items()):
+        sizes = sorted({int(r["n_drones"]) for r in rows})
+        strategies = list(dict.fromkeys(r["strategy"] for r in rows))
+        for j, metric in enumerate(metrics):
+            ax = axes[i, j]
+            for name in strategies:
+                mine = sorted((r for r in rows if r["strategy"] == name), key=lambda r: r["n_drones"])
+                ns = [r["n_drones"] for r in mine]
+                mean = np.array([r["summary"][metric]["mean"] for r in mine])
+                low = np.array([r["summary"][metric]["ci_low"] for r in mine])
+                high = np.array([r["summary"][metric]["ci_high"] for r in mine])
+                colour = policy_colour(name)
+                ax.plot(ns, mean, marker="o", ms=4, color=colour, label=name)
+                ax.fill_between(ns, low, high, color=colour, alpha=0.15, lw=0)
+            singles = [r["summary"][metric]["mean"] for r in rows if r["n_drones"] == 1]
+            if singles:
+                ns = np.linspace(1, max(sizes), 50)
+                ax.plot(ns, min(singles) / ns, "k--", lw=1, label="ideal: best single drone / N")
+            points = sorted((n, fleet) for (m, n), fleet in learned.items() if m == map_name and n in sizes)
+            if points:
+                ns = [n for n, _ in points]
+                means = np.array([f.mean(metric) for _, f in points])
+                bounds = np.array([f.interval(metric) for _, f in points])
+                err = np.where(np.isfinite(bounds), np.abs(bounds - means[:, None]), 0.0).T
+                ax.errorbar(ns, means, yerr=err, fmt="*", ms=11, color=policy_colour("learned fleet"), capsize=3,
+                            label="learned fleet (seed means; bars: 95% over seeds)")
+                for n, fleet in points:
+                    ax.annotate(f"{len(fleet.seeds)} seed{'s' if len(fleet.seeds) > 1 else ''}",
+                                (n, fleet.mean(metric)), textcoords="offset points", xytext=(6, 6), fontsize=7)
+            ax.set_xticks(sizes)
+            ax.set_xlabel("drones N")
+            ax.set_ylabel(labels.get(metric, metric))
+            ax.set_title(f"{map_name}: {labels.get(metric, metric)} (bands: 95% over episodes)", fontsize=9)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    return fig
+
+
+def fleet_joint_visits(results: Mapping[str, Mapping[str, Any]], maps: Mapping[str, Any], *,
+                       title: str | None = None) -> Figure:
+    """Notebook 07: the joint visits (every drone's together, summed over the test episodes), one
+    row of panels a map, one panel a label of ``results[map]`` (label ->
+    :class:`etnapatrol.fleet.FleetEvaluationResult`); ``maps``: map name -> its PatrolMap. Each
+    panel says how many cells no drone visited."""
+    n_rows = len(results)
+    n_cols = max(len(r) for r in results.values())
+    fig, axes = new_figure(n_rows, n_cols, figsize=(3.4 * n_cols + 1.0, 3.5 * n_rows), squeeze=False)
+    for i, (map_name, by_label) in enumerate(results.items()):
+        patrol_map = maps[map_name]
+        h, w = patrol_map.shape
+        counts = {label: np.asarray(r.visit_counts, dtype=float).reshape(-1, h, w).sum(axis=0)
+                  for label, r in by_label.items()}
+        vmax = max([float(c.max()) for c in counts.values()] + [1.0])
+        im = None
+        for j, (label, c) in enumerate(counts.items()):
+            ax = axes[i, j]
+            im = ax.imshow(np.where(patrol_map.grid, c, np.nan), cmap="magma_r", vmin=0.0, vmax=vmax,
+                           interpolation="nearest", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+            draw_outline(ax, patrol_map.grid, lw=1.0)
+            _cell_axes(ax, (h, w), ticks=False)
+            unvisited = int(((c == 0) & patrol_map.metric_mask).sum())
+            ax.set_title(f"{map_name}, {label}: {unvisited} cells never visited", fontsize=8)
+        for j in range(len(counts), n_cols):
+            axes[i, j].set_axis_off()
+        fig.colorbar(im, ax=list(axes[i]), shrink=0.85, label="visits (all drones, all episodes)")
     if title:
         fig.suptitle(title, fontsize=10)
     return fig

@@ -27,6 +27,8 @@ __all__ = [
     "map_label",
     "preset_budget",
     "preset_env",
+    "preset_law",
+    "preset_law_args",
     "PRESET_RUN",
     "RunConfig",
     "scale_agent_config",
@@ -319,6 +321,24 @@ def preset_budget(preset: str, budget: str | Budget) -> Budget:
 def preset_env(preset: str) -> dict[str, Any]:
     """The environment parameters that come with an agent preset (empty for the thesis' presets)."""
     return dict(PRESET_RUN.get(preset, {}).get("env", {}))
+
+
+def preset_law(preset: str) -> dict[str, Any]:
+    """The reward law a preset trains under: its environment settings that are dynamics parameters
+    (:class:`etnapatrol.problem.dynamics.PatrolParams`) and differ from the defaults, e.g. the
+    patrol preset's ``{"r_min": -0.5, "first_visit_reward": "max"}``; the classical policies run on
+    it to be compared with the preset's agents on their own law."""
+    import dataclasses
+
+    from ..problem.dynamics import PatrolParams
+
+    defaults = {f.name: f.default for f in dataclasses.fields(PatrolParams)}
+    return {k: v for k, v in preset_env(preset).items() if k in defaults and v != defaults[k]}
+
+
+def preset_law_args(preset: str) -> tuple[str, ...]:
+    """:func:`preset_law` as ``etnapatrol`` command arguments: ``("--set", "r_min=-0.5", ...)``."""
+    return tuple(arg for k, v in preset_law(preset).items() for arg in ("--set", f"{k}={v}"))
 
 
 def scale_agent_config(config: Any, budget: Budget) -> Any:

@@ -32,6 +32,8 @@ module has one job:
 - :mod:`~etnapatrol.study.trends`: the thesis' chapter-5 numbers and trends as tests over seeds.
 - :mod:`~etnapatrol.study.readings`: which reading of the thesis (text or appendix settings, test
   protocol, start cell) comes closest to its numbers.
+- :mod:`~etnapatrol.study.fleet`: notebook 07's fleet study (the classical fleet strategies at
+  every fleet size, the learned fleet from its run records).
 - :mod:`~etnapatrol.study.costs`: what a study run costs, from the records (its cost class and
   the recorded wall times by class).
 
@@ -42,13 +44,14 @@ DDQN on Etna of 04 is the Etna side of 05 and seed 0 of 06.
 
 from __future__ import annotations
 
-from . import analysis, beyond, context, costs, experiments, figures, map_views, readings, records, run_records, sb3, trends
+from . import analysis, beyond, context, costs, experiments, figures, fleet, map_views, readings, records, run_records, sb3, trends
 from .analysis import *  # noqa: F403
 from .beyond import *  # noqa: F403
 from .context import *  # noqa: F403
 from .costs import *  # noqa: F403
 from .experiments import *  # noqa: F403
 from .figures import *  # noqa: F403
+from .fleet import *  # noqa: F403
 from .map_views import *  # noqa: F403
 from .records import *  # noqa: F403
 from .run_records import *  # noqa: F403
@@ -57,4 +60,5 @@ from .sb3 import *  # noqa: F403
 from .trends import *  # noqa: F403
 
 __all__ = [*figures.__all__, *records.__all__, *run_records.__all__, *experiments.__all__, *context.__all__, *map_views.__all__,
-           *analysis.__all__, *beyond.__all__, *sb3.__all__, *trends.__all__, *readings.__all__, *costs.__all__]
+           *analysis.__all__, *beyond.__all__, *sb3.__all__, *trends.__all__, *readings.__all__, *costs.__all__,
+           *fleet.__all__]

@@ -32,7 +32,7 @@ __all__ = [
     "reward_law_experiments",
 ]
 
-_NB1, _NB2, _NB3, _NB4, _NB5, _NB6 = NOTEBOOKS
+_NB1, _NB2, _NB3, _NB4, _NB5, _NB6, _NB7 = NOTEBOOKS
 
 
 BUDGET_NAMES = ("smoke", "quick", "study", "thesis")
@@ -203,6 +203,7 @@ NOTEBOOK_EXPERIMENTS: dict[str, tuple[str, ...]] = {
         + [name for s in REWARD_SWEEPS.values() for _, name in s.points] + ["tuned_etna"])),
     _NB5: ("tuned_etna", "tuned_alps"),
     _NB6: ("tuned_etna", "tuned_alps", "patrol_etna", "patrol_alps"),
+    _NB7: (),  # the classical fleet strategies train nothing; the learned fleet is read from its records
 }
 
 

@@ -29,6 +29,7 @@ NOTEBOOKS: tuple[str, ...] = (
     "04_hyperparameters",
     "05_alps_transfer",
     "06_beyond",
+    "07_fleet",
 )
 
 
@@ -74,7 +75,7 @@ def _fig(id, file, notebook, caption, thesis_value=None, **numbers) -> FigureSpe
     return FigureSpec(id, file, notebook, caption, thesis_value, dict(numbers.pop("numbers", {})))
 
 
-_NB1, _NB2, _NB3, _NB4, _NB5, _NB6 = NOTEBOOKS
+_NB1, _NB2, _NB3, _NB4, _NB5, _NB6, _NB7 = NOTEBOOKS
 
 _FIGURE_LIST: list[FigureSpec] = [
     # ---- chapter 4 and the maps (notebook 01) ----
@@ -209,6 +210,18 @@ _FIGURE_LIST: list[FigureSpec] = [
          "Beyond the thesis (its future work): PPO and A2C of Stable-Baselines3 on the same environment."),
     _fig("beyond.sb3_merit", "fig_beyond_sb3_merit.png", _NB6,
          "Beyond the thesis: figures of merit of DDQN, PPO and A2C on Etna."),
+    # ---- beyond the thesis: a fleet (notebook 07, issue 20) ----
+    _fig("beyond.fleet_size", "fig_beyond_fleet_vs_size.png", _NB7,
+         "Beyond the thesis (its chapter 1's next step): weighted idleness and T_eff against the fleet "
+         "size N for the classical fleet strategies (cyclic, partition, the planner with reservations, "
+         "greedy) and the learned fleet, with the ideal: the best single drone's value divided by N.",
+         "not studied: one drone"),
+    _fig("beyond.fleet_table", "table_beyond_fleet", _NB7,
+         "Beyond the thesis: the fleet table, every strategy and the learned fleet at every fleet size "
+         "with 95% intervals, and each one's share of the ideal N-fold drop of the weighted idleness."),
+    _fig("beyond.fleet_visits", "fig_beyond_fleet_joint_visits.png", _NB7,
+         "Beyond the thesis: the joint visits of the largest fleet, every drone's together over the "
+         "test episodes, per strategy and map."),
 ]
 
 #: figure id -> :class:`FigureSpec`, in the thesis' order.
