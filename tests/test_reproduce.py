@@ -91,12 +91,13 @@ def test_dry_run_plan(tmp_path, capsys):
         ("tuned_alps", 0), ("tuned_alps", 1), ("tuned_alps", 2),
         ("patrol_etna", 0), ("patrol_etna", 1), ("patrol_etna", 2),
         ("patrol_alps", 0), ("patrol_alps", 1), ("patrol_alps", 2),
-        ("patrol_etna_reward_0", 0), ("patrol_etna_reward_1", 0)]  # first seed only
+        ("patrol_etna_reward_0", 0), ("patrol_etna_reward_1", 0), ("general", 0)]  # first seed only
     assert not any(r["cached"] for r in rows) and rows[0]["env_steps"] == 4 * 30
-    assert reproduce.format_plan(rows).endswith("16 runs, 16 to train (1,920 environment steps; plus the SB3 runs of 06_beyond)")
+    assert reproduce.format_plan(rows).endswith("17 runs, 17 to train (2,040 environment steps; plus the SB3 runs of 06_beyond)")
     # at quick the patrol preset trains its own episodes, and the plan counts them
     quick = {r["experiment"]: r["env_steps"] for r in reproduce.plan("quick", only=["06"], runs_dir=tmp_path)}
     assert quick["patrol_alps"] == 160 * 300 and quick["tuned_alps"] in (0, 80 * 300)
+    assert quick["general"] == 160 * 300  # the general preset keeps the patrol preset's episodes
     assert main(["reproduce", "--budget", "smoke", "--only", "05", "--dry-run", "--runs-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "tuned_alps" in out and "2 runs, 2 to train" in out
@@ -180,3 +181,25 @@ def test_from_records_defaults_to_the_committed_records_for_a_scratch_results_di
     (tmp_path / "scratch" / "records" / "runs").mkdir(parents=True)
     assert _records_source(args) is True          # a results folder with its own records keeps them
     assert _records_source(argparse.Namespace(from_records=False, records=None, results_dir="x")) is False
+
+
+def test_a_failing_notebook_is_one_line_and_exit_status_1(tmp_path, capsys):
+    """A notebook that raises: the command says which and where its traceback is, in one line, and
+    leaves the manifest with the notebook marked failed (no traceback from inside papermill)."""
+    import nbformat
+
+    nb = nbformat.v4.new_notebook(metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
+                                                           "language": "python"}})
+    nb.cells = [nbformat.v4.new_code_cell('budget = "smoke"\nresults_dir = "r"\nruns_dir = None\nworkers = 1\n'
+                                          'device = "cpu"\nprogress = True', metadata={"tags": ["parameters"]}),
+                nbformat.v4.new_code_cell('raise ValueError("the map folder has no grid.npy")')]
+    (tmp_path / "nbs").mkdir()
+    nbformat.write(nb, tmp_path / "nbs" / "01_gridmap.ipynb")
+    code = main(["reproduce", "--budget", "smoke", "--only", "01", "--notebooks-dir", str(tmp_path / "nbs"),
+                 "--results-dir", str(tmp_path / "results"), "--runs-dir", str(tmp_path / "runs"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "etnapatrol reproduce: notebook 01_gridmap failed: ValueError: the map folder has no grid.npy" in err
+    assert "executed copy with the traceback" in err and "Traceback (most recent call last)" not in err
+    manifest = json.loads((tmp_path / "results" / "manifest.json").read_text())
+    assert manifest["notebooks"]["01_gridmap"]["status"] == "failed"

@@ -78,12 +78,18 @@ def _run(args: argparse.Namespace) -> int:
         print(format_plan(plan(args.budget, only=args.only, seeds=args.seeds, runs_dir=runs_dir,
                                notebooks_dir=args.notebooks_dir, results_dir=args.results_dir)))
         return 0
-    manifest = reproduce(args.budget, only=args.only, workers=args.workers, backend=args.backend,
-                         address=args.address, from_records=_records_source(args), results_dir=args.results_dir,
-                         runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
-                         device=args.device,
-                         cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,
-                         log=lambda msg: print(msg, file=sys.stderr), progress=args.progress)
+    from etnapatrol.study.reproduce import NotebookFailedError
+
+    try:
+        manifest = reproduce(args.budget, only=args.only, workers=args.workers, backend=args.backend,
+                             address=args.address, from_records=_records_source(args), results_dir=args.results_dir,
+                             runs_dir=args.runs_dir, notebooks_dir=args.notebooks_dir, seeds=args.seeds,
+                             device=args.device,
+                             cell_timeout="budget" if args.cell_timeout is None else args.cell_timeout,
+                             log=lambda msg: print(msg, file=sys.stderr), progress=args.progress)
+    except NotebookFailedError as exc:  # the notebook's own traceback is in its executed copy
+        print(f"etnapatrol reproduce: {exc}", file=sys.stderr)
+        return 1
     made = len(manifest["figures"]) - len(manifest["missing"])
     print(f"{made} of {len(manifest['figures'])} figures and tables at {args.results_dir}/ "
           f"({manifest['total_wall_time_s'] / 60:.1f} min of notebooks); see {args.results_dir}/README.md")

@@ -17,6 +17,7 @@ from .experiments import REWARD_LAWS, reward_law_experiments
 
 __all__ = [
     "BASELINE_NAMES",
+    "GENERAL_LABEL",
     "classical_on_agents_laws",
     "MERIT_METRICS",
     "STUCK_METRICS",
@@ -31,6 +32,7 @@ __all__ = [
     "drl_vs_baselines_note",
     "evaluate_agents",
     "evaluate_baselines",
+    "evaluate_general",
     "evaluate_policy_on",
     "evaluate_reward_law_agents",
     "kept_thesis_budget_policy",
@@ -121,6 +123,19 @@ def evaluate_agents(runs: Mapping[str, Sequence[Any]], n_episodes: int, labels: 
             for label, name in labels.items()}
 
 
+#: The general patrol agent's label in notebook 06's tables (issue 21, item 6).
+GENERAL_LABEL = "general DDQN (one agent, many maps)"
+
+
+def evaluate_general(runs: Sequence[Any], n_episodes: int, maps: Sequence[str] = ("etna", "alps"),
+                     label: str = GENERAL_LABEL) -> dict[str, list[Any]]:
+    """map -> :func:`evaluate_runs` of the general agent's runs (one agent trained on a pool of
+    maps, ``--preset general``) flying each map alone, without its training pool (the view of
+    ``etnapatrol evaluate RUN --map MAP``). Etna and the Alps are in its pool, mirrored and
+    rotated among 32 maps; its figures on a map it never saw are in ``results/general/``."""
+    return {m: evaluate_runs(runs, n_episodes, label=label, env_overrides={"map": m, "pool": None}) for m in maps}
+
+
 def stuck_results(agents: Mapping[str, Mapping[str, Sequence[Any]]], classical: Mapping[str, Any],
                   runs: Mapping[str, Sequence[Any]], n_episodes: int, max_steps: int,
                   results_dir: str | os.PathLike, map: str = "etna") -> dict[str, Any]:
@@ -135,6 +150,8 @@ def stuck_results(agents: Mapping[str, Mapping[str, Sequence[Any]]], classical: 
         out["tuned DDQN, thesis budget (best weights)"] = evaluate_policy_on(kept[0], map, n_episodes, max_steps,
                                                                             env=kept[1])
     out["patrol DDQN (evaluation-selected)"] = agents["patrol DDQN"][map]
+    if GENERAL_LABEL in agents:
+        out[GENERAL_LABEL] = agents[GENERAL_LABEL][map]
     out.update(classical[map])
     out[StuckPolicy.name] = evaluate_policy_on(StuckPolicy(), map, n_episodes, max_steps)
     return out
@@ -304,9 +321,15 @@ def maps_comparison(drl: Mapping[str, Sequence[Any]], classical: Mapping[str, Ma
 
 
 def cost_rows(runs: Mapping[str, Sequence[Any]], drl: Mapping[str, Sequence[Any]],
-              classical: Mapping[str, Mapping[str, Any]], drl_label: str = "tuned DDQN") -> list[tuple]:
-    """Rows of :func:`cost_table`: the DRL policy with its training cost, then each baseline (no training)."""
+              classical: Mapping[str, Mapping[str, Any]], drl_label: str = "tuned DDQN",
+              general: tuple[Sequence[Any], Mapping[str, Sequence[Any]]] | None = None) -> list[tuple]:
+    """Rows of :func:`cost_table`: the DRL policy with its training cost, then the general agent
+    (``general``: its runs and map -> results; one training for every map, so its cost is the same
+    on each), then each baseline (no training)."""
     rows: list[tuple] = [(drl_label, m, training_cost(runs[f"tuned_{m}"]), drl[m]) for m in drl]
+    if general is not None:
+        general_runs, by_map = general
+        rows += [(GENERAL_LABEL, m, training_cost(general_runs), by_map[m]) for m in by_map]
     rows += [(name, m, None, [res]) for m in classical for name, res in classical[m].items()]
     return rows
 

@@ -120,6 +120,10 @@ _EXPERIMENT_LIST: list[Experiment] = [
     # Beyond the thesis: the agent that learns the patrol (drone-centred view, relevance reward).
     _exp("patrol_etna", "patrol DDQN, Etna", preset="patrol", obs="ego"),
     _exp("patrol_alps", "patrol DDQN, Alps", preset="patrol", obs="ego", map="alps"),
+    # Beyond the thesis: one patrol agent for many maps (issue 21, item 6; its pool includes Etna's
+    # and the Alps' eight symmetries; RunConfig.create(map="etna", preset="general") as
+    # scripts/general_goal.py trains it).
+    _exp("general", "general DDQN (one agent, many maps)", preset="general", obs="ego"),
 ]
 #: Beyond the thesis: the patrol agent trained under each reward law (notebook 06, first seed).
 #: Each law is the patrol preset's environment with these parameters changed; {} is its own law.
@@ -221,7 +225,9 @@ NOTEBOOK_FIRST_SEED_EXPERIMENTS: dict[str, tuple[str, ...]] = {
     # 04: the one-at-a-time sweeps (18 runs) at the first seed; the tuned DDQN (Figs. 5.29, 5.33)
     # at every seed. Five seeds of every sweep point would take about 75 more minutes at quick.
     _NB4: tuple(name for name in NOTEBOOK_EXPERIMENTS[_NB4] if name != "tuned_etna"),
-    _NB6: tuple(name for name in reward_law_experiments().values() if name not in NOTEBOOK_EXPERIMENTS[_NB6]),
+    # 06: the patrol agent under each reward law, and the general agent (one quick run: 100 min).
+    _NB6: (*(name for name in reward_law_experiments().values() if name not in NOTEBOOK_EXPERIMENTS[_NB6]),
+           "general"),
 }
 
 #: The training seeds ``etnapatrol reproduce`` gives every notebook at a budget (``--seeds``

@@ -35,6 +35,7 @@ from .run_records import list_records, open_record
 
 __all__ = [
     "CELL_TIMEOUTS",
+    "NotebookFailedError",
     "NotebookRun",
     "ReproduceError",
     "check_parameters",
@@ -59,6 +60,11 @@ README_FILE = "README.md"
 
 class ReproduceError(ValueError):
     """A reproduce request that cannot run (unknown notebook, misspelled parameter, ...)."""
+
+
+class NotebookFailedError(RuntimeError):
+    """A notebook raised while it ran: the manifest and README are written (it is marked failed),
+    and the executed copy keeps the traceback."""
 
 
 @dataclass
@@ -310,8 +316,8 @@ def reproduce(budget: str = "quick", *, only: Iterable[str] | None = None, worke
     write_readme(results, manifest)
     say(f"[reproduce] wrote {results / MANIFEST_FILE} and {results / README_FILE}")
     if failure is not None:
-        raise RuntimeError(f"notebook {done[-1].name} failed: {done[-1].error}; executed copy with the "
-                           f"traceback: {done[-1].executed}") from failure
+        raise NotebookFailedError(f"notebook {done[-1].name} failed: {done[-1].error}; executed copy with the "
+                                  f"traceback: {done[-1].executed}") from failure
     return manifest
 
 
