@@ -42,6 +42,11 @@ def _num(x: float) -> str:
     return "-" if not np.isfinite(x) else f"{x:.3g}"
 
 
+def _with_interval(mean: float, low: float, high: float) -> str:
+    """``mean [low, high]``, or the mean alone where there is no interval (one seed)."""
+    return f"{_num(mean)} [{_num(low)}, {_num(high)}]" if np.isfinite(low) and np.isfinite(high) else _num(mean)
+
+
 def trends_section(results: Path) -> list[str]:
     lines = ["## The thesis' trends, as tests over seeds", "",
              "Difference of seed means (first arm minus second) with its 95% percentile-bootstrap interval "
@@ -68,8 +73,8 @@ def _trend_rows(results: Path, protocol: str) -> list[str]:
             out.append(f"| {t.name} | {t.figure} | {t.metric} | - | - | - | not measured |")
         else:
             seeds = "/".join(str(n) for n in row["n_seeds"])
-            out.append(f"| {t.name} | {t.figure} | {t.metric} | {used} | {seeds} | {_num(row['difference'])} "
-                       f"[{_num(row['ci_low'])}, {_num(row['ci_high'])}] | {row['verdict']} |")
+            out.append(f"| {t.name} | {t.figure} | {t.metric} | {used} | {seeds} | "
+                       f"{_with_interval(row['difference'], row['ci_low'], row['ci_high'])} | {row['verdict']} |")
     return out
 
 
@@ -83,7 +88,7 @@ def reading_section(results: Path) -> list[str]:
              "|---|---|---|---|---|" + "---|" * len(_claim_names())]
     rows, missing = reading_table(results)
     for r in rows:
-        cells = [f"{_num(c['mean'])} [{_num(c['ci_low'])}, {_num(c['ci_high'])}]" for c in r["claims"]]
+        cells = [_with_interval(c["mean"], c["ci_low"], c["ci_high"]) for c in r["claims"]]
         lines.append(f"| {r['setting']} | {r['protocol']} | {r['start']} | {r['n_seeds']} | {r['distance']:.3f} | "
                      + " | ".join(cells) + " |")
     lines.append("")

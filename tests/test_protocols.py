@@ -227,6 +227,7 @@ def test_one_seed_gives_no_interval_and_no_verdict():
     assert row["verdict"] == "not distinguishable (one seed: no interval)"
     rows = {r["quantity"]: r for r in claim_rows({"tuned_etna": one})}
     assert rows["tuned DDQN, Etna: kappa (mean)"]["verdict"] == "ours lower, one seed: no interval"
+    assert np.isnan(rows["tuned DDQN, Etna: kappa (mean)"]["ci_low"])  # printed without a [v, v] interval
 
 
 def test_classical_references_fly_each_claims_own_environment():

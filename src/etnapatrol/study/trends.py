@@ -199,6 +199,7 @@ def claim_rows(evaluations: Mapping[str, Sequence[Any]], claims: Sequence[Claim]
         verdict = _claim_verdict(c, low, high)
         if len(values) < 2 or (denominator is not None and len(denominator) < 2):
             verdict = f"{_point_verdict(c, mean)}, one seed: no interval"
+            low = high = float("nan")  # one seed says nothing of the spread between seeds
         row.update(mean=mean, ci_low=low, ci_high=high, seed_values=[round(float(v), 4) for v in values],
                    verdict=verdict)
         rows.append(row)
@@ -371,7 +372,9 @@ def format_thesis_table(rows: Sequence[Mapping[str, Any]],
     def ours(cell: Mapping[str, Any]) -> str:
         if cell["verdict"] == "not measured":
             return "not measured"
-        return (f"{cell['mean']:.3g} [{cell['ci_low']:.3g}, {cell['ci_high']:.3g}], "
+        interval = (f" [{cell['ci_low']:.3g}, {cell['ci_high']:.3g}]"
+                    if np.isfinite(cell["ci_low"]) and np.isfinite(cell["ci_high"]) else "")
+        return (f"{cell['mean']:.3g}{interval}, "
                 f"{cell['n_seeds']} seed{'s' if cell['n_seeds'] != 1 else ''} at {cell['budget']}: {cell['verdict']}")
 
     names = list(references or {})
