@@ -6,6 +6,7 @@ policies on the agent's own law.
     python scripts/general_goal.py train general --seed 0    # the general agent (quick), into runs/
     python scripts/general_goal.py train per-map --seed 0    # a patrol agent on the unseen map (quick)
     python scripts/general_goal.py evaluate --seed 0         # results/general/*.json
+    python scripts/general_goal.py lookahead --seed 0 --depth 2   # the general agent + a lookahead over its Q
 
 The two ``train`` commands are separate processes, so that they train side by side on two cores
 (one thread each); each resumes from its checkpoint like any ``etnapatrol train``. ``evaluate``
@@ -149,6 +150,21 @@ def evaluate(seed: int, budget: str = "quick", out: Path = FOLDER, episodes: int
     return code
 
 
+def lookahead(seed: int, depth: int, budget: str = "quick", out: Path = FOLDER, episodes: int = EPISODES) -> int:
+    """The general agent on the unseen map with a depth-``depth`` lookahead over its Q on the real
+    dynamics (issue 21, item 2): the same test as :func:`evaluate`'s, into
+    ``general_lookahead<depth>_seed<seed>.json``."""
+    from etnapatrol.cli import main as etnapatrol
+
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / f"general_lookahead{depth}_seed{seed}.json"
+    code = etnapatrol(["evaluate", str(_run_folder("general", seed, budget)), "--map", str(UNSEEN), "--masked",
+                       "--lookahead", str(depth), "--episodes", str(episodes), "--json", str(target)])
+    if not code:
+        print(f"written to {target}")
+    return code
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -162,6 +178,12 @@ def main(argv=None) -> int:
     p.add_argument("--budget", default="quick")
     p.add_argument("--episodes", type=int, default=EPISODES)
     p.add_argument("--out", type=Path, default=FOLDER, help="where the records go (default: results/general)")
+    p = sub.add_parser("lookahead", help="test the general agent on the unseen map with a lookahead over its Q")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--depth", type=int, default=2, choices=(1, 2, 3, 4))
+    p.add_argument("--budget", default="quick")
+    p.add_argument("--episodes", type=int, default=EPISODES)
+    p.add_argument("--out", type=Path, default=FOLDER, help="where the records go (default: results/general)")
     args = parser.parse_args(argv)
     os.chdir(ROOT)
     if args.command == "map":
@@ -170,6 +192,8 @@ def main(argv=None) -> int:
         from etnapatrol.cli import main as etnapatrol
 
         return etnapatrol(train_args(args.which, args.seed, args.budget))
+    if args.command == "lookahead":
+        return lookahead(args.seed, args.depth, args.budget, args.out.resolve(), args.episodes)
     return evaluate(args.seed, args.budget, args.out.resolve(), args.episodes)
 
 

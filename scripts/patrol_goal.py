@@ -129,6 +129,13 @@ def _unseen_rows() -> list[str]:
     p_values = _over_seeds(per_map) if per_map else None
     rows = [(f"`general` agent, never trained on this map ({len(general)} seed{'s' * (len(general) > 1)})", g_values,
              _verdict(g_values, classical) + "; " + _general_verdict(g_values, p_values))]
+    for depth in sorted({f.stem.split("_")[1][len("lookahead"):] for f in GENERAL.glob("general_lookahead*_seed*.json")}):
+        files = _seed_files(GENERAL, f"general_lookahead{depth}")
+        if files:
+            values = _over_seeds(files)
+            rows.append((f"`general` agent + lookahead {depth}, never trained on this map ({len(files)} "
+                         f"seed{'s' * (len(files) > 1)})", values,
+                         _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
     if p_values is not None:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,
                      _verdict(p_values, classical)))

@@ -64,3 +64,9 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
     assert len(rows) == 3 and "`general` agent, never trained on this map (1 seed)" in rows[0]
     assert "item 6 **met** (WI +4% against the per-map agent)" in rows[0] and "WI +14% against tour's 110.0" in rows[0]
     assert "`patrol` agent trained on this map (1 seed)" in rows[1] and "| tour |" in rows[2]
+    # a lookahead over the general agent's Q (scripts/general_goal.py lookahead) is a row of its own,
+    # held to both goals
+    (tmp_path / "general_lookahead2_seed0.json").write_text(json.dumps(record(0.97, 55.0, 135.0)))
+    rows = patrol_goal._unseen_rows()
+    assert len(rows) == 4 and "`general` agent + lookahead 2, never trained on this map (1 seed)" in rows[1]
+    assert "item 6 not met: WI +12% against the per-map agent's 120.0" in rows[1]
