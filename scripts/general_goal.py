@@ -6,7 +6,7 @@ policies on the agent's own law.
     python scripts/general_goal.py train general --seed 0    # the general agent (quick), into runs/
     python scripts/general_goal.py train per-map --seed 0    # a patrol agent on the unseen map (quick)
     python scripts/general_goal.py evaluate --seed 0         # results/general/*.json
-    python scripts/general_goal.py lookahead --seed 0 --depth 2   # the general agent + a lookahead over its Q
+    python scripts/general_goal.py lookahead --seed 0 --depth 3   # both agents + a lookahead over their Q
 
 The two ``train`` commands are separate processes, so that they train side by side on two cores
 (one thread each); each resumes from its checkpoint like any ``etnapatrol train``. ``evaluate``
@@ -150,19 +150,24 @@ def evaluate(seed: int, budget: str = "quick", out: Path = FOLDER, episodes: int
     return code
 
 
-def lookahead(seed: int, depth: int, budget: str = "quick", out: Path = FOLDER, episodes: int = EPISODES) -> int:
-    """The general agent on the unseen map with a depth-``depth`` lookahead over its Q on the real
+def lookahead(seed: int, depth: int, budget: str = "quick", out: Path = FOLDER, episodes: int = EPISODES,
+              which: tuple[str, ...] = ("general", "per-map")) -> int:
+    """Both agents on the unseen map with a depth-``depth`` lookahead over their Q on the real
     dynamics (issue 21, item 2): the same test as :func:`evaluate`'s, into
-    ``general_lookahead<depth>_seed<seed>.json``."""
+    ``general_lookahead<depth>_seed<seed>.json`` and ``per_map_lookahead<depth>_seed<seed>.json``,
+    so that the general agent is held to a per-map agent that searches as deep."""
     from etnapatrol.cli import main as etnapatrol
 
     out.mkdir(parents=True, exist_ok=True)
-    target = out / f"general_lookahead{depth}_seed{seed}.json"
-    code = etnapatrol(["evaluate", str(_run_folder("general", seed, budget)), "--map", str(UNSEEN), "--masked",
-                       "--lookahead", str(depth), "--episodes", str(episodes), "--json", str(target)])
-    if not code:
+    for name in which:
+        target = out / f"{name.replace('-', '_')}_lookahead{depth}_seed{seed}.json"
+        on_map = ["--map", str(UNSEEN)] if name == "general" else []
+        code = etnapatrol(["evaluate", str(_run_folder(name, seed, budget)), *on_map, "--masked",
+                           "--lookahead", str(depth), "--episodes", str(episodes), "--json", str(target)])
+        if code:
+            return code
         print(f"written to {target}")
-    return code
+    return 0
 
 
 def main(argv=None) -> int:
@@ -178,9 +183,10 @@ def main(argv=None) -> int:
     p.add_argument("--budget", default="quick")
     p.add_argument("--episodes", type=int, default=EPISODES)
     p.add_argument("--out", type=Path, default=FOLDER, help="where the records go (default: results/general)")
-    p = sub.add_parser("lookahead", help="test the general agent on the unseen map with a lookahead over its Q")
+    p = sub.add_parser("lookahead", help="test both agents on the unseen map with a lookahead over their Q")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--depth", type=int, default=2, choices=(1, 2, 3, 4))
+    p.add_argument("--which", nargs="+", choices=("general", "per-map"), default=["general", "per-map"])
     p.add_argument("--budget", default="quick")
     p.add_argument("--episodes", type=int, default=EPISODES)
     p.add_argument("--out", type=Path, default=FOLDER, help="where the records go (default: results/general)")
@@ -193,7 +199,7 @@ def main(argv=None) -> int:
 
         return etnapatrol(train_args(args.which, args.seed, args.budget))
     if args.command == "lookahead":
-        return lookahead(args.seed, args.depth, args.budget, args.out.resolve(), args.episodes)
+        return lookahead(args.seed, args.depth, args.budget, args.out.resolve(), args.episodes, tuple(args.which))
     return evaluate(args.seed, args.budget, args.out.resolve(), args.episodes)
 
 

@@ -99,9 +99,10 @@ def _verdict(values: dict, classical: dict[str, dict]) -> str:
     return "**met**" if not misses else "not met: " + "; ".join(misses)
 
 
-def _general_verdict(general: dict, per_map: dict | None) -> str:
+def _general_verdict(general: dict, per_map: dict | None, reference: str = "the per-map agent") -> str:
     """Item 6's goal: kappa >= 0.95 and a weighted idleness within 10% of the per-map agent's
-    (the general agent's interval below 1.1 times the per-map agent's mean)."""
+    (the general agent's interval below 1.1 times the per-map agent's mean); ``reference`` names
+    the per-map row it is held to."""
     if per_map is None:
         return "item 6 not measured: no patrol agent trained on this map yet"
     misses = []
@@ -110,9 +111,9 @@ def _general_verdict(general: dict, per_map: dict | None) -> str:
     bar = (1 + GENERAL_SHARE) * per_map["weighted_idleness"][0]
     share = 100 * (general["weighted_idleness"][0] / per_map["weighted_idleness"][0] - 1)
     if not general["weighted_idleness"][2] < bar:
-        misses.append(f"WI {share:+.0f}% against the per-map agent's {per_map['weighted_idleness'][0]:.1f} "
+        misses.append(f"WI {share:+.0f}% against {reference}'s {per_map['weighted_idleness'][0]:.1f} "
                       f"(goal: within {100 * GENERAL_SHARE:.0f}%)")
-    return (f"item 6 **met** (WI {share:+.0f}% against the per-map agent)" if not misses
+    return (f"item 6 **met** (WI {share:+.0f}% against {reference})" if not misses
             else "item 6 not met: " + "; ".join(misses))
 
 
@@ -129,16 +130,23 @@ def _unseen_rows() -> list[str]:
     p_values = _over_seeds(per_map) if per_map else None
     rows = [(f"`general` agent, never trained on this map ({len(general)} seed{'s' * (len(general) > 1)})", g_values,
              _verdict(g_values, classical) + "; " + _general_verdict(g_values, p_values))]
-    for depth in sorted({f.stem.split("_")[1][len("lookahead"):] for f in GENERAL.glob("general_lookahead*_seed*.json")}):
-        files = _seed_files(GENERAL, f"general_lookahead{depth}")
+    searched = []  # the per-map agent with the same lookahead, after its greedy row
+    for depth in sorted({f.stem.split("_lookahead")[1].split("_")[0] for f in GENERAL.glob("*_lookahead*_seed*.json")}):
+        files, map_files = _seed_files(GENERAL, f"general_lookahead{depth}"), _seed_files(GENERAL, f"per_map_lookahead{depth}")
+        m_values = _over_seeds(map_files) if map_files else None
         if files:
             values = _over_seeds(files)
+            held = (m_values, f"the per-map agent + lookahead {depth}") if m_values else (p_values, "the per-map agent")
             rows.append((f"`general` agent + lookahead {depth}, never trained on this map ({len(files)} "
                          f"seed{'s' * (len(files) > 1)})", values,
-                         _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
+                         _verdict(values, classical) + "; " + _general_verdict(values, *held)))
+        if m_values is not None:
+            searched.append((f"`patrol` agent trained on this map + lookahead {depth} ({len(map_files)} "
+                             f"seed{'s' * (len(map_files) > 1)})", m_values, _verdict(m_values, classical)))
     if p_values is not None:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,
                      _verdict(p_values, classical)))
+    rows += searched
     rows += [(name, {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}, "")
              for name, s in classical.items()]
     return [f"| {label} | {name} | {_cell(v['kappa'], 3)} | {_cell(v['t_eff'], 1)} | "

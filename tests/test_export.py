@@ -307,7 +307,7 @@ def test_export_flies_a_run_with_lookahead(capsys, tmp_path, trained_runs):
     assert main(["export", str(trained_runs["etna"]), "--lookahead", "2", "--moves", "10", "-o", str(out)]) == 0
     assert "weights, lookahead 2) on etna, 10 moves" in capsys.readouterr().out
     assert main(["export", "--policy", "tour", "--lookahead", "2", "-o", str(tmp_path / "x.plan")]) == 2
-    assert "--lookahead searches a trained single-drone RUN" in capsys.readouterr().err
+    assert "--lookahead searches a trained single-drone agent's Q-values" in capsys.readouterr().err
 
 
 def test_export_errors_are_one_line(capsys, tmp_path, trained_runs):

@@ -230,6 +230,17 @@ def test_export_flies_the_general_agent_on_a_map_it_never_saw(general_run, unsee
     assert out.stat().st_size > 0 and "on random-101, 60 moves" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("how", ["run", "weights"])
+def test_export_flies_the_general_agent_with_a_lookahead(general_run, unseen_map, tmp_path, capsys, how):
+    """--lookahead D searches the general agent's Q on the new map's dynamics (issue 21: the depth
+    that met item 6's goal on the unseen map), from a run folder or a bare agent.pt."""
+    weights = general_run if how == "run" else general_run / "agent.pt"
+    out = tmp_path / "unseen-lookahead.plan"
+    assert main(["export", "--policy", "general", "--map", str(unseen_map), "--weights", str(weights),
+                 "--lookahead", "2", "--moves", "20", "-o", str(out)]) == 0
+    assert out.stat().st_size > 0 and "lookahead 2) on random-101, 20 moves" in capsys.readouterr().out
+
+
 def test_export_general_errors_are_one_line_with_the_fix(general_run, unseen_map, tmp_path, capsys):
     big = random_map(3, (24, 24), anchor=(46.5, 9.8)).save(tmp_path / "big")
     empty = tmp_path / "empty"

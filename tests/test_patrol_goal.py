@@ -70,3 +70,8 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
     rows = patrol_goal._unseen_rows()
     assert len(rows) == 4 and "`general` agent + lookahead 2, never trained on this map (1 seed)" in rows[1]
     assert "item 6 not met: WI +12% against the per-map agent's 120.0" in rows[1]
+    # with the per-map agent searched as deep, the general agent is held to that one, listed after it
+    (tmp_path / "per_map_lookahead2_seed0.json").write_text(json.dumps(record(0.99, 50.0, 126.0)))
+    rows = patrol_goal._unseen_rows()
+    assert len(rows) == 5 and "`patrol` agent trained on this map + lookahead 2 (1 seed)" in rows[3]
+    assert "item 6 **met** (WI +7% against the per-map agent + lookahead 2)" in rows[1]

@@ -49,8 +49,8 @@ def register(subparsers) -> None:
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
     p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
-                   help="a run's agent searching D moves ahead on the map's dynamics (D in 1..4; "
-                        "default: its greedy act)")
+                   help="a trained agent (a RUN, or --policy general) searching D moves ahead on the "
+                        "map's dynamics (D in 1..4; default: its greedy act)")
     add_map_changed(p)
     p.add_argument("--map", default=None,
                    help="map name or folder (default: the run's own map; etna for a --policy)")
@@ -103,9 +103,10 @@ def run_export(args) -> int:
                         "`etnapatrol export --policy tour --map etna -o tour.plan`")
     if args.out.is_dir():
         raise UserError(f"-o {args.out} is a folder; give a file name, e.g. {args.out / 'patrol.plan'}")
-    if args.lookahead is not None and (args.policy is not None or args.drones is not None):
-        raise UserError("--lookahead searches a trained single-drone RUN's Q-values; leave it out "
-                        "for --policy and --drones")
+    if args.lookahead is not None and ((args.policy is not None and args.policy != "general")
+                                       or args.drones is not None):
+        raise UserError("--lookahead searches a trained single-drone agent's Q-values (a RUN, or --policy "
+                        "general); leave it out for a baseline --policy and for --drones")
     output_file(args.out, "-o")
     fmt = _format(args)
     if args.drones is not None:
@@ -224,9 +225,6 @@ def _general_path(args):
     """``--policy general``: fly a general agent (a run of the ``general`` preset) on ``--map``."""
     from ..runs.store import AGENT_FILE, CONFIG_FILE, Run
 
-    if args.lookahead is not None:
-        raise UserError("--lookahead searches a trained RUN's Q-values; give the general run as RUN instead "
-                        "of --policy general")
     weights = args.weights
     if weights is None:
         runs_dir = Path(args.dir)
@@ -274,5 +272,11 @@ def _general_file_path(args, weights: Path):
     env_kwargs = {k: v for k, v in preset_env("general").items() if k != "pool"}
     env_kwargs["window"] = ((shape[1] + 1) // 2, (shape[2] + 1) // 2)
     PatrolEnv(map=patrol_map, **env_kwargs).close()  # a map larger than the window fails here, in one line
-    return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed,
-                       name=f"general agent {weights.name} ({args.which} weights)", **env_kwargs)
+    name = f"general agent {weights.name} ({args.which} weights)"
+    if args.lookahead is not None:
+        from ..learning.lookahead import LookaheadPolicy
+
+        agent = LookaheadPolicy(agent, depth=args.lookahead, gamma=agent.config.gamma)
+        name = f"general agent {weights.name} ({args.which} weights, lookahead {args.lookahead})"
+    return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed, name=name,
+                       **env_kwargs)
