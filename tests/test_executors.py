@@ -24,7 +24,13 @@ ray = pytest.importorskip("ray", reason="the Ray backend's tests need ray (pinne
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    except Exception as exc:  # noqa: BLE001 - Ray's own 30 s raylet start limit, hit on a loaded machine
+        if "timed out during startup" not in str(exc):
+            raise
+        ray.shutdown()  # start the local Ray once more; the tests themselves are not retried
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
 
