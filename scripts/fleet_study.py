@@ -47,7 +47,9 @@ KAPPA_GOAL = 0.95
 CLASSICAL = ("cyclic", "partition", "planner", "greedy")
 RUN_FILES = ("config.json", "episodes.csv", "evaluations.csv")
 
-from etnapatrol.study.fleet import FLEET_METRICS as METRICS, fleet_run_name as run_name, learned_fleet  # noqa: E402
+from etnapatrol.study.fleet import FLEET_METRICS as METRICS  # noqa: E402
+from etnapatrol.study.fleet import fleet_goal_verdict, learned_fleet  # noqa: E402
+from etnapatrol.study.fleet import fleet_run_name as run_name  # noqa: E402
 
 
 def _commit() -> str:
@@ -120,17 +122,7 @@ def _classical(map_name: str) -> dict[int, dict[str, float]]:
 
 
 def _verdict(n_seeds: int, kappa: np.ndarray, wi_high: float, best_name: str | None, best: float | None) -> str:
-    if n_seeds < len(SEEDS):
-        return f"pending ({n_seeds} of {len(SEEDS)} seeds)"
-    shortfalls = []
-    if kappa.mean() < KAPPA_GOAL:
-        shortfalls.append(f"kappa {KAPPA_GOAL - kappa.mean():.3f} short of {KAPPA_GOAL}")
-    if best is None:
-        shortfalls.append("no classical table recorded")
-    elif not wi_high < best:
-        shortfalls.append(f"weighted idleness {100 * (wi_high / best - 1):.0f}% above {best_name}'s "
-                          f"{best:.1f} (the interval's upper end)")
-    return "met" if not shortfalls else "not met: " + "; ".join(shortfalls)
+    return fleet_goal_verdict(n_seeds, float(np.mean(kappa)), wi_high, best_name, best, KAPPA_GOAL, len(SEEDS))
 
 
 def report(records: Path = RECORDS, budget: str = BUDGET) -> str:
@@ -164,8 +156,8 @@ def report(records: Path = RECORDS, budget: str = BUDGET) -> str:
                 low, high = fleet.interval(metric)
                 interval = f" [{low:.{digits}f}, {high:.{digits}f}]" if len(means) > 1 else ""
                 cells.append(f"{means.mean():.{digits}f}{interval} ({', '.join(f'{m:.{digits}f}' for m in means)})")
-            wi_high = fleet.interval("weighted_idleness")[1] if len(fleet.seeds) > 1 else fleet.mean("weighted_idleness")
-            verdict = _verdict(len(fleet.seeds), fleet.seed_means["kappa"], wi_high, best_name, best)
+            verdict = _verdict(len(fleet.seeds), fleet.seed_means["kappa"], fleet.upper("weighted_idleness"),
+                               best_name, best)
             lines.append(f"| {map_name} | {n} | {', '.join(map(str, fleet.seeds))} | "
                          f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")

@@ -326,8 +326,9 @@ def preset_env(preset: str) -> dict[str, Any]:
 def preset_law(preset: str) -> dict[str, Any]:
     """The reward law a preset trains under: its environment settings that are dynamics parameters
     (:class:`etnapatrol.problem.dynamics.PatrolParams`) and differ from the defaults, e.g. the
-    patrol preset's ``{"r_min": -0.5, "first_visit_reward": "max"}``; the classical policies run on
-    it to be compared with the preset's agents on their own law."""
+    patrol preset's ``{"reward": "relevance", "first_visit_reward": "max"}`` (its r_min = -0.5 is
+    the default); the classical policies run on it to be compared with the preset's agents on their
+    own law."""
     import dataclasses
 
     from ..problem.dynamics import PatrolParams

@@ -21,6 +21,7 @@ import numpy as np
 __all__ = [
     "FLEET_METRICS",
     "LearnedFleet",
+    "fleet_goal_verdict",
     "fleet_note",
     "fleet_records_dir",
     "fleet_numbers",
@@ -81,6 +82,30 @@ class LearnedFleet:
             return float("nan"), float("nan")
         return seed_interval(values)
 
+    def upper(self, metric: str) -> float:
+        """The interval's upper end over the seeds, or the mean with one seed: what the goal holds
+        below a classical strategy's mean."""
+        return self.interval(metric)[1] if len(self.seeds) > 1 else self.mean(metric)
+
+
+def fleet_goal_verdict(n_seeds: int, kappa: float, wi_high: float, best_name: str | None, best: float | None,
+                       kappa_goal: float = 0.95, n_seeds_goal: int = 5) -> str:
+    """Issue 20's goal at one (map, N): ``pending`` below ``n_seeds_goal`` seeds, else ``met`` when
+    the seed mean of kappa reaches ``kappa_goal`` and the weighted idleness's upper end
+    (:meth:`LearnedFleet.upper`) lies below the best classical strategy's mean, else ``not met:``
+    with each shortfall and by how much."""
+    if n_seeds < n_seeds_goal:
+        return f"pending ({n_seeds} of {n_seeds_goal} seeds)"
+    shortfalls = []
+    if kappa < kappa_goal:
+        shortfalls.append(f"kappa {kappa_goal - kappa:.3f} short of {kappa_goal}")
+    if best is None:
+        shortfalls.append("no classical table recorded")
+    elif not wi_high < best:
+        shortfalls.append(f"weighted idleness {100 * (wi_high / best - 1):.0f}% above {best_name}'s "
+                          f"{best:.1f} (the interval's upper end)")
+    return "met" if not shortfalls else "not met: " + "; ".join(shortfalls)
+
 
 def learned_fleet(records_dir: str | os.PathLike, maps: Iterable[str], drones: Iterable[int],
                   seeds: Iterable[int] = (0, 1, 2, 3, 4), budget: str = "quick",
@@ -93,16 +118,19 @@ def learned_fleet(records_dir: str | os.PathLike, maps: Iterable[str], drones: I
     out: dict[tuple[str, int], LearnedFleet] = {}
     for m in maps:
         for n in drones:
-            found = [(s, root / fleet_run_name(m, n, s, budget)) for s in seeds]
-            found = [(s, f) for s, f in found if (f / "done.json").is_file() and (f / "evaluation.json").is_file()]
-            if moves is not None:
-                found = [(s, f) for s, f in found if json.loads((f / "evaluation.json").read_text())["moves"] == moves]
+            found = []  # (seed, folder, its test)
+            for s in seeds:
+                folder = root / fleet_run_name(m, n, s, budget)
+                if not ((folder / "done.json").is_file() and (folder / "evaluation.json").is_file()):
+                    continue
+                test = json.loads((folder / "evaluation.json").read_text())
+                if moves is None or test["moves"] == moves:
+                    found.append((s, folder, test))
             if not found:
                 continue
-            tests = [json.loads((f / "evaluation.json").read_text())["summary"] for _, f in found]
-            times = tuple(float(json.loads((f / "done.json").read_text())["train_wall_time_s"]) for _, f in found)
-            means = {metric: np.array([t[metric]["mean"] for t in tests]) for metric, _ in FLEET_METRICS}
-            out[m, int(n)] = LearnedFleet(m, int(n), tuple(s for s, _ in found), means, times)
+            times = tuple(float(json.loads((f / "done.json").read_text())["train_wall_time_s"]) for _, f, _ in found)
+            means = {metric: np.array([t["summary"][metric]["mean"] for _, _, t in found]) for metric, _ in FLEET_METRICS}
+            out[m, int(n)] = LearnedFleet(m, int(n), tuple(s for s, _, _ in found), means, times)
     return out
 
 
@@ -112,11 +140,6 @@ def fleet_seeds(learned: Mapping[tuple[str, int], LearnedFleet]) -> dict[str, li
     if not learned:
         return {"learned fleet (none recorded)": []}
     return {f"learned fleet, {m}, N = {n}": list(f.seeds) for (m, n), f in sorted(learned.items())}
-
-
-def _row_mean(rows: Sequence[dict], strategy: str, n: int, metric: str) -> float | None:
-    row = next((r for r in rows if r["strategy"] == strategy and r["n_drones"] == n), None)
-    return None if row is None else float(row["summary"][metric]["mean"])
 
 
 def fleet_numbers(tables: Mapping[str, Sequence[dict]], learned: Mapping[tuple[str, int], LearnedFleet]) -> dict[str, float]:
@@ -195,12 +218,9 @@ def fleet_note(tables: Mapping[str, Sequence[dict]], learned: Mapping[tuple[str,
                 parts.append(f"{m}, N = {n}: the learned fleet has no record yet (scripts/fleet_study.py --train).")
                 continue
             wi, kappa = fleet.mean("weighted_idleness"), fleet.mean("kappa")
-            high = fleet.interval("weighted_idleness")[1]
-            beats = (high if np.isfinite(high) else wi) < by[best]
-            met = len(fleet.seeds) >= n_seeds_goal and kappa >= kappa_goal and beats
-            verdict = ("goal met" if met else
-                       f"pending ({len(fleet.seeds)} of {n_seeds_goal} seeds)" if len(fleet.seeds) < n_seeds_goal else
-                       "goal not met")
+            verdict = fleet_goal_verdict(len(fleet.seeds), kappa, fleet.upper("weighted_idleness"), best, by[best],
+                                         kappa_goal, n_seeds_goal)
+            verdict = verdict if verdict.startswith("pending") else f"goal {verdict}"
             parts.append(f"{m}, N = {n}: the learned fleet ({len(fleet.seeds)} seed{'s' if len(fleet.seeds) > 1 else ''}) "
                          f"kappa {kappa:.3f}, weighted idleness {wi:.1f}, "
                          f"{abs(100 * (wi / by[best] - 1)):.0f}% {'below' if wi < by[best] else 'above'} the best "
