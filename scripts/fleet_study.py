@@ -11,7 +11,9 @@ Each run trains in runs/fleet/<map>-n<N>-<budget>-s<seed>/ (the folder `etnapatr
 finishes, its best weights fly the goal's test (interest relevance, 300 moves, 20 episodes from
 seeds 0..19, the run's own same-cell rule: the preset's "illegal") and its record goes to results/records/fleet/<run>/
 (config.json, episodes.csv, evaluations.csv, done.json with the training time, evaluation.json
-with the test's summary and per-episode figures); a run with a record is not trained again.
+with the test's summary and per-episode figures, and best.pt: the best weights alone, a few MB,
+which ``DQNAgent.load`` reads, so that a clone without runs/ can fly the run again); a run with a
+record is not trained again.
 
 The goal (per map and N, over the five seeds, 95% percentile-bootstrap intervals over the seed
 means, etnapatrol.measures.evaluation.seed_interval): kappa of at least 0.95, and a weighted
@@ -71,6 +73,17 @@ def evaluate_run(folder: Path) -> dict:
             "drone_per_episode": {k: np.asarray(v).tolist() for k, v in result.drone_metrics.items()}}
 
 
+def keep_best_weights(folder: Path, target: Path) -> Path:
+    """``target/best.pt``: the run's best weights alone (``DQNAgent.save(weights="best")``), atomically."""
+    import os
+
+    from etnapatrol.learning.agent import DQNAgent
+
+    tmp = DQNAgent.load(folder / "agent.pt").save(target / "best.pt.tmp", weights="best")
+    os.replace(tmp, target / "best.pt")
+    return target / "best.pt"
+
+
 def write_run_record(folder: Path, records: Path, external_s: float | None) -> Path:
     """Copy a finished run's small files, then its test, then done.json (last: the record is whole)."""
     target = records / folder.name
@@ -79,6 +92,7 @@ def write_run_record(folder: Path, records: Path, external_s: float | None) -> P
         if (folder / name).is_file():
             shutil.copyfile(folder / name, target / name)
     (target / "evaluation.json").write_text(json.dumps(evaluate_run(folder), indent=1, default=float) + "\n")
+    keep_best_weights(folder, target)
     rows = (folder / "episodes.csv").read_text().splitlines()
     config = {k: v for k, v in json.loads((folder / "config.json").read_text()).items() if k != "created"}
     done = {"episodes": int(rows[-1].split(",")[0]), "train_wall_time_s": float(rows[-1].split(",")[-1]),

@@ -10,7 +10,8 @@ policies on the agent's own law.
 
 The two ``train`` commands are separate processes, so that they train side by side on two cores
 (one thread each); each resumes from its checkpoint like any ``etnapatrol train``. ``evaluate``
-records each run (its small files, under ``results/general/records/runs/<hash>/``), tests each
+records each run (its small files, under ``results/general/records/runs/<hash>/``, and its best
+weights as a kept policy, ``results/general/weights/<which>-<budget>-seed<S>-best.pt``), tests each
 run's best weights on the unseen map (20 episodes of 300 moves from held-out starts, legal moves
 only, interest relevance), the classical policies on the patrol law beside them, and writes what
 ``scripts/patrol_goal.py`` turns into the README's unseen-map rows.
@@ -124,6 +125,16 @@ def _run_folder(which: str, seed: int, budget: str = "quick") -> Path:
     return Path("runs") / config.run_hash()
 
 
+def keep_weights(run, which: str, out: Path = FOLDER) -> Path:
+    """The run's best weights as a kept policy (a few MB), ``out/weights/<which>-<budget>-seed<S>-best.pt``:
+    ``etnapatrol evaluate``, ``--lookahead`` and ``export --weights`` fly it on a clone without runs/."""
+    from etnapatrol.study.context import save_kept_policy
+
+    target = out / "weights" / f"{which}-{run.config.budget.name}-seed{run.config.seed}-best.pt"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    return save_kept_policy(run, target, which)
+
+
 def evaluate(seed: int, budget: str = "quick", out: Path = FOLDER, episodes: int = EPISODES) -> int:
     """Test both runs of ``seed`` and the classical policies on the unseen map, into ``out``."""
     from etnapatrol.cli import main as etnapatrol
@@ -133,7 +144,9 @@ def evaluate(seed: int, budget: str = "quick", out: Path = FOLDER, episodes: int
 
     out.mkdir(parents=True, exist_ok=True)
     for which in ("general", "per-map"):  # the runs' small files (config, episodes, evaluations, done)
-        write_record(Run(_run_folder(which, seed, budget)), out)
+        run = Run(_run_folder(which, seed, budget))
+        write_record(run, out)
+        keep_weights(run, which, out)
     commands = {
         f"general_seed{seed}.json": ["evaluate", str(_run_folder("general", seed, budget)), "--map", str(UNSEEN)],
         f"per_map_seed{seed}.json": ["evaluate", str(_run_folder("per-map", seed, budget))],

@@ -620,6 +620,19 @@ def test_save_load_round_trip(tmp_path):
     best.learn(1)  # a loaded agent with an env trains on
 
 
+def test_save_best_weights_alone(tmp_path):
+    agent = DQNAgent(ChainEnv(), small(), seed=1).learn(6)
+    full = agent.save(tmp_path / "agent.pt")
+    slim = agent.save(tmp_path / "best.pt", weights="best")
+    obs = np.random.default_rng(0).random((16, 6)).astype(np.float32)
+    for which in ("last", "best"):  # either reading flies the best policy
+        loaded = DQNAgent.load(slim, weights=which)
+        assert np.array_equal(loaded.q_values(obs), agent.policy("best").q_values(obs))
+    assert slim.stat().st_size < 0.5 * full.stat().st_size  # one copy of the weights, not three
+    with pytest.raises(ValueError, match="'all' or 'best'"):
+        agent.save(tmp_path / "x.pt", weights="last")
+
+
 def test_load_checkpoint_file_resumes(tmp_path):
     agent = DQNAgent(ChainEnv(), small(), seed=2).learn(3)
     torch.save(agent.checkpoint_state(), tmp_path / "ckpt.pt")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = importlib.util.spec_from_file_location("fleet_study", ROOT / "scripts" / "fleet_study.py")
@@ -25,6 +26,11 @@ def test_a_run_is_recorded_once_and_the_table_reads_it(tmp_path, monkeypatch):
     assert done["episodes"] >= 8 and done["train_wall_time_s"] > 0
     assert test["episodes"] == 20 and test["moves"] == 300 and len(test["per_episode"]["kappa"]) == 20
     assert test["summary"]["kappa"]["mean"] == pytest.approx(np.mean(test["per_episode"]["kappa"]))
+    from etnapatrol.learning.agent import DQNAgent  # the record's best.pt: the run's best weights alone
+
+    kept = DQNAgent.load(record / "best.pt").q_net.state_dict()
+    best = DQNAgent.load(runs / "fleet" / record.name / "agent.pt", weights="best").q_net.state_dict()
+    assert kept.keys() == best.keys() and all(torch.equal(kept[k], best[k]) for k in kept)
 
     def no_training(*args, **kwargs):
         raise AssertionError("a recorded run was trained again")

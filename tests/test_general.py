@@ -1,6 +1,7 @@
 """The general patrol (issue 21, item 6): a fixed-size drone-centred window, the map generator,
 the map-pool environment, the ``general`` preset and ``etnapatrol export --policy general``."""
 
+import json
 import warnings
 
 import gymnasium
@@ -220,25 +221,47 @@ def unseen_map(tmp_path_factory):
     return folder
 
 
-@pytest.mark.parametrize("how", ["dir", "run", "weights"])
-def test_export_flies_the_general_agent_on_a_map_it_never_saw(general_run, unseen_map, tmp_path, capsys, how):
+@pytest.fixture(scope="module")
+def general_kept(general_run, tmp_path_factory):
+    """The general run's best weights as a kept policy file (scripts/general_goal.py's record)."""
+    from etnapatrol.runs.store import Run
+    from etnapatrol.study.context import save_kept_policy
+
+    return save_kept_policy(Run(general_run), tmp_path_factory.mktemp("kept") / "general-smoke-seed0-best.pt", "general")
+
+
+@pytest.mark.parametrize("how", ["dir", "run", "weights", "kept"])
+def test_export_flies_the_general_agent_on_a_map_it_never_saw(general_run, general_kept, unseen_map, tmp_path,
+                                                              capsys, how):
     given = {"dir": ["--dir", str(general_run.parent)], "run": ["--weights", str(general_run)],
-             "weights": ["--weights", str(general_run / "agent.pt")]}[how]
+             "weights": ["--weights", str(general_run / "agent.pt")], "kept": ["--weights", str(general_kept)]}[how]
     out = tmp_path / "unseen.plan"
     assert main(["export", "--policy", "general", "--map", str(unseen_map), *given, "--moves", "60",
                  "-o", str(out)]) == 0
     assert out.stat().st_size > 0 and "on random-101, 60 moves" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("how", ["run", "weights"])
-def test_export_flies_the_general_agent_with_a_lookahead(general_run, unseen_map, tmp_path, capsys, how):
+@pytest.mark.parametrize("how", ["run", "weights", "kept"])
+def test_export_flies_the_general_agent_with_a_lookahead(general_run, general_kept, unseen_map, tmp_path, capsys,
+                                                         how):
     """--lookahead D searches the general agent's Q on the new map's dynamics (issue 21: the depth
-    that met item 6's goal on the unseen map), from a run folder or a bare agent.pt."""
-    weights = general_run if how == "run" else general_run / "agent.pt"
+    that met item 6's goal on the unseen map), from a run folder, a bare agent.pt or a kept policy."""
+    weights = {"run": general_run, "weights": general_run / "agent.pt", "kept": general_kept}[how]
     out = tmp_path / "unseen-lookahead.plan"
     assert main(["export", "--policy", "general", "--map", str(unseen_map), "--weights", str(weights),
                  "--lookahead", "2", "--moves", "20", "-o", str(out)]) == 0
     assert out.stat().st_size > 0 and "lookahead 2) on random-101, 20 moves" in capsys.readouterr().out
+
+
+def test_a_kept_general_policy_flies_the_path_of_its_run_best_weights(general_run, general_kept, unseen_map,
+                                                                     tmp_path):
+    paths = {}
+    for name, weights in (("run", general_run / "agent.pt"), ("kept", general_kept)):
+        out = tmp_path / f"{name}.geojson"
+        assert main(["export", "--policy", "general", "--map", str(unseen_map), "--weights", str(weights),
+                     "--moves", "40", "-o", str(out)]) == 0
+        paths[name] = [f["geometry"] for f in json.loads(out.read_text())["features"]]
+    assert paths["run"] == paths["kept"]
 
 
 def test_export_general_errors_are_one_line_with_the_fix(general_run, unseen_map, tmp_path, capsys):

@@ -56,3 +56,10 @@ def test_train_and_evaluate_at_smoke_write_what_the_goal_table_reads(tmp_path, m
     recorded = sorted(p.name for p in (out / "records" / "runs").iterdir())
     assert recorded == sorted([general["run"], per_map["run"]])
     assert all((out / "records" / "runs" / h / "done.json").is_file() for h in recorded)
+    # each run's best weights kept beside its record: evaluate flies the kept file as the run folder
+    for which, figures in (("general", general), ("per_map", per_map)):
+        kept = out / "weights" / f"{which.replace('_', '-')}-smoke-seed0-best.pt"
+        again = tmp_path / f"{which}-kept.json"
+        on_map = ["--map", str(tmp_path / general_goal.UNSEEN)] if which == "general" else []
+        assert main(["evaluate", str(kept), *on_map, "--masked", "--episodes", "2", "--json", str(again)]) == 0
+        assert json.loads(again.read_text())["episodes"] == figures["episodes"]

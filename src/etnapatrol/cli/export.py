@@ -45,7 +45,7 @@ def register(subparsers) -> None:
                         "`etnapatrol baselines` knows; or general: a trained general agent (--weights, "
                         "else the latest finished general run under --dir) on any map that fits its window")
     p.add_argument("--weights", type=Path, default=None, metavar="PATH",
-                   help="--policy general: a general run's folder or its agent.pt")
+                   help="--policy general: a general run's folder, its agent.pt, or a kept policy file")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
     p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
@@ -249,6 +249,19 @@ def _general_path(args):
     return _general_file_path(args, weights)
 
 
+def _is_kept_policy(path: Path) -> bool:
+    """Whether ``path`` is a kept policy file (:func:`etnapatrol.study.context.save_kept_policy`)."""
+    import torch
+
+    from ..study.context import KEPT_POLICY_FORMAT
+
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - not a torch file: DQNAgent.load says what it is
+        return False
+    return isinstance(data, dict) and data.get("format") == KEPT_POLICY_FORMAT
+
+
 def _general_file_path(args, weights: Path):
     """Fly a general agent's weights file: the general preset's environment, at the window its
     network reads (from the weights' observation shape)."""
@@ -261,11 +274,18 @@ def _general_file_path(args, weights: Path):
     patrol_map = load_map(args.map or "etna")
     map_frame(patrol_map)
     try:
-        agent = DQNAgent.load(weights, weights=args.which)
+        if _is_kept_policy(weights):  # a kept policy (scripts/general_goal.py's results/general/weights/)
+            from ..study.context import load_kept_policy
+
+            agent, kept_env = load_kept_policy(weights)
+            shape, gamma = kept_env.observation_space.shape, agent.run_config.agent_config().gamma
+            kept_env.close()
+        else:
+            agent = DQNAgent.load(weights, weights=args.which)
+            shape, gamma = agent.observation_space.shape, agent.config.gamma
     except Exception as exc:  # noqa: BLE001 - a file that is not weights: one line, not a traceback
         raise UserError(f"--weights {weights} cannot be read as an agent's weights ({one_line(exc)[:200]}): "
                         f"{GENERAL_FIX}") from None
-    shape = agent.observation_space.shape
     if len(shape) != 3 or shape[0] != 5:
         raise UserError(f"--weights {weights}: the agent reads observations of shape {shape}, not a general "
                         f"agent's drone-centred window (5, rows, columns): {GENERAL_FIX}")
@@ -276,7 +296,7 @@ def _general_file_path(args, weights: Path):
     if args.lookahead is not None:
         from ..learning.lookahead import LookaheadPolicy
 
-        agent = LookaheadPolicy(agent, depth=args.lookahead, gamma=agent.config.gamma)
+        agent = LookaheadPolicy(agent, depth=args.lookahead, gamma=gamma)
         name = f"general agent {weights.name} ({args.which} weights, lookahead {args.lookahead})"
     return patrol_path(agent, patrol_map, moves=args.moves, start=args.start, seed=args.seed, name=name,
                        **env_kwargs)

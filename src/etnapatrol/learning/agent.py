@@ -584,12 +584,22 @@ class DQNAgent:
                 "gradient_steps": self.gradient_steps, "best_reward": self.best_reward,
                 "best_episode": self.best_episode, "torch_version": str(torch.__version__)}
 
-    def save(self, path: str | os.PathLike) -> Path:
+    def save(self, path: str | os.PathLike, *, weights: Literal["all", "best"] = "all") -> Path:
         """Write a plain dict {format, config, state_dicts (online, target, best), episode, ...}
-        that ``torch.load(path, weights_only=True)`` reads. Returns the path."""
+        that ``torch.load(path, weights_only=True)`` reads. Returns the path.
+
+        ``weights="best"`` keeps the best-episode weights alone, a third of the file (a record's
+        copy of a run's policy): online, target and best are the same tensors, stored once, so
+        :meth:`load` reads it with either ``weights`` and flies the best policy; training on from it
+        starts with theta^- = theta."""
+        if weights not in ("all", "best"):
+            raise ValueError(f"weights={weights!r} is unknown; use 'all' or 'best'")
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({**self._header(), "state_dicts": self._state_dicts()}, path)
+        state_dicts = self._state_dicts()
+        if weights == "best":
+            state_dicts = dict.fromkeys(state_dicts, state_dicts["best"])
+        torch.save({**self._header(), "state_dicts": state_dicts}, path)
         return path
 
     @classmethod
