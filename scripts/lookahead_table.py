@@ -77,8 +77,13 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
         env = PatrolEnv(**{**env.init_kwargs, "max_steps": 300})
     rows = []
     if "agent" in kinds:
-        rows += [("agent", "agent", "the agent's greedy act", (0, 0), lambda: agent)]
-        rows += [("agent", f"agent_lookahead{d}", f"the agent + lookahead {d}", (0, d),
+        # an agent trained on the idleness law sits under that law, its records named by its run
+        # (so that they stand beside the patrol agent's, and beside another idleness-trained run's)
+        own = "idleness" if env.params.reward == "idleness" else "agent"
+        k, slug, who, act = (1, f"agent_{run_hash[:6]}", f"the agent of run {run_hash}", "greedy act") \
+            if own == "idleness" else (0, "agent", "the agent", "the agent's greedy act")
+        rows += [(own, slug, act if own == "agent" else f"{who}: {act}", (k, 0, run_hash), lambda: agent)]
+        rows += [(own, f"{slug}_lookahead{d}", f"{who} + lookahead {d}", (k, d, run_hash),
                   lambda d=d: LookaheadPolicy(agent, depth=d, gamma=gamma)) for d in depths]
     for k, law in enumerate(LAWS if "classical" in kinds else ()):
         rows += [(law, f"search{d}_zero_q", f"lookahead {d}, Q = 0 (the reward alone)", (k, 10 + d),
