@@ -112,17 +112,37 @@ def with_block(doc: str, table: str) -> str:
     return replace_between(doc, START, END, table, where=str(DOC))
 
 
+#: what an idleness-trained agent's own env may change beyond the law (its observation, not the reward)
+OWN_SETTINGS = ("recovery_rate", "visit_decay")
+
+
+def _label(record: dict) -> str:
+    """A row's policy; an idleness-trained agent's with the settings its training env changed
+    beyond the law (what its observation shows) and its gamma."""
+    label, prefix = record["label"], f"the agent of run {record['run']}"
+    if not label.startswith(prefix):
+        return label
+    settings = [f"{k} {record['env'][k]:g}" for k in OWN_SETTINGS if k in record["env"]]
+    settings.append(f"gamma {record['gamma']:g}")
+    return f"{prefix} ({', '.join(settings)}){label[len(prefix):]}"
+
+
 def render(folder: Path = RECORDS) -> str:
     """The table of every record in ``folder``, in the order they were measured, as markdown."""
     records = sorted((json.loads(p.read_text()) for p in folder.glob("*.json")), key=lambda r: tuple(r["order"]))
     if not records:
         return "(no records yet: run `python scripts/lookahead_table.py --measure RUN`)\n"
-    runs = sorted({r["run"] for r in records})
     head = records[0]
+    runs = {}  # run -> (gamma, the note of its first record), in the order measured
+    for r in records:
+        runs.setdefault(r["run"], (r["gamma"], r["note"]))
+    (first, (_, first_note)), others = next(iter(runs.items())), list(runs.items())[1:]
+    said = "; ".join(f"run {run} (gamma {gamma:g})" for run, (gamma, _) in runs.items())
+    notes = "".join(f"; the rows of run {run}: {note}" for run, (_, note) in others if note and note != first_note)
     lines = [f"{head['map']}, {head['env'].get('relevance', 'interest')} relevance, {head['n_episodes']} "
-             f"episodes of 300 moves (seeds 0..{head['n_episodes'] - 1}); run {', '.join(runs)} "
-             f"(best weights, gamma {head['gamma']:g}); mean [95% bootstrap interval over the episodes]; "
-             f"seconds an episode on {head['machine']}{', ' + head['note'] if head['note'] else ''}.", "",
+             f"episodes of 300 moves (seeds 0..{head['n_episodes'] - 1}); {said}, best weights; "
+             f"mean [95% bootstrap interval over the episodes]; seconds an episode on {head['machine']}"
+             f"{', ' + first_note if first_note else ''}{notes}.", "",
              "| reward law | policy | kappa | T_eff | weighted idleness | s / episode |",
              "|---|---|---|---|---|---|"]
     for r in records:
@@ -131,7 +151,7 @@ def render(folder: Path = RECORDS) -> str:
         def cell(metric, digits=1):
             return f"{s[metric]['mean']:.{digits}f} [{s[metric]['ci_low']:.{digits}f}, {s[metric]['ci_high']:.{digits}f}]"
 
-        lines.append(f"| {LAW_LABELS[r['law']]} | {r['label']} | {cell('kappa', 3)} | {cell('t_eff')} | "
+        lines.append(f"| {LAW_LABELS[r['law']]} | {_label(r)} | {cell('kappa', 3)} | {cell('t_eff')} | "
                      f"{cell('weighted_idleness')} | {r['seconds_per_episode']:.2f} |")
     return "\n".join(lines) + "\n"
 

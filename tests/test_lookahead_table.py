@@ -35,5 +35,8 @@ def test_an_idleness_trained_agent_is_measured_under_its_law_beside_the_patrol_a
     assert idle_record["run"] == idle.name
     table = lookahead_table.render(records)
     rows = [line for line in table.splitlines() if line.startswith("| idleness")]
-    assert [f"the agent of run {idle.name}: greedy act" in rows[0], "lookahead 2" in rows[1]] == [True, True]
+    # the idleness-trained agent's rows say what its training env changed beyond the law, and its gamma
+    assert f"| the agent of run {idle.name} (gamma 0.98): greedy act |" in rows[0]
+    assert f"| the agent of run {idle.name} (gamma 0.98) + lookahead 2 |" in rows[1]
+    assert f"run {patrol.name} (gamma 0.98); run {idle.name} (gamma 0.98), best weights" in table
     assert "| the agent's (relevance, r_max a first visit) | the agent's greedy act |" in table
