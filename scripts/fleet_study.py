@@ -75,12 +75,11 @@ def evaluate_run(folder: Path) -> dict:
 
 def keep_best_weights(folder: Path, target: Path) -> Path:
     """``target/best.pt``: the run's best weights alone (``DQNAgent.save(weights="best")``), atomically."""
-    import os
-
+    from etnapatrol.files import atomic_path
     from etnapatrol.learning.agent import DQNAgent
 
-    tmp = DQNAgent.load(folder / "agent.pt").save(target / "best.pt.tmp", weights="best")
-    os.replace(tmp, target / "best.pt")
+    with atomic_path(target / "best.pt") as tmp:
+        DQNAgent.load(folder / "agent.pt").save(tmp, weights="best")
     return target / "best.pt"
 
 

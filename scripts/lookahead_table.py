@@ -79,10 +79,12 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
     if "agent" in kinds:
         # an agent trained on the idleness law sits under that law, its records named by its run
         # (so that they stand beside the patrol agent's, and beside another idleness-trained run's)
-        own = "idleness" if env.params.reward == "idleness" else "agent"
-        k, slug, who, act = (1, f"agent_{run_hash[:6]}", f"the agent of run {run_hash}", "greedy act") \
-            if own == "idleness" else (0, "agent", "the agent", "the agent's greedy act")
-        rows += [(own, slug, act if own == "agent" else f"{who}: {act}", (k, 0, run_hash), lambda: agent)]
+        if env.params.reward == "idleness":
+            own, k, slug, who = "idleness", 1, f"agent_{run_hash[:6]}", f"the agent of run {run_hash}"
+            greedy = f"{who}: greedy act"
+        else:
+            own, k, slug, who, greedy = "agent", 0, "agent", "the agent", "the agent's greedy act"
+        rows += [(own, slug, greedy, (k, 0, run_hash), lambda: agent)]
         rows += [(own, f"{slug}_lookahead{d}", f"{who} + lookahead {d}", (k, d, run_hash),
                   lambda d=d: LookaheadPolicy(agent, depth=d, gamma=gamma)) for d in depths]
     for k, law in enumerate(LAWS if "classical" in kinds else ()):
@@ -136,9 +138,10 @@ def render(folder: Path = RECORDS) -> str:
     runs = {}  # run -> (gamma, the note of its first record), in the order measured
     for r in records:
         runs.setdefault(r["run"], (r["gamma"], r["note"]))
-    (first, (_, first_note)), others = next(iter(runs.items())), list(runs.items())[1:]
+    first_note = head["note"]  # the first run's
     said = "; ".join(f"run {run} (gamma {gamma:g})" for run, (gamma, _) in runs.items())
-    notes = "".join(f"; the rows of run {run}: {note}" for run, (_, note) in others if note and note != first_note)
+    notes = "".join(f"; the rows of run {run}: {note}" for run, (_, note) in list(runs.items())[1:]
+                    if note and note != first_note)
     lines = [f"{head['map']}, {head['env'].get('relevance', 'interest')} relevance, {head['n_episodes']} "
              f"episodes of 300 moves (seeds 0..{head['n_episodes'] - 1}); {said}, best weights; "
              f"mean [95% bootstrap interval over the episodes]; seconds an episode on {head['machine']}"
