@@ -174,9 +174,24 @@ def report(records: Path = RECORDS, budget: str = BUDGET) -> str:
             lines.append(f"| {map_name} | {n} | {', '.join(map(str, fleet.seeds))} | "
                          f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")
+    lines += ["", progress_line(learned)]
     lines += earlier_section(records.parent / "fleet-earlier")
     text = "\n".join(lines) + "\n"
     return text
+
+
+def progress_line(learned: dict) -> str:
+    """How many of the goal's runs are recorded, how many remain and what they cost at the recorded
+    mean training time (the records' own times, so the line cannot go stale)."""
+    total = len(MAPS) * len(DRONES) * len(SEEDS)
+    times = [t for fleet in learned.values() for t in fleet.train_s]
+    left = total - len(times)
+    text = f"Recorded: {len(times)} of the goal's {total} runs; {left} remain"
+    if times and left:
+        mean = float(np.mean(times))
+        text += (f", about {left * mean / 3600:.1f} h one at a time at the records' mean training time "
+                 f"({mean / 60:.0f} min a run, each measured beside other work on the other core)")
+    return text + "."
 
 
 def earlier_section(folder: Path) -> list[str]:

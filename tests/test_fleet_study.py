@@ -43,6 +43,8 @@ def test_a_run_is_recorded_once_and_the_table_reads_it(tmp_path, monkeypatch):
     kappa = test["summary"]["kappa"]["mean"]
     assert f"{kappa:.3f} ({kappa:.3f})" in row and "pending (1 of 5 seeds)" in row
     assert "| alps | 4 | - | - | not trained |" in text
+    hours = done["train_wall_time_s"] * 29 / 3600  # the 29 runs left, at the one record's time
+    assert f"Recorded: 1 of the goal's 30 runs; 29 remain, about {hours:.1f} h one at a time" in text
 
 
 def test_the_verdict_says_by_how_much_the_goal_is_missed():
