@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from etnapatrol.fleet import FleetEnv
-from etnapatrol.fleet.metrics import drone_path_metrics, fleet_metrics, joint_weighted_idleness
+from etnapatrol.fleet.metrics import drone_path_metrics, fleet_metrics, joint_weighted_idleness, revisit_shares
 from etnapatrol.problem.maps import PatrolMap
 from etnapatrol.problem.metrics import path_metrics
 
@@ -90,3 +90,35 @@ def test_shared_cells_are_counted_per_drone():
     paths = np.array([[[[0, 0], [0, 1], [0, 0]], [[0, 2], [0, 1], [0, 2]]]])
     fleet, drones = fleet_metrics(d.visit_log(), paths, INTEREST, MASK, d.drone_illegal_moves, d.drone_shared_steps)
     assert drones["shared_steps"].tolist() == [[1.0, 1.0]] and fleet["shared_steps"][0] == 2.0
+
+
+def test_revisit_shares_by_hand():
+    # Last visit (move, drone) of each cell as the six moves are read (A before B in a step):
+    # t=1: A -> col 1 (never visited: first), B -> col 2 (first)
+    # t=2: A -> col 0 (A at 0: gap 2, self), B -> col 1 (A at 1: gap 1, other)
+    # t=3: A -> col 1 (B at 2: gap 1, other), B -> col 2 (B at 1: gap 2, self)
+    shares = revisit_shares(PATHS, window=20)
+    assert shares["first_visit"][0] == pytest.approx(2 / 6)
+    assert shares["self_revisit"][0] == pytest.approx(2 / 6)
+    assert shares["other_revisit"][0] == pytest.approx(2 / 6)
+    assert shares["late_revisit"][0] == 0.0
+    assert shares["median_gap"][0] == 1.5  # gaps 2, 1, 1, 2
+    # a window of one move: the two gap-2 self-revisits are late
+    narrow = revisit_shares(PATHS, window=1)
+    assert narrow["self_revisit"][0] == 0.0 and narrow["late_revisit"][0] == pytest.approx(2 / 6)
+    assert narrow["other_revisit"][0] == pytest.approx(2 / 6)
+
+
+def test_revisit_shares_of_a_fleet_that_never_returns():
+    # two drones sweeping apart along a row of six cells: every move is a first visit
+    paths = np.array([[[[0, 2], [0, 1], [0, 0]], [[0, 3], [0, 4], [0, 5]]]])
+    shares = revisit_shares(paths)
+    assert shares["first_visit"][0] == 1.0 and np.isnan(shares["median_gap"][0])
+    for name in ("self_revisit", "other_revisit", "late_revisit"):
+        assert shares[name][0] == 0.0
+
+
+@pytest.mark.parametrize("bad, match", [(np.zeros((2, 3, 2)), "expected"), (PATHS[..., :1], "expected")])
+def test_revisit_shares_rejects_a_path_of_another_shape(bad, match):
+    with pytest.raises(ValueError, match=match):
+        revisit_shares(bad)

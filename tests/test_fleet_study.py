@@ -81,3 +81,21 @@ def test_an_earlier_presets_run_is_split_by_whether_its_drones_met(tmp_path, mon
     # the README copies the goal table only
     text = "| a |\n|---|\n| 1 |\n\n## more\n\n| b |\n|---|\n"
     assert fleet_study.readme_table(text) == "| a |\n|---|\n| 1 |\n"
+
+
+def test_the_why_section_reads_its_record(tmp_path):
+    rows = [{"map": "etna", "n_drones": 2, "policy": "learned", "seed": s, "weighted_idleness": wi,
+             "first_visit": 0.3, "self_revisit": own, "other_revisit": 0.02, "late_revisit": 0.68 - own,
+             "median_gap": gap} for s, wi, own, gap in ((0, 100.0, 0.2, 40.0), (1, 98.0, 0.1, 50.0))]
+    rows += [{"map": "etna", "n_drones": 2, "policy": name, "seed": None, "weighted_idleness": 77.0,
+              "first_visit": 0.3, "self_revisit": 0.001, "other_revisit": 0.0, "late_revisit": 0.699,
+              "median_gap": 87.0} for name in ("cyclic", "partition")]
+    path = tmp_path / "why.json"
+    path.write_text(json.dumps({"commit": "abc", "window": 20, "episodes": 20, "moves": 300, "wall_time_s": 1.0,
+                                "rows": rows}))
+    text = "\n".join(fleet_study.why_section(path))
+    assert "| etna | 2 | learned (2) | 99.0 | 0.300 | 0.150 | 0.020 | 0.530 | 45 |" in text
+    assert "spends 15.0% of its moves re-entering" in text and "2.0% on one another drone did" in text
+    assert "cyclic and partition spend 0.1% on both together" in text
+    assert "median revisit gap is 45 moves, cyclic's and partition's 87." in text
+    assert fleet_study.why_section(tmp_path / "none.json") == []

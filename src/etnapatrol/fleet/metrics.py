@@ -23,8 +23,8 @@ import numpy as np
 
 from ..problem.metrics import METRIC_NAMES, _weights, metrics_from_log, path_metrics, STUCK_MIN_MOVES
 
-__all__ = ["DRONE_METRIC_NAMES", "FLEET_METRIC_NAMES", "drone_path_metrics", "fleet_metrics",
-           "joint_weighted_idleness"]
+__all__ = ["DRONE_METRIC_NAMES", "FLEET_METRIC_NAMES", "REVISIT_WINDOW", "drone_path_metrics", "fleet_metrics",
+           "joint_weighted_idleness", "revisit_shares"]
 
 #: Per-drone figures, (episodes, drones) each.
 DRONE_METRIC_NAMES = ("reversal_share", "longest_loop", "stuck_steps", "drone_illegal_moves", "shared_steps")
@@ -57,6 +57,63 @@ def joint_weighted_idleness(paths: np.ndarray, interest0: np.ndarray, metric_mas
         total += idle @ weight
     weight_sum = weight.sum()
     return total / (horizon * weight_sum) if horizon > 0 and weight_sum > 0 else np.zeros(n_episodes)
+
+
+#: The revisit window of :func:`revisit_shares`: the relevance law's recovery horizon, 1 / delta
+#: moves (SPEC, delta = 0.05). A cell entered again within it pays the drone less than a full
+#: recovery, and past it the law pays every gap alike.
+REVISIT_WINDOW = 20
+
+
+def revisit_shares(paths: np.ndarray, window: int = REVISIT_WINDOW) -> dict[str, np.ndarray]:
+    """Where a fleet's moves go: each share is of the B episodes' D x T moves, (B,) each.
+
+    A move enters a cell. It is a ``first_visit`` when no drone had been on the cell (the start
+    cells count as visited at move 0); a ``self_revisit`` when the cell was last visited at most
+    ``window`` moves before, by the same drone; an ``other_revisit`` when it was, by another drone
+    (within one step the drones are read in order, so two drones entering one cell together make
+    the second an other-revisit at gap 0); otherwise a ``late_revisit``. ``median_gap`` is the
+    median number of moves since the cell's last visit over every revisit (NaN when none). A
+    fleet on one shortest tour, spaced evenly, has neither kind of recent revisit; a drone that
+    backtracks through its own trail has self-revisits, two drones that serve the same cells
+    have other-revisits.
+    """
+    paths = np.asarray(paths, dtype=np.int64)
+    if paths.ndim != 4 or paths.shape[-1] != 2:
+        raise ValueError(f"paths of shape {paths.shape}: expected (episodes, drones, moves + 1, 2)")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 0:
+        raise ValueError(f"window={window!r}: give a number of moves, 0 or more")
+    n_episodes, n_drones, length = paths.shape[:3]
+    width = int(paths[..., 1].max()) + 1 if paths.size else 1
+    flat = paths[..., 0] * width + paths[..., 1]
+    cells = int(flat.max()) + 1 if flat.size else 1
+    rows = np.arange(n_episodes)
+    last = np.full((n_episodes, cells), -1, dtype=np.int64)
+    who = np.full((n_episodes, cells), -1, dtype=np.int64)
+    for d in range(n_drones):
+        last[rows, flat[:, d, 0]] = 0
+        who[rows, flat[:, d, 0]] = d
+    counts = {name: np.zeros(n_episodes) for name in ("first_visit", "self_revisit", "other_revisit", "late_revisit")}
+    gaps = np.full((n_episodes, length - 1, n_drones), np.nan)
+    for t in range(1, length):
+        for d in range(n_drones):
+            cell = flat[:, d, t]
+            before, by = last[rows, cell], who[rows, cell]
+            gap = t - before
+            seen = before >= 0
+            recent = seen & (gap <= window)
+            counts["first_visit"] += ~seen
+            counts["self_revisit"] += recent & (by == d)
+            counts["other_revisit"] += recent & (by != d)
+            counts["late_revisit"] += seen & ~recent
+            gaps[:, t - 1, d] = np.where(seen, gap, np.nan)
+            last[rows, cell] = t
+            who[rows, cell] = d
+    moves = max(n_drones * (length - 1), 1)
+    out = {name: value / moves for name, value in counts.items()}
+    gaps = gaps.reshape(n_episodes, -1)
+    out["median_gap"] = np.array([np.median(g[~np.isnan(g)]) if (~np.isnan(g)).any() else np.nan for g in gaps])
+    return out
 
 
 def drone_path_metrics(paths: np.ndarray, interest0: np.ndarray, metric_mask: np.ndarray,
