@@ -59,16 +59,22 @@ def _commit() -> str:
     return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
 
-def evaluate_run(folder: Path) -> dict:
-    """The goal's test of a run's best weights: the summary and per-episode figures."""
+def fly_test(folder: Path, weights: Path):
+    """The goal's test (interest relevance, TEST_EPISODES x TEST_MOVES from seed 0, the run's own
+    fleet settings) of the best weights in ``weights``, for the run recorded in ``folder``."""
     from etnapatrol.fleet import FleetEnv, SharedPolicy, evaluate_fleet
     from etnapatrol.learning.agent import DQNAgent
 
     config = json.loads((folder / "config.json").read_text())
     env_kwargs = {k: v for k, v in config["env"].items() if k not in ("starts", "max_steps", "relevance")}
     env = FleetEnv(config["map"], max_steps=TEST_MOVES, relevance="interest", **env_kwargs)
-    agent = DQNAgent.load(folder / "agent.pt", weights="best")
-    result = evaluate_fleet(SharedPolicy(agent), env, n_episodes=TEST_EPISODES, seed=0)
+    agent = DQNAgent.load(weights, weights="best")
+    return evaluate_fleet(SharedPolicy(agent), env, n_episodes=TEST_EPISODES, seed=0), env
+
+
+def evaluate_run(folder: Path) -> dict:
+    """The goal's test of a run's best weights: the summary and per-episode figures."""
+    result, env = fly_test(folder, folder / "agent.pt")
     return {"weights": "best", "episodes": TEST_EPISODES, "moves": TEST_MOVES, "seed": 0, "same_cell": env.same_cell,
             "summary": result.summary(), "per_episode": {k: np.asarray(v).tolist() for k, v in result.metrics.items()},
             "drone_per_episode": {k: np.asarray(v).tolist() for k, v in result.drone_metrics.items()}}
@@ -83,10 +89,8 @@ def why(records: Path = RECORDS, maps=MAPS, drones=DRONES) -> dict:
     every recorded run with its best weights (``best.pt``) and every classical strategy, at each
     (map, N) that has such a run. Episode means over the 20 test episodes; the learned rows one
     a seed."""
-    from etnapatrol.fleet import FleetEnv, SharedPolicy, evaluate_fleet
+    from etnapatrol.fleet import fleet_table
     from etnapatrol.fleet.metrics import REVISIT_WINDOW, revisit_shares
-    from etnapatrol.fleet.strategies import make_fleet_strategy
-    from etnapatrol.learning.agent import DQNAgent
 
     def row(name, seed, result):
         shares = revisit_shares(result.paths)
@@ -103,16 +107,12 @@ def why(records: Path = RECORDS, maps=MAPS, drones=DRONES) -> dict:
             if not runs:
                 continue
             for folder in runs:
-                config = json.loads((folder / "config.json").read_text())
-                env_kwargs = {k: v for k, v in config["env"].items() if k not in ("starts", "max_steps", "relevance")}
-                env = FleetEnv(map_name, max_steps=TEST_MOVES, relevance="interest", **env_kwargs)
-                agent = DQNAgent.load(folder / "best.pt", weights="best")
-                result = evaluate_fleet(SharedPolicy(agent), env, n_episodes=TEST_EPISODES, seed=0)
-                rows.append({"map": map_name, "n_drones": n, **row("learned", config["seed"], result)})
-            env = FleetEnv(map_name, n_drones=n, max_steps=TEST_MOVES, relevance="interest")
-            for name in WHY_STRATEGIES:
-                result = evaluate_fleet(make_fleet_strategy(name), env, n_episodes=TEST_EPISODES, seed=0)
-                rows.append({"map": map_name, "n_drones": n, **row(name, None, result)})
+                result, _ = fly_test(folder, folder / "best.pt")
+                seed = json.loads((folder / "config.json").read_text())["seed"]
+                rows.append({"map": map_name, "n_drones": n, **row("learned", seed, result)})
+            for r in fleet_table(map_name, drones=[n], strategies=WHY_STRATEGIES, n_episodes=TEST_EPISODES, seed=0,
+                                 max_steps=TEST_MOVES, relevance="interest"):
+                rows.append({"map": map_name, "n_drones": n, **row(r["strategy"], None, r["result"])})
     return {"commit": _commit(), "window": REVISIT_WINDOW, "episodes": TEST_EPISODES, "moves": TEST_MOVES,
             "wall_time_s": round(time.perf_counter() - start, 1), "rows": rows}
 
@@ -333,12 +333,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.train:
         train(args.maps, args.drones, args.seeds, args.runs_dir, RECORDS)
+    OUT.mkdir(parents=True, exist_ok=True)
     if args.why:
-        OUT.mkdir(parents=True, exist_ok=True)
         WHY.write_text(json.dumps(why(), indent=1) + "\n")
     if args.report or args.why or not args.train:
         text = report()
-        OUT.mkdir(parents=True, exist_ok=True)
         (OUT / "README.md").write_text(text)
         write_between(ROOT / "README.md", README_BEGIN, README_END, readme_table(text))
         print(text)
