@@ -262,11 +262,35 @@ def report(records: Path = RECORDS, budget: str = BUDGET, why_path: Path | None 
             lines.append(f"| {map_name} | {n} | {', '.join(map(str, fleet.seeds))} | "
                          f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")
-    lines += ["", progress_line(learned)]
+    lines += ["", greedy_line(learned, {m: _classical(m) for m in MAPS}), "", progress_line(learned)]
     lines += why_section(why_path) if why_path is not None else []
     lines += earlier_section(records.parent / "fleet-earlier")
     text = "\n".join(lines) + "\n"
     return text
+
+
+GREEDY_LINE = "Against the greedy fleet"
+
+
+def greedy_line(learned: dict, classical: dict[str, dict[int, dict[str, float]]]) -> str:
+    """Where the learned fleet stands against the greedy fleet (each drone its one-step greedy move,
+    from scripts/fleet_table.py's record): its weighted-idleness interval over seeds below greedy's mean, above it, or around it,
+    at each (map, N) with at least two seeds."""
+    places: dict[str, list[str]] = {"below": [], "above": [], "around": []}
+    for (map_name, n), fleet in sorted(learned.items(), key=lambda kv: (MAPS.index(kv[0][0]), kv[0][1])):
+        greedy = classical.get(map_name, {}).get(n, {}).get("greedy")
+        if greedy is None or len(fleet.seeds) < 2:
+            continue
+        low, high = fleet.interval("weighted_idleness")
+        where = "below" if high < greedy else "above" if low > greedy else "around"
+        places[where].append(f"{map_name} N = {n} ({fleet.seed_means['weighted_idleness'].mean():.1f} vs {greedy:.1f})")
+    said = [f"{words} at {', '.join(places[key])}" for key, words in
+            (("below", "lies below greedy's mean"), ("above", "lies above it"), ("around", "contains it"))
+            if places[key]]
+    if not said:
+        return f"{GREEDY_LINE}: no (map, N) has two seeds yet."
+    return (f"{GREEDY_LINE} (each drone its one-step greedy move), the learned fleet's weighted-idleness "
+            f"interval {'; '.join(said)} (learned seed mean vs greedy's mean).")
 
 
 def progress_line(learned: dict) -> str:
@@ -312,11 +336,13 @@ README_END = "<!-- fleet-learned: end -->"
 
 
 def readme_table(report_text: str) -> str:
-    """The README's copy of the report's goal table (its header, separator and rows)."""
+    """The README's copy of the report's goal table (its header, separator and rows) and of its line
+    on the greedy fleet."""
     lines = report_text.splitlines()
     first = next(i for i, line in enumerate(lines) if line.startswith("|"))
     end = next((i for i in range(first, len(lines)) if not lines[i].startswith("|")), len(lines))
-    return "\n".join(lines[first:end]) + "\n"
+    greedy = next(line for line in lines if line.startswith(GREEDY_LINE))
+    return "\n".join(lines[first:end]) + "\n\n" + greedy + "\n"
 
 
 def main(argv=None) -> int:

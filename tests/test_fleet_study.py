@@ -62,7 +62,7 @@ def test_the_committed_reports_are_the_records():
     readme = (fleet_study.ROOT / "README.md").read_text()
     block = readme.split(fleet_study.README_BEGIN, 1)[1].split(fleet_study.README_END, 1)[0]
     assert block == "\n" + fleet_study.readme_table(text), "run python scripts/fleet_study.py --report"
-    assert fleet_study.readme_table(text).count("\n") == 2 + len(fleet_study.MAPS) * len(fleet_study.DRONES)
+    assert fleet_study.readme_table(text).count("\n") == 2 + len(fleet_study.MAPS) * len(fleet_study.DRONES) + 2
 
 
 def test_an_earlier_presets_run_is_split_by_whether_its_drones_met(tmp_path, monkeypatch):
@@ -78,9 +78,9 @@ def test_an_earlier_presets_run_is_split_by_whether_its_drones_met(tmp_path, mon
     assert lines[-1] == ("| penalized-x | penalized | 0.800 | 140.0 | 1 of 3 | 250-250 of 300 | 0.500 / 200.0 "
                          "| 0.950 / 110.0 |")
     assert fleet_study.earlier_section(tmp_path / "none") == []
-    # the README copies the goal table only
-    text = "| a |\n|---|\n| 1 |\n\n## more\n\n| b |\n|---|\n"
-    assert fleet_study.readme_table(text) == "| a |\n|---|\n| 1 |\n"
+    # the README copies the goal table and the greedy line only
+    text = "| a |\n|---|\n| 1 |\n\nAgainst the greedy fleet: x.\n\nRecorded: y.\n\n## more\n\n| b |\n|---|\n"
+    assert fleet_study.readme_table(text) == "| a |\n|---|\n| 1 |\n\nAgainst the greedy fleet: x.\n"
 
 
 def test_the_why_section_reads_its_record(tmp_path):
@@ -99,3 +99,23 @@ def test_the_why_section_reads_its_record(tmp_path):
     assert "cyclic and partition spend 0.1% on both together" in text
     assert "median revisit gap is 45 moves, cyclic's and partition's 87." in text
     assert fleet_study.why_section(tmp_path / "none.json") == []
+
+
+def test_the_greedy_line_places_each_interval_against_greedys_mean():
+    from etnapatrol.study.fleet import LearnedFleet
+
+    def fleet(map_name, n, wi):
+        wi = np.asarray(wi, dtype=float)
+        return LearnedFleet(map_name, n, tuple(range(len(wi))), {"weighted_idleness": wi}, (1.0,) * len(wi))
+
+    learned = {("etna", 2): fleet("etna", 2, [90.0, 91.0, 92.0]),   # all below 100
+               ("etna", 3): fleet("etna", 3, [80.0, 81.0, 82.0]),   # all above 70
+               ("alps", 2): fleet("alps", 2, [50.0, 70.0, 60.0]),   # around 60
+               ("alps", 3): fleet("alps", 3, [10.0])}               # one seed: left out
+    classical = {"etna": {2: {"greedy": 100.0}, 3: {"greedy": 70.0}}, "alps": {2: {"greedy": 60.0}, 3: {"greedy": 99.0}}}
+    line = fleet_study.greedy_line(learned, classical)
+    assert line == ("Against the greedy fleet (each drone its one-step greedy move), the learned fleet's "
+                    "weighted-idleness interval lies below greedy's mean at etna N = 2 (91.0 vs 100.0); lies above "
+                    "it at etna N = 3 (81.0 vs 70.0); contains it at alps N = 2 (60.0 vs 60.0) "
+                    "(learned seed mean vs greedy's mean).")
+    assert fleet_study.greedy_line({}, classical) == "Against the greedy fleet: no (map, N) has two seeds yet."
