@@ -6,6 +6,7 @@ Double DQN (``--preset fleet``, ``etnapatrol train --drones N``) on Etna and the
     python scripts/fleet_study.py --train --maps etna --drones 2 --seeds 0
     python scripts/fleet_study.py --report                         # the table from what is recorded
     python scripts/fleet_study.py --why                            # where every fleet's moves go (why.json)
+    python scripts/fleet_study.py --probe --maps etna --drones 2 4 --seeds 0   # the horizon probe
 
 Each run trains in runs/fleet/<map>-n<N>-<budget>-s<seed>/ (the folder `etnapatrol train
 --drones N` uses) and resumes from its checkpoint when the command is run again. When a run
@@ -21,6 +22,14 @@ means, etnapatrol.measures.evaluation.seed_interval): kappa of at least 0.95, an
 idleness below every classical fleet strategy's (results/fleet/table_<map>.json, which
 scripts/fleet_table.py records). The table goes to results/fleet/README.md (generated: do not
 edit by hand).
+
+The horizon probe (``--probe``) tests the reading of why the learned fleet falls short: the
+relevance law pays for a cell's recovery only for 1 / recovery_rate = 20 moves after a visit,
+while N drones on one tour revisit a cell every n_cells / N moves (87 on Etna at N = 2). A probe
+run is the goal's run with one parameter changed, recovery_rate = N / n_cells, so that the law
+keeps paying up to the cyclic strategy's revisit period; it trains into
+runs/fleet/<run>-horizon/ and is recorded in results/records/fleet-probes/, tested as the goal's
+runs are, and reported beside the goal's run of the same seed.
 """
 
 from __future__ import annotations
@@ -49,6 +58,8 @@ TEST_EPISODES, TEST_MOVES = 20, 300
 KAPPA_GOAL = 0.95
 CLASSICAL = ("cyclic", "partition", "planner", "greedy")
 RUN_FILES = ("config.json", "episodes.csv", "evaluations.csv")
+PROBES = ROOT / "results" / "records" / "fleet-probes"
+PROBE_SUFFIX = "-horizon"
 
 from etnapatrol.study.fleet import FLEET_METRICS as METRICS  # noqa: E402
 from etnapatrol.study.fleet import fleet_goal_verdict, learned_fleet  # noqa: E402
@@ -84,7 +95,10 @@ WHY = OUT / "why.json"
 WHY_STRATEGIES = ("cyclic", "partition", "planner", "greedy")
 
 
-def why(records: Path = RECORDS, maps=MAPS, drones=DRONES) -> dict:
+PROBE_POLICY = "learned, horizon probe"
+
+
+def why(records: Path = RECORDS, maps=MAPS, drones=DRONES, probes_dir: Path = PROBES) -> dict:
     """Where each fleet's moves go on the goal's test (:func:`etnapatrol.fleet.metrics.revisit_shares`):
     every recorded run with its best weights (``best.pt``) and every classical strategy, at each
     (map, N) that has such a run. Episode means over the 20 test episodes; the learned rows one
@@ -106,10 +120,12 @@ def why(records: Path = RECORDS, maps=MAPS, drones=DRONES) -> dict:
             runs = [r for r in runs if (r / "best.pt").is_file() and (r / "done.json").is_file()]
             if not runs:
                 continue
-            for folder in runs:
-                result, _ = fly_test(folder, folder / "best.pt")
-                seed = json.loads((folder / "config.json").read_text())["seed"]
-                rows.append({"map": map_name, "n_drones": n, **row("learned", seed, result)})
+            probes = [probes_dir / (run_name(map_name, n, seed, BUDGET) + PROBE_SUFFIX) for seed in SEEDS]
+            for policy, folders in (("learned", runs), (PROBE_POLICY, [r for r in probes if (r / "done.json").is_file()])):
+                for folder in folders:
+                    result, _ = fly_test(folder, folder / "best.pt")
+                    seed = json.loads((folder / "config.json").read_text())["seed"]
+                    rows.append({"map": map_name, "n_drones": n, **row(policy, seed, result)})
             for r in fleet_table(map_name, drones=[n], strategies=WHY_STRATEGIES, n_episodes=TEST_EPISODES, seed=0,
                                  max_steps=TEST_MOVES, relevance="interest"):
                 rows.append({"map": map_name, "n_drones": n, **row(r["strategy"], None, r["result"])})
@@ -139,7 +155,7 @@ def why_section(path: Path = WHY) -> list[str]:
     keys = ("weighted_idleness", "first_visit", "self_revisit", "other_revisit", "late_revisit", "median_gap")
     means = {key: {k: float(np.mean([r[k] for r in rs])) for k in keys} for key, rs in groups.items()}
     for (map_name, n, policy), m in means.items():
-        label = f"learned ({len(groups[(map_name, n, policy)])})" if policy == "learned" else policy
+        label = f"{policy} ({len(groups[(map_name, n, policy)])})" if policy.startswith("learned") else policy
         lines.append(f"| {map_name} | {n} | {label} | {m['weighted_idleness']:.1f} | {m['first_visit']:.3f} | "
                      f"{m['self_revisit']:.3f} | {m['other_revisit']:.3f} | {m['late_revisit']:.3f} | "
                      f"{m['median_gap']:.0f} |")
@@ -189,20 +205,31 @@ def write_run_record(folder: Path, records: Path, external_s: float | None) -> P
     return target
 
 
-def train(maps, drones, seeds, runs_dir: Path, records: Path, budget: str = BUDGET, episodes: int | None = None) -> None:
-    """Train (or resume) every run without a record, one at a time, recording each as it ends."""
+def probe_env(map_name: str, n: int) -> dict:
+    """The horizon probe's one change to the goal's run: recovery_rate = N / n_cells, so that the
+    relevance law saturates at the cyclic strategy's revisit period (n_cells / N moves)."""
+    from etnapatrol.fleet import FleetEnv
+
+    return {"recovery_rate": n / FleetEnv(map_name, n_drones=n).dynamics.n_metric}
+
+
+def train(maps, drones, seeds, runs_dir: Path, records: Path, budget: str = BUDGET, episodes: int | None = None,
+          probe: bool = False) -> None:
+    """Train (or resume) every run without a record, one at a time, recording each as it ends
+    (``probe``: the horizon probe's runs, :func:`probe_env`)."""
     from etnapatrol.fleet.learning import train_fleet
 
     for map_name in maps:
         for n in drones:
             for seed in seeds:
-                name = run_name(map_name, n, seed, budget)
+                name = run_name(map_name, n, seed, budget) + (PROBE_SUFFIX if probe else "")
                 if (records / name / "done.json").is_file():
                     continue
                 folder = runs_dir / "fleet" / name
                 start = time.perf_counter()
                 print(f"training {name} into {folder}", flush=True)
-                train_fleet(folder, map_name, n, budget=budget, seed=seed, episodes=episodes)
+                train_fleet(folder, map_name, n, budget=budget, seed=seed, episodes=episodes,
+                            **(probe_env(map_name, n) if probe else {}))
                 record = write_run_record(folder, records, round(time.perf_counter() - start, 1))
                 done = json.loads((record / "done.json").read_text())
                 kappa = json.loads((record / "evaluation.json").read_text())["summary"]["kappa"]["mean"]
@@ -263,6 +290,7 @@ def report(records: Path = RECORDS, budget: str = BUDGET, why_path: Path | None 
                          f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")
     lines += ["", greedy_line(learned, {m: _classical(m) for m in MAPS}), "", progress_line(learned)]
+    lines += probe_section(records, records.parent / PROBES.name)
     lines += why_section(why_path) if why_path is not None else []
     lines += earlier_section(records.parent / "fleet-earlier")
     text = "\n".join(lines) + "\n"
@@ -305,6 +333,34 @@ def progress_line(learned: dict) -> str:
         text += (f", about {left * mean / 3600:.1f} h one at a time at the records' mean training time "
                  f"({mean / 60:.0f} min a run, each measured beside other work on the other core)")
     return text + "."
+
+
+def probe_section(records: Path, probes: Path) -> list[str]:
+    """The horizon probe's runs (``--probe``), each beside the goal's run of the same map, N and
+    seed, on the goal's test."""
+    folders = sorted(p.parent for p in probes.glob("*/done.json")) if probes.is_dir() else []
+    if not folders:
+        return []
+    lines = ["", "## The horizon probe: the relevance law paying up to the cyclic revisit period", "",
+             "Each probe run is the goal's run of the same map, N and seed with one change, recovery_rate = N / n_cells "
+             "(`python scripts/fleet_study.py --probe`): the relevance law then pays for a cell's recovery up to "
+             "n_cells / N moves after a visit, cyclic's revisit period, instead of 20. Same test as the goal "
+             "table's (mean over the 20 episodes).", "",
+             "| map | N | seed | recovery_rate (pays up to) | train s | kappa | T_eff | weighted idleness | "
+             "the goal's run: kappa / T_eff / WI |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for folder in folders:
+        config = json.loads((folder / "config.json").read_text())
+        summary = json.loads((folder / "evaluation.json").read_text())["summary"]
+        done = json.loads((folder / "done.json").read_text())
+        goal_run = records / folder.name.removesuffix(PROBE_SUFFIX) / "evaluation.json"
+        rate = float(config["env"]["recovery_rate"])
+        figures = " / ".join(f"{summary[m]['mean']:.{d}f}" for m, d in METRICS)
+        goal = (" / ".join(f"{json.loads(goal_run.read_text())['summary'][m]['mean']:.{d}f}" for m, d in METRICS)
+                if goal_run.is_file() else "not recorded")
+        lines.append(f"| {config['map']} | {config['n_drones']} | {config['seed']} | {rate:.4f} ({1 / rate:.0f} moves) | "
+                     f"{done['train_wall_time_s']:.0f} | {figures.replace(' / ', ' | ')} | {goal} |")
+    return lines
 
 
 def earlier_section(folder: Path) -> list[str]:
@@ -355,14 +411,19 @@ def main(argv=None) -> int:
     parser.add_argument("--why", action="store_true",
                         help="fly every recorded run and the classical strategies again and write results/fleet/why.json: "
                              "where their moves go (first visits, recent revisits by the same or another drone)")
+    parser.add_argument("--probe", action="store_true",
+                        help="train and record the horizon probe's runs (recovery_rate = N / n_cells) for --maps, "
+                             "--drones and --seeds into results/records/fleet-probes/")
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs")
     args = parser.parse_args(argv)
     if args.train:
         train(args.maps, args.drones, args.seeds, args.runs_dir, RECORDS)
+    if args.probe:
+        train(args.maps, args.drones, args.seeds, args.runs_dir, PROBES, probe=True)
     OUT.mkdir(parents=True, exist_ok=True)
     if args.why:
         WHY.write_text(json.dumps(why(), indent=1) + "\n")
-    if args.report or args.why or not args.train:
+    if args.report or args.why or not (args.train or args.probe):
         text = report()
         (OUT / "README.md").write_text(text)
         write_between(ROOT / "README.md", README_BEGIN, README_END, readme_table(text))

@@ -119,3 +119,28 @@ def test_the_greedy_line_places_each_interval_against_greedys_mean():
                     "it at etna N = 3 (81.0 vs 70.0); contains it at alps N = 2 (60.0 vs 60.0) "
                     "(learned seed mean vs greedy's mean).")
     assert fleet_study.greedy_line({}, classical) == "Against the greedy fleet: no (map, N) has two seeds yet."
+
+
+def test_the_horizon_probe_changes_one_parameter_and_is_reported_beside_its_goal_run(tmp_path):
+    import json
+
+    env = fleet_study.probe_env("etna", 2)
+    assert env == {"recovery_rate": 2 / 174}  # Etna counts 174 cells: the law pays up to 87 moves
+    records, probes = tmp_path / "fleet", tmp_path / "fleet-probes"
+    name = fleet_study.run_name("etna", 2, 0, fleet_study.BUDGET)
+
+    def record(folder, rate, kappa, t_eff, wi):
+        folder.mkdir(parents=True)
+        (folder / "config.json").write_text(json.dumps({"map": "etna", "n_drones": 2, "seed": 0,
+                                                        "env": {"recovery_rate": rate}}))
+        summary = {"kappa": {"mean": kappa}, "t_eff": {"mean": t_eff}, "weighted_idleness": {"mean": wi}}
+        (folder / "evaluation.json").write_text(json.dumps({"summary": summary}))
+        (folder / "done.json").write_text(json.dumps({"train_wall_time_s": 400.0}))
+
+    assert fleet_study.probe_section(records, probes) == []
+    record(probes / (name + fleet_study.PROBE_SUFFIX), 2 / 174, 0.99, 30.0, 90.0)
+    assert fleet_study.probe_section(records, probes)[-1] == (
+        "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | not recorded |")
+    record(records / name, 0.05, 0.996, 29.0, 99.1)
+    assert fleet_study.probe_section(records, probes)[-1] == (
+        "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 |")
