@@ -347,8 +347,9 @@ def probe_section(records: Path, probes: Path) -> list[str]:
              "n_cells / N moves after a visit, cyclic's revisit period, instead of 20. Same test as the goal "
              "table's (mean over the 20 episodes).", "",
              "| map | N | seed | recovery_rate (pays up to) | train s | kappa | T_eff | weighted idleness | "
-             "the goal's run: kappa / T_eff / WI |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "the goal's run of that seed: kappa / T_eff / WI | the goal's WI over its seeds | probe's WI |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    learned = learned_fleet(records, MAPS, DRONES, SEEDS, BUDGET)
     for folder in folders:
         config = json.loads((folder / "config.json").read_text())
         summary = json.loads((folder / "evaluation.json").read_text())["summary"]
@@ -358,8 +359,16 @@ def probe_section(records: Path, probes: Path) -> list[str]:
         figures = " / ".join(f"{summary[m]['mean']:.{d}f}" for m, d in METRICS)
         goal = (" / ".join(f"{json.loads(goal_run.read_text())['summary'][m]['mean']:.{d}f}" for m, d in METRICS)
                 if goal_run.is_file() else "not recorded")
+        fleet = learned.get((config["map"], config["n_drones"]))
+        wi = summary["weighted_idleness"]["mean"]
+        if fleet is None or len(fleet.seeds) < 2:
+            spread, where = "fewer than 2 seeds", "-"
+        else:
+            low, high = fleet.interval("weighted_idleness")
+            spread = f"{fleet.mean('weighted_idleness'):.1f} [{low:.1f}, {high:.1f}] ({len(fleet.seeds)} seeds)"
+            where = "below the interval" if wi < low else "above the interval" if wi > high else "inside the interval"
         lines.append(f"| {config['map']} | {config['n_drones']} | {config['seed']} | {rate:.4f} ({1 / rate:.0f} moves) | "
-                     f"{done['train_wall_time_s']:.0f} | {figures.replace(' / ', ' | ')} | {goal} |")
+                     f"{done['train_wall_time_s']:.0f} | {figures.replace(' / ', ' | ')} | {goal} | {spread} | {where} |")
     return lines
 
 

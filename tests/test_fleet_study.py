@@ -140,7 +140,13 @@ def test_the_horizon_probe_changes_one_parameter_and_is_reported_beside_its_goal
     assert fleet_study.probe_section(records, probes) == []
     record(probes / (name + fleet_study.PROBE_SUFFIX), 2 / 174, 0.99, 30.0, 90.0)
     assert fleet_study.probe_section(records, probes)[-1] == (
-        "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | not recorded |")
+        "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | not recorded | fewer than 2 seeds | - |")
     record(records / name, 0.05, 0.996, 29.0, 99.1)
     assert fleet_study.probe_section(records, probes)[-1] == (
-        "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 |")
+        "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 | fewer than 2 seeds | - |")
+    record(records / fleet_study.run_name("etna", 2, 1, fleet_study.BUDGET), 0.05, 0.99, 29.0, 100.9)
+    from etnapatrol.measures.evaluation import seed_interval
+    low, high = seed_interval(np.array([99.1, 100.9]))
+    assert fleet_study.probe_section(records, probes)[-1] == (
+        f"| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 | "
+        f"100.0 [{low:.1f}, {high:.1f}] (2 seeds) | below the interval |")
