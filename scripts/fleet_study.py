@@ -289,8 +289,11 @@ def report(records: Path = RECORDS, budget: str = BUDGET, why_path: Path | None 
             lines.append(f"| {map_name} | {n} | {', '.join(map(str, fleet.seeds))} | "
                          f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")
-    lines += ["", greedy_line(learned, {m: _classical(m) for m in MAPS}), "", progress_line(learned)]
-    lines += probe_section(records, records.parent / PROBES.name)
+    probes = probe_section(records, records.parent / PROBES.name)
+    lines += ["", greedy_line(learned, {m: _classical(m) for m in MAPS})]
+    lines += ["", probe_line(probes)] if probes else []
+    lines += ["", progress_line(learned)]
+    lines += probes
     lines += why_section(why_path) if why_path is not None else []
     lines += earlier_section(records.parent / "fleet-earlier")
     text = "\n".join(lines) + "\n"
@@ -333,6 +336,21 @@ def progress_line(learned: dict) -> str:
         text += (f", about {left * mean / 3600:.1f} h one at a time at the records' mean training time "
                  f"({mean / 60:.0f} min a run, each measured beside other work on the other core)")
     return text + "."
+
+
+PROBE_LINE = "The horizon probe"
+
+
+def probe_line(section: list[str]) -> str:
+    """One line on the horizon probe's runs, counted from the last column of :func:`probe_section`."""
+    places = [row.rsplit("|", 2)[-2].strip() for row in section if row.startswith("| ") and not row.startswith("| map |")
+              and row.count("|") == 12]
+    places = [p for p in places if p != "-"]
+    counts = {where: sum(p == f"{where} the interval" for p in places) for where in ("inside", "below", "above")}
+    return (f"{PROBE_LINE} (the goal's run with the relevance law paying up to cyclic's revisit period instead of "
+            f"20 moves): of its {len(places)} runs placed against the goal runs' interval over seeds, "
+            f"{counts['inside']} lie inside it, {counts['below']} below it (better) and {counts['above']} above it "
+            f"(results/fleet/README.md).")
 
 
 def probe_section(records: Path, probes: Path) -> list[str]:
@@ -401,13 +419,13 @@ README_END = "<!-- fleet-learned: end -->"
 
 
 def readme_table(report_text: str) -> str:
-    """The README's copy of the report's goal table (its header, separator and rows) and of its line
-    on the greedy fleet."""
+    """The README's copy of the report's goal table (its header, separator and rows) and of its lines
+    on the greedy fleet and the horizon probe."""
     lines = report_text.splitlines()
     first = next(i for i, line in enumerate(lines) if line.startswith("|"))
     end = next((i for i in range(first, len(lines)) if not lines[i].startswith("|")), len(lines))
-    greedy = next(line for line in lines if line.startswith(GREEDY_LINE))
-    return "\n".join(lines[first:end]) + "\n\n" + greedy + "\n"
+    said = [line for line in lines if line.startswith((GREEDY_LINE, PROBE_LINE + " ("))]
+    return "\n".join(lines[first:end]) + "\n" + "".join(f"\n{line}\n" for line in said)
 
 
 def main(argv=None) -> int:

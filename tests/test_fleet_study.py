@@ -62,7 +62,8 @@ def test_the_committed_reports_are_the_records():
     readme = (fleet_study.ROOT / "README.md").read_text()
     block = readme.split(fleet_study.README_BEGIN, 1)[1].split(fleet_study.README_END, 1)[0]
     assert block == "\n" + fleet_study.readme_table(text), "run python scripts/fleet_study.py --report"
-    assert fleet_study.readme_table(text).count("\n") == 2 + len(fleet_study.MAPS) * len(fleet_study.DRONES) + 2
+    lines = 2 + len(fleet_study.MAPS) * len(fleet_study.DRONES) + 2 + 2 * (fleet_study.PROBE_LINE + " (" in text)
+    assert fleet_study.readme_table(text).count("\n") == lines
 
 
 def test_an_earlier_presets_run_is_split_by_whether_its_drones_met(tmp_path, monkeypatch):
@@ -150,3 +151,7 @@ def test_the_horizon_probe_changes_one_parameter_and_is_reported_beside_its_goal
     assert fleet_study.probe_section(records, probes)[-1] == (
         f"| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 | "
         f"100.0 [{low:.1f}, {high:.1f}] (2 seeds) | below the interval |")
+    assert fleet_study.probe_line(fleet_study.probe_section(records, probes)) == (
+        "The horizon probe (the goal's run with the relevance law paying up to cyclic's revisit period instead of "
+        "20 moves): of its 1 runs placed against the goal runs' interval over seeds, 0 lie inside it, 1 below it "
+        "(better) and 0 above it (results/fleet/README.md).")
