@@ -155,3 +155,20 @@ def test_the_horizon_probe_changes_one_parameter_and_is_reported_beside_its_goal
         "The horizon probe (the goal's run with the relevance law paying up to cyclic's revisit period instead of "
         "20 moves): of its 1 runs placed against the goal runs' interval over seeds, 0 lie inside it, 1 below it "
         "(better) and 0 above it (results/fleet/README.md).")
+
+
+def test_the_committed_why_grows_with_the_fleet_as_the_docs_say():
+    """docs/fleet.md and the README: the learned fleet's self-revisit share grows and its median gap
+    shrinks as N grows, on both maps, while cyclic's self-revisits stay near zero."""
+    import json
+
+    rows = json.loads(fleet_study.WHY.read_text())["rows"]
+    for map_name in fleet_study.MAPS:
+        def mean(policy, key, n):
+            values = [r[key] for r in rows if r["map"] == map_name and r["policy"] == policy and r["n_drones"] == n]
+            return float(np.mean(values))
+
+        self_share = [mean("learned", "self_revisit", n) for n in fleet_study.DRONES]
+        gaps = [mean("learned", "median_gap", n) for n in fleet_study.DRONES]
+        assert self_share == sorted(self_share) and gaps == sorted(gaps, reverse=True), (map_name, self_share, gaps)
+        assert all(mean("cyclic", "self_revisit", n) < 0.01 < min(self_share) for n in fleet_study.DRONES)
