@@ -172,3 +172,9 @@ def test_the_committed_why_grows_with_the_fleet_as_the_docs_say():
         gaps = [mean("learned", "median_gap", n) for n in fleet_study.DRONES]
         assert self_share == sorted(self_share) and gaps == sorted(gaps, reverse=True), (map_name, self_share, gaps)
         assert all(mean("cyclic", "self_revisit", n) < 0.01 < min(self_share) for n in fleet_study.DRONES)
+    # "the shortfall grows with N": the interval's upper end over the best classical mean, per map
+    learned = fleet_study.learned_fleet(fleet_study.RECORDS, fleet_study.MAPS, fleet_study.DRONES, fleet_study.SEEDS)
+    for map_name in fleet_study.MAPS:
+        best = fleet_study._classical(map_name)
+        ratios = [learned[map_name, n].upper("weighted_idleness") / min(best[n].values()) for n in fleet_study.DRONES]
+        assert ratios == sorted(ratios) and ratios[0] > 1, (map_name, ratios)
