@@ -266,8 +266,9 @@ def report(records: Path = RECORDS, budget: str = BUDGET, why_path: Path | None 
              "| map | N | seeds | train s/run | kappa | T_eff | weighted idleness | best classical WI | verdict |",
              "|---|---|---|---|---|---|---|---|---|"]
     learned = learned_fleet(records, MAPS, DRONES, SEEDS, budget)
+    classical_by_map = {m: _classical(m) for m in MAPS}
     for map_name in MAPS:
-        classical = _classical(map_name)
+        classical = classical_by_map[map_name]
         for n in DRONES:
             by_n = classical.get(n, {})
             best_name = min(by_n, key=by_n.get) if by_n else None
@@ -289,11 +290,11 @@ def report(records: Path = RECORDS, budget: str = BUDGET, why_path: Path | None 
             lines.append(f"| {map_name} | {n} | {', '.join(map(str, fleet.seeds))} | "
                          f"{min(fleet.train_s):.0f}-{max(fleet.train_s):.0f} | "
                          + " | ".join(cells) + f" | {best_cell} | {verdict} |")
-    probes = probe_section(records, records.parent / PROBES.name)
-    lines += ["", greedy_line(learned, {m: _classical(m) for m in MAPS})]
+    probes = probe_rows(records, records.parent / PROBES.name, learned)
+    lines += ["", greedy_line(learned, classical_by_map)]
     lines += ["", probe_line(probes)] if probes else []
     lines += ["", progress_line(learned)]
-    lines += probes
+    lines += probe_table(probes)
     lines += why_section(why_path) if why_path is not None else []
     lines += earlier_section(records.parent / "fleet-earlier")
     text = "\n".join(lines) + "\n"
@@ -341,23 +342,47 @@ def progress_line(learned: dict) -> str:
 PROBE_LINE = "The horizon probe"
 
 
-def probe_line(section: list[str]) -> str:
-    """One line on the horizon probe's runs, counted from the last column of :func:`probe_section`."""
-    places = [row.rsplit("|", 2)[-2].strip() for row in section if row.startswith("| ") and not row.startswith("| map |")
-              and row.count("|") == 12]
-    places = [p for p in places if p != "-"]
-    counts = {where: sum(p == f"{where} the interval" for p in places) for where in ("inside", "below", "above")}
+def probe_rows(records: Path, probes: Path, learned: dict | None = None) -> list[dict]:
+    """The horizon probe's recorded runs (``--probe``), each with its test, the goal's run of the
+    same map, N and seed, and where its weighted idleness lies against the goal's interval over
+    seeds (``where``: inside, below or above; None with fewer than 2 goal seeds). ``learned``: the
+    goal's :func:`learned_fleet`, read from ``records`` when not given."""
+    folders = sorted(p.parent for p in probes.glob("*/done.json")) if probes.is_dir() else []
+    if folders and learned is None:
+        learned = learned_fleet(records, MAPS, DRONES, SEEDS, BUDGET)
+    rows = []
+    for folder in folders:
+        config = json.loads((folder / "config.json").read_text())
+        summary = json.loads((folder / "evaluation.json").read_text())["summary"]
+        goal_run = records / folder.name.removesuffix(PROBE_SUFFIX) / "evaluation.json"
+        fleet = learned.get((config["map"], config["n_drones"]))
+        if fleet is not None and len(fleet.seeds) < 2:
+            fleet = None
+        wi = summary["weighted_idleness"]["mean"]
+        low, high = fleet.interval("weighted_idleness") if fleet is not None else (None, None)
+        rows.append({"config": config, "summary": summary,
+                     "train_s": json.loads((folder / "done.json").read_text())["train_wall_time_s"],
+                     "goal": json.loads(goal_run.read_text())["summary"] if goal_run.is_file() else None,
+                     "fleet": fleet, "where": None if fleet is None else
+                     "below" if wi < low else "above" if wi > high else "inside"})
+    return rows
+
+
+def probe_line(rows: list[dict]) -> str:
+    """One line on the horizon probe's runs (:func:`probe_rows`): how many lie inside, below and
+    above the goal's interval."""
+    places = [r["where"] for r in rows if r["where"] is not None]
+    counts = {where: places.count(where) for where in ("inside", "below", "above")}
     return (f"{PROBE_LINE} (the goal's run with the relevance law paying up to cyclic's revisit period instead of "
             f"20 moves): of its {len(places)} runs placed against the goal runs' interval over seeds, "
             f"{counts['inside']} lie inside it, {counts['below']} below it (better) and {counts['above']} above it "
             f"(results/fleet/README.md).")
 
 
-def probe_section(records: Path, probes: Path) -> list[str]:
-    """The horizon probe's runs (``--probe``), each beside the goal's run of the same map, N and
-    seed, on the goal's test."""
-    folders = sorted(p.parent for p in probes.glob("*/done.json")) if probes.is_dir() else []
-    if not folders:
+def probe_table(rows: list[dict]) -> list[str]:
+    """The report's section on the horizon probe's runs (:func:`probe_rows`), each beside the goal's
+    run of the same map, N and seed, on the goal's test."""
+    if not rows:
         return []
     lines = ["", "## The horizon probe: the relevance law paying up to the cyclic revisit period", "",
              "Each probe run is the goal's run of the same map, N and seed with one change, recovery_rate = N / n_cells "
@@ -367,27 +392,25 @@ def probe_section(records: Path, probes: Path) -> list[str]:
              "| map | N | seed | recovery_rate (pays up to) | train s | kappa | T_eff | weighted idleness | "
              "the goal's run of that seed: kappa / T_eff / WI | the goal's WI over its seeds | probe's WI |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    learned = learned_fleet(records, MAPS, DRONES, SEEDS, BUDGET)
-    for folder in folders:
-        config = json.loads((folder / "config.json").read_text())
-        summary = json.loads((folder / "evaluation.json").read_text())["summary"]
-        done = json.loads((folder / "done.json").read_text())
-        goal_run = records / folder.name.removesuffix(PROBE_SUFFIX) / "evaluation.json"
+    for r in rows:
+        config, fleet = r["config"], r["fleet"]
         rate = float(config["env"]["recovery_rate"])
-        figures = " / ".join(f"{summary[m]['mean']:.{d}f}" for m, d in METRICS)
-        goal = (" / ".join(f"{json.loads(goal_run.read_text())['summary'][m]['mean']:.{d}f}" for m, d in METRICS)
-                if goal_run.is_file() else "not recorded")
-        fleet = learned.get((config["map"], config["n_drones"]))
-        wi = summary["weighted_idleness"]["mean"]
-        if fleet is None or len(fleet.seeds) < 2:
-            spread, where = "fewer than 2 seeds", "-"
+        figures = " | ".join(f"{r['summary'][m]['mean']:.{d}f}" for m, d in METRICS)
+        goal = " / ".join(f"{r['goal'][m]['mean']:.{d}f}" for m, d in METRICS) if r["goal"] else "not recorded"
+        if fleet is None:
+            spread = "fewer than 2 seeds"
         else:
             low, high = fleet.interval("weighted_idleness")
             spread = f"{fleet.mean('weighted_idleness'):.1f} [{low:.1f}, {high:.1f}] ({len(fleet.seeds)} seeds)"
-            where = "below the interval" if wi < low else "above the interval" if wi > high else "inside the interval"
+        where = "-" if r["where"] is None else f"{r['where']} the interval"
         lines.append(f"| {config['map']} | {config['n_drones']} | {config['seed']} | {rate:.4f} ({1 / rate:.0f} moves) | "
-                     f"{done['train_wall_time_s']:.0f} | {figures.replace(' / ', ' | ')} | {goal} | {spread} | {where} |")
+                     f"{r['train_s']:.0f} | {figures} | {goal} | {spread} | {where} |")
     return lines
+
+
+def probe_section(records: Path, probes: Path) -> list[str]:
+    """:func:`probe_table` of the probe runs recorded under ``probes``."""
+    return probe_table(probe_rows(records, probes))
 
 
 def earlier_section(folder: Path) -> list[str]:

@@ -151,7 +151,7 @@ def test_the_horizon_probe_changes_one_parameter_and_is_reported_beside_its_goal
     assert fleet_study.probe_section(records, probes)[-1] == (
         f"| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 | "
         f"100.0 [{low:.1f}, {high:.1f}] (2 seeds) | below the interval |")
-    assert fleet_study.probe_line(fleet_study.probe_section(records, probes)) == (
+    assert fleet_study.probe_line(fleet_study.probe_rows(records, probes)) == (
         "The horizon probe (the goal's run with the relevance law paying up to cyclic's revisit period instead of "
         "20 moves): of its 1 runs placed against the goal runs' interval over seeds, 0 lie inside it, 1 below it "
         "(better) and 0 above it (results/fleet/README.md).")
