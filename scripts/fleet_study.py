@@ -345,8 +345,9 @@ PROBE_LINE = "The horizon probe"
 def probe_rows(records: Path, probes: Path, learned: dict | None = None) -> list[dict]:
     """The horizon probe's recorded runs (``--probe``), each with its test, the goal's run of the
     same map, N and seed, and where its weighted idleness lies against the goal's interval over
-    seeds (``where``: inside, below or above; None with fewer than 2 goal seeds). ``learned``: the
-    goal's :func:`learned_fleet`, read from ``records`` when not given."""
+    seeds (``interval``: that interval, ``where``: inside, below or above it; both None with fewer
+    than 2 goal seeds). ``learned``: the goal's :func:`learned_fleet`, read from ``records`` when
+    not given."""
     folders = sorted(p.parent for p in probes.glob("*/done.json")) if probes.is_dir() else []
     if folders and learned is None:
         learned = learned_fleet(records, MAPS, DRONES, SEEDS, BUDGET)
@@ -363,8 +364,8 @@ def probe_rows(records: Path, probes: Path, learned: dict | None = None) -> list
         rows.append({"config": config, "summary": summary,
                      "train_s": json.loads((folder / "done.json").read_text())["train_wall_time_s"],
                      "goal": json.loads(goal_run.read_text())["summary"] if goal_run.is_file() else None,
-                     "fleet": fleet, "where": None if fleet is None else
-                     "below" if wi < low else "above" if wi > high else "inside"})
+                     "fleet": fleet, "interval": None if fleet is None else (low, high),
+                     "where": None if fleet is None else "below" if wi < low else "above" if wi > high else "inside"})
     return rows
 
 
@@ -400,17 +401,12 @@ def probe_table(rows: list[dict]) -> list[str]:
         if fleet is None:
             spread = "fewer than 2 seeds"
         else:
-            low, high = fleet.interval("weighted_idleness")
+            low, high = r["interval"]
             spread = f"{fleet.mean('weighted_idleness'):.1f} [{low:.1f}, {high:.1f}] ({len(fleet.seeds)} seeds)"
         where = "-" if r["where"] is None else f"{r['where']} the interval"
         lines.append(f"| {config['map']} | {config['n_drones']} | {config['seed']} | {rate:.4f} ({1 / rate:.0f} moves) | "
                      f"{r['train_s']:.0f} | {figures} | {goal} | {spread} | {where} |")
     return lines
-
-
-def probe_section(records: Path, probes: Path) -> list[str]:
-    """:func:`probe_table` of the probe runs recorded under ``probes``."""
-    return probe_table(probe_rows(records, probes))
 
 
 def earlier_section(folder: Path) -> list[str]:

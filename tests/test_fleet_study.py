@@ -138,17 +138,17 @@ def test_the_horizon_probe_changes_one_parameter_and_is_reported_beside_its_goal
         (folder / "evaluation.json").write_text(json.dumps({"summary": summary}))
         (folder / "done.json").write_text(json.dumps({"train_wall_time_s": 400.0}))
 
-    assert fleet_study.probe_section(records, probes) == []
+    assert fleet_study.probe_table(fleet_study.probe_rows(records, probes)) == []
     record(probes / (name + fleet_study.PROBE_SUFFIX), 2 / 174, 0.99, 30.0, 90.0)
-    assert fleet_study.probe_section(records, probes)[-1] == (
+    assert fleet_study.probe_table(fleet_study.probe_rows(records, probes))[-1] == (
         "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | not recorded | fewer than 2 seeds | - |")
     record(records / name, 0.05, 0.996, 29.0, 99.1)
-    assert fleet_study.probe_section(records, probes)[-1] == (
+    assert fleet_study.probe_table(fleet_study.probe_rows(records, probes))[-1] == (
         "| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 | fewer than 2 seeds | - |")
     record(records / fleet_study.run_name("etna", 2, 1, fleet_study.BUDGET), 0.05, 0.99, 29.0, 100.9)
     from etnapatrol.measures.evaluation import seed_interval
     low, high = seed_interval(np.array([99.1, 100.9]))
-    assert fleet_study.probe_section(records, probes)[-1] == (
+    assert fleet_study.probe_table(fleet_study.probe_rows(records, probes))[-1] == (
         f"| etna | 2 | 0 | 0.0115 (87 moves) | 400 | 0.990 | 30.0 | 90.0 | 0.996 / 29.0 / 99.1 | "
         f"100.0 [{low:.1f}, {high:.1f}] (2 seeds) | below the interval |")
     assert fleet_study.probe_line(fleet_study.probe_rows(records, probes)) == (
