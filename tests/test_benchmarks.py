@@ -31,3 +31,12 @@ def test_a_gradient_steps_flops_are_its_matmuls_and_convolution():
     weights = 64 * (conv + sum(2 * i * o for i, o in dense))
     inputs = 64 * sum(2 * i * o for i, o in dense)  # fc1's input gradient feeds the convolution's
     assert flops == forward + weights + inputs
+
+
+def test_bench_planners_prints_a_row_a_policy(capsys):
+    bench = _bench("bench_planners")
+    assert bench.main(["--episodes", "1", "--horizons", "3", "--max-steps", "20"]) == 0
+    out = capsys.readouterr().out
+    for name in bench.policies((3,)):
+        assert name in out
+    assert "rollout, horizon 3" in out and "lookahead 3, Q = 0" in out

@@ -75,3 +75,18 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
     rows = patrol_goal._unseen_rows()
     assert len(rows) == 5 and "`patrol` agent trained on this map + lookahead 2 (1 seed)" in rows[3]
     assert "item 6 **met** (WI +7% against the per-map agent + lookahead 2)" in rows[1]
+
+
+def test_the_rollout_flies_the_lowest_weighted_idleness_of_every_row_on_every_map():
+    # The README, under the goal table: "the rollout flies the lowest of every policy here on all
+    # three maps". Read from the rendered rows, learned ones included.
+    import re
+
+    best = {}
+    for line in patrol_goal.render().splitlines()[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        wi = float(re.match(r"[\d.]+", cells[4]).group())
+        if cells[0] not in best or wi < best[cells[0]][1]:
+            best[cells[0]] = (cells[1], wi)
+    assert set(best) == {"Etna", "Alps", "unseen"}
+    assert {policy for policy, _ in best.values()} == {"rollout"}, best

@@ -116,7 +116,8 @@ def _colour(i: int) -> str:
 #: place in a legend), so a label never changes colour between figures.
 POLICY_COLOURS: dict[str, str] = {
     "random": "#7f7f7f", "greedy": "#bcbd22", "lawnmower": "#8c564b", "tour": "#17becf",
-    "planner": "#e377c2", "planner-revisit": "#9467bd", "optimum": "#000000",
+    "planner": "#e377c2", "planner-revisit": "#9467bd", "planner-idleness": "#c51b7d",
+    "rollout": "#4d004b", "optimum": "#000000",
     "dqn": "#1f77b4", "ddqn": "#d62728", "tuned ddqn": "#2ca02c", "patrol ddqn": "#ff7f0e",
     # a bar that is a map (Fig. 5.33: one agent on each), in colours no policy takes
     "etna": "#a6611a", "alps": "#5e3c99",

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numba import njit
@@ -622,6 +622,14 @@ class PatrolDynamics:
         out = np.empty((self.num_envs, N_ACTIONS), dtype=np.float64)
         _preview_rewards_kernel(self.cells_i, self.cells_f, self.env_i, self.neighbours, self.weight, self._p, out)
         return out
+
+    def idleness(self, rows: Any = slice(None)) -> np.ndarray:
+        """(B, N) float: each cell's idleness now as ``weighted_idleness`` counts it
+        (:mod:`etnapatrol.problem.metrics`): the moves since its last visit, or the episode's
+        ``max_steps`` while it has not been visited yet. ``rows`` selects envs (default all)."""
+        visits = self.cells_i[rows, _VISITS]
+        since = self.env_i[rows, _T][:, None] - self.cells_i[rows, _LAST_VISIT]
+        return np.where(visits > 0, since, self.params.max_steps).astype(np.float64)
 
     def legal_moves(self) -> np.ndarray:
         """Boolean (B, 8): which moves are legal from each agent cell."""

@@ -46,7 +46,7 @@ __all__ = [
 
 
 #: The classical policies of :mod:`etnapatrol.classical.baselines`, in the order the figures show them.
-BASELINE_NAMES = ("random", "greedy", "lawnmower", "tour", "planner", "planner-revisit")
+BASELINE_NAMES = ("random", "greedy", "lawnmower", "tour", "planner", "planner-revisit", "planner-idleness", "rollout")
 
 
 def evaluate_baselines(map: str, n_episodes: int, *, relevance: str = "interest", max_steps: int = 300,

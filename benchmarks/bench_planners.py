@@ -1,0 +1,74 @@
+"""What a move costs each planner that searches or scores the map (issue 21).
+
+    python benchmarks/bench_planners.py [--map etna] [--episodes 2] [--horizons 10 100]
+
+Flies whole 300-move episodes (seeds 0..episodes-1) and prints milliseconds a move (act and env
+step together) for the relevance-first planners, the idleness planner, the rollout at each
+horizon and the zero-Q lookahead at depths 2 and 3 (the searches of docs/planners.md), all on the
+same episodes, one after the other in one process so that other load hits them alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+
+import numpy as np
+
+
+class _ZeroQ:
+    name = "zero Q"
+    masks_illegal = True
+
+    def q_values(self, obs):
+        return np.zeros((len(obs), 8))
+
+
+def policies(horizons=(10, 100)):
+    from etnapatrol.classical import make_baseline
+    from etnapatrol.classical.rollout import RolloutPlanner
+    from etnapatrol.learning.lookahead import LookaheadPolicy
+
+    out = {name: make_baseline(name) for name in ("planner", "planner-revisit", "planner-idleness")}
+    out.update({f"rollout, horizon {h}": RolloutPlanner(horizon=h) for h in horizons})
+    out.update({f"lookahead {d}, Q = 0": LookaheadPolicy(_ZeroQ(), depth=d) for d in (2, 3)})
+    return out
+
+
+def ms_per_move(policy, env, episodes: int) -> float:
+    moves, start = 0, time.perf_counter()
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=seed)
+        policy.reset(env)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(policy.act(obs, env, action_mask=env.action_masks()))
+            moves += 1
+            done = terminated or truncated
+    return 1000.0 * (time.perf_counter() - start) / moves
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--map", default="etna")
+    parser.add_argument("--episodes", type=int, default=2, help="300-move episodes a policy (default 2)")
+    parser.add_argument("--horizons", type=int, nargs="+", default=[10, 100], help="rollout horizons")
+    parser.add_argument("--max-steps", type=int, default=300)
+    args = parser.parse_args(argv)
+    from etnapatrol.problem.env import PatrolEnv
+
+    env = PatrolEnv(map=args.map, obs="position", relevance="interest", max_steps=args.max_steps)
+    print(f"{args.map}, {args.episodes} episodes of {args.max_steps} moves, {platform.node()} "
+          f"({platform.machine()}), python {platform.python_version()}")
+    print(f"{'policy':28s} {'ms / move':>10s} {'s / episode':>12s}")
+    for name, policy in policies(tuple(args.horizons)).items():
+        ms_per_move(policy, env, 1)  # warm-up: numba kernels and the routing cache
+        ms = ms_per_move(policy, env, args.episodes)
+        print(f"{name:28s} {ms:10.3f} {ms * args.max_steps / 1000:12.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

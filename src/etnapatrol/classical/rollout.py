@@ -1,0 +1,154 @@
+"""An idleness planner, and rollout improvement over it on the real dynamics (issue 21).
+
+The planners of :mod:`etnapatrol.classical.planners` chase relevance; the figure the patrol is
+judged by is the weighted idleness (:mod:`etnapatrol.problem.metrics`): the mean over moves of
+``sum_c w_c I_c(t) / sum_c w_c``. These two policies aim at it directly.
+
+* :class:`IdlenessPlanner` (``planner-idleness``): at every move, fly toward the cell of highest
+  ``w_c * I_c / d(here, c)**exponent`` by a shortest path, with ``I_c`` the metric's own idleness
+  (moves since the last visit; the episode's length before the first). It keeps no target between
+  moves: it reads the env's visit log only, so it flies a whole batch of simulated envs at once.
+* :class:`RolloutPlanner` (``rollout``): rollout policy improvement (Bertsekas, Tsitsiklis and Wu
+  1997; Tesauro and Galperin 1996) with the idleness planner as the base policy. At each move it
+  copies the env's state into one simulated env per legal move, flies that move and then the base
+  policy for ``horizon - 1`` moves, all in one batch of
+  :class:`~etnapatrol.problem.dynamics.PatrolDynamics`, and flies the move whose rollout
+  accumulates the least weighted idleness, ``sum_k sum_c w_c I_c(t + k)``. The simulator is the
+  model; nothing is learned. The rollout is cut at the episode's end.
+
+Both only make the first moves of shortest paths (or legal first moves), so they never make an
+illegal move; ties go to the lowest cell index or move. Neither draws a random number: a flight is
+determined by its start cell.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..problem.dynamics import N_ACTIONS, PatrolDynamics
+from .routing import routing
+
+__all__ = ["IdlenessPlanner", "RolloutPlanner"]
+
+
+def _dynamics(env) -> PatrolDynamics:
+    return env.unwrapped.dynamics if hasattr(env, "unwrapped") else env.dynamics
+
+
+class _IdlenessScores:
+    """The idleness planner's rule over every env of a :class:`PatrolDynamics` at once."""
+
+    def __init__(self, dynamics: PatrolDynamics, exponent: float):
+        self.distance, self.first_move = routing(dynamics.map.grid)
+        self.weight = dynamics.weight
+        distance = self.distance.astype(np.float64)
+        target = (distance > 0) & dynamics.metric_mask[None, :] & (self.weight > 0)[None, :]
+        with np.errstate(divide="ignore"):
+            # (N, N): row = the drone's cell; 0 where a cell is no target (itself, unreachable,
+            # outside the metric, no relevance)
+            self.discount = np.where(target, distance ** -float(exponent), 0.0)
+        self.weighted_discount = self.discount * self.weight[None, :]
+
+    def moves(self, dynamics: PatrolDynamics, fallback: np.ndarray | None = None) -> np.ndarray:
+        """(B,) the planner's move in each env: the first move toward its best cell; where no cell
+        scores (nothing else reachable), the first legal move, or ``fallback``."""
+        here = dynamics.positions
+        scores = self.weighted_discount[here] * dynamics.idleness()
+        best = np.argmax(scores, axis=1)  # the first maximum: the lowest cell index wins a tie
+        moves = self.first_move[here, best]
+        stuck = scores[np.arange(len(here)), best] <= 0
+        if stuck.any():
+            legal = dynamics.legal_moves()[stuck]
+            moves[stuck] = np.where(legal.any(axis=1), np.argmax(legal, axis=1), 0)
+        return moves
+
+    def cost(self, dynamics: PatrolDynamics) -> np.ndarray:
+        """(B,) ``sum_c w_c I_c`` now: one move's term of the weighted idleness (times sum w)."""
+        return dynamics.idleness() @ self.weight
+
+
+def _check_exponent(exponent) -> float:
+    if isinstance(exponent, bool) or not isinstance(exponent, (int, float)) or not exponent >= 0:
+        raise ValueError(f"exponent={exponent!r}: use a number >= 0 (1: a cell twice as far needs "
+                         f"twice the weighted idleness to be chosen)")
+    return float(exponent)
+
+
+class IdlenessPlanner:
+    """Fly toward the cell of highest ``w_c * I_c / d(here, c)**exponent``, re-chosen every move.
+
+    Args:
+        exponent: how strongly distance discounts a cell's weighted idleness (1 by default; 0:
+            the most idle weighted cell wherever it is).
+    """
+
+    name = "planner-idleness"
+
+    def __init__(self, exponent: float = 1.0):
+        self.exponent = _check_exponent(exponent)
+        self._rule: _IdlenessScores | None = None
+        self._of = None
+
+    def reset(self, env) -> None:
+        dynamics = _dynamics(env)
+        if self._of is not dynamics:
+            self._rule, self._of = _IdlenessScores(dynamics, self.exponent), dynamics
+
+    def act(self, obs, env, action_mask=None) -> int:
+        return int(self._rule.moves(_dynamics(env))[0])
+
+
+class RolloutPlanner:
+    """Rollout improvement over :class:`IdlenessPlanner` on the env's own dynamics.
+
+    Args:
+        horizon: moves each rollout flies (its first move included); 1 is the one-step choice of
+            the neighbour that leaves the least weighted idleness. Each move costs about
+            ``horizon`` batched steps of 8 simulated envs. 100 by default, the shortest horizon of
+            ``scripts/rollout_table.py`` that keeps kappa at 0.95 or more on Etna, the Alps and
+            the unseen map (60 does not on the unseen map).
+        exponent: the base planner's distance exponent.
+    """
+
+    name = "rollout"
+
+    def __init__(self, horizon: int = 100, exponent: float = 1.0):
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"rollout horizon={horizon!r}: use a whole number of moves >= 1 "
+                             f"(100 by default; each move simulates about that many batched steps)")
+        self.horizon = int(horizon)
+        self.exponent = _check_exponent(exponent)
+        self._of = None
+
+    def reset(self, env) -> None:
+        dynamics = _dynamics(env)
+        if self._of is not dynamics:
+            self._sim = PatrolDynamics(dynamics.map, dynamics.params, N_ACTIONS, dynamics.relevance)
+            self._rule = _IdlenessScores(dynamics, self.exponent)
+            self._of = dynamics
+
+    def move_costs(self, env) -> np.ndarray:
+        """(8,) the weighted idleness (times sum w) each first move's rollout accumulates; inf for
+        an illegal move."""
+        base, sim = _dynamics(env), self._sim
+        sim.cells_i[:] = base.cells_i[0]
+        sim.cells_f[:] = base.cells_f[0]
+        sim.env_i[:] = base.env_i[0]
+        sim.env_f[:] = base.env_f[0]
+        legal = sim.legal_moves()[0].copy()
+        cost = np.zeros(N_ACTIONS)
+        moves = np.arange(N_ACTIONS)
+        for k in range(max(min(self.horizon, base.params.max_steps - int(base.elapsed[0])), 1)):
+            if k:
+                moves = self._rule.moves(sim)
+            sim.step(moves, legal)
+            cost += self._rule.cost(sim)
+        return np.where(legal, cost, np.inf)
+
+    def act(self, obs, env, action_mask=None) -> int:
+        cost = self.move_costs(env)
+        if action_mask is not None:
+            cost = np.where(np.asarray(action_mask, dtype=bool), cost, np.inf)
+        if not np.isfinite(cost).any():  # no legal move (a one-cell area)
+            return 0
+        return int(np.argmin(cost))
