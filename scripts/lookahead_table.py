@@ -18,14 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from etnapatrol.files import replace_between, write_between
+from etnapatrol.files import interval_cell, record_flights, replace_between, write_between
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "lookahead"
@@ -69,7 +67,6 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
     zero-Q searches and the classical policies, on both laws) and write their records."""
     from etnapatrol.classical import make_baseline
     from etnapatrol.learning.lookahead import LookaheadPolicy
-    from etnapatrol.measures.evaluation import evaluate_policy
     from etnapatrol.problem.env import PatrolEnv
 
     agent, env, run_hash, gamma = _load(run, runs_dir)
@@ -95,19 +92,14 @@ def measure(run: str, runs_dir: str = "runs", depths=(2, 3), n_episodes: int = 2
     out.mkdir(parents=True, exist_ok=True)
     for law, slug, label, order, make in rows:
         law_env = env if not LAWS[law] else PatrolEnv(**{**env.init_kwargs, **LAWS[law]})
-        start = time.perf_counter()
-        # one episode after the other for every row, so that the seconds compare (same result)
-        result = evaluate_policy(make(), law_env, n_episodes=n_episodes, seed=0, batched=False)
-        seconds = (time.perf_counter() - start) / n_episodes
-        record = {"order": order, "law": law, "label": label, "run": run_hash, "gamma": gamma,
-                  "env": {k: v for k, v in law_env.init_kwargs.items() if k != "map"},
-                  "seconds_per_episode": seconds, "machine": f"{platform.node()} ({platform.machine()})",
-                  "note": note, **result.to_dict()}
         path = out / f"{law_env.patrol_map.name}_{law}_{slug}.json"
-        path.write_text(json.dumps(record, indent=1, default=float) + "\n")
-        s = result.summary()
+        record = record_flights(make(), law_env, n_episodes, path, note, order=order, law=law, label=label,
+                                run=run_hash, gamma=gamma,
+                                env={k: v for k, v in law_env.init_kwargs.items() if k != "map"})
+        s = record["summary"]
         print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
-              f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {seconds:.2f} s/episode", flush=True)
+              f"weighted idleness {s['weighted_idleness']['mean']:.1f}, "
+              f"{record['seconds_per_episode']:.2f} s/episode", flush=True)
 
 
 def with_block(doc: str, table: str) -> str:
@@ -150,12 +142,9 @@ def render(folder: Path = RECORDS) -> str:
              "|---|---|---|---|---|---|"]
     for r in records:
         s = r["summary"]
-
-        def cell(metric, digits=1):
-            return f"{s[metric]['mean']:.{digits}f} [{s[metric]['ci_low']:.{digits}f}, {s[metric]['ci_high']:.{digits}f}]"
-
-        lines.append(f"| {LAW_LABELS[r['law']]} | {_label(r)} | {cell('kappa', 3)} | {cell('t_eff')} | "
-                     f"{cell('weighted_idleness')} | {r['seconds_per_episode']:.2f} |")
+        lines.append(f"| {LAW_LABELS[r['law']]} | {_label(r)} | {interval_cell(s['kappa'], 3)} | "
+                     f"{interval_cell(s['t_eff'])} | {interval_cell(s['weighted_idleness'])} | "
+                     f"{r['seconds_per_episode']:.2f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
-import time
 from pathlib import Path
 
-from etnapatrol.files import replace_between, write_between
+from etnapatrol.files import interval_cell, record_flights, replace_between, write_between
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "rollout"
@@ -39,7 +37,6 @@ def measure(maps=tuple(MAPS), horizons=HORIZONS, n_episodes: int = 20, note: str
     """Fly the classical rows and the rollout at each horizon on each map; write their records."""
     from etnapatrol.classical import make_baseline
     from etnapatrol.classical.rollout import RolloutPlanner
-    from etnapatrol.measures.evaluation import evaluate_policy
     from etnapatrol.problem.env import PatrolEnv
 
     out.mkdir(parents=True, exist_ok=True)
@@ -50,17 +47,13 @@ def measure(maps=tuple(MAPS), horizons=HORIZONS, n_episodes: int = 20, note: str
         rows += [(f"rollout{h}", f"rollout, horizon {h}", h, (m, 10 + i), lambda h=h: RolloutPlanner(horizon=h))
                  for i, h in enumerate(horizons)]
         for slug, label, horizon, order, make in rows:
-            start = time.perf_counter()
-            result = evaluate_policy(make(), env, n_episodes=n_episodes, seed=0, batched=False)
-            seconds = (time.perf_counter() - start) / n_episodes
-            record = {"order": order, "map_key": map_name, "label": label, "horizon": horizon,
-                      "seconds_per_episode": seconds, "machine": f"{platform.node()} ({platform.machine()})",
-                      "note": note, **result.to_dict()}
             path = out / f"{map_name}_{slug}.json"
-            path.write_text(json.dumps(record, indent=1, default=float) + "\n")
-            s = result.summary()
+            record = record_flights(make(), env, n_episodes, path, note, order=order, map_key=map_name,
+                                    label=label, horizon=horizon)
+            s = record["summary"]
             print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
-                  f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {seconds:.2f} s/episode", flush=True)
+                  f"weighted idleness {s['weighted_idleness']['mean']:.1f}, "
+                  f"{record['seconds_per_episode']:.2f} s/episode", flush=True)
 
 
 def with_block(doc: str, table: str) -> str:
@@ -86,16 +79,11 @@ def render(folder: Path = RECORDS) -> str:
              "|---|---|---|---|---|---|"]
     for r in records:
         s = r["summary"]
-
-        def cell(metric, digits=1):
-            return (f"{s[metric]['mean']:.{digits}f} [{s[metric]['ci_low']:.{digits}f}, "
-                    f"{s[metric]['ci_high']:.{digits}f}]")
-
-        wi = cell("weighted_idleness")
+        wi = interval_cell(s["weighted_idleness"])
         if s["weighted_idleness"]["mean"] == best[r["map_key"]]:
             wi = f"**{wi}**"
-        lines.append(f"| {r['map_key'].capitalize()} | {r['label']} | {cell('kappa', 3)} | {cell('t_eff')} | "
-                     f"{wi} | {r['seconds_per_episode']:.2f} |")
+        lines.append(f"| {r['map_key'].capitalize()} | {r['label']} | {interval_cell(s['kappa'], 3)} | "
+                     f"{interval_cell(s['t_eff'])} | {wi} | {r['seconds_per_episode']:.2f} |")
     return "\n".join(lines) + "\n" + _reading(records)
 
 

@@ -10,19 +10,8 @@ from etnapatrol.classical import BASELINES, make_baseline
 from etnapatrol.classical.planners import RelevanceFirstPlanner, RevisitAwarePlanner
 from etnapatrol.measures.evaluation import evaluate_policy
 
-# A corridor of five cells, R_abs0 = 10, 200, 50, 255, 100, flown from its west end.
-CORRIDOR = PatrolMap.from_arrays(np.ones((1, 5), bool), np.array([[10.0, 200, 50, 255, 100]]),
-                                 name="corridor", takeoff=(0, 0))
-
-
-def fly(policy, env, moves, seed=0):
-    env.reset(seed=seed)
-    policy.reset(env)
-    cells = [env.agent_cell[1]]
-    for _ in range(moves):
-        env.step(policy.act(None, env))
-        cells.append(env.agent_cell[1])
-    return cells
+# the five-cell corridor (R_abs0 = 10, 200, 50, 255, 100; w = R_abs0 / 255), flown from its west end
+from corridor import CORRIDOR, fly
 
 
 def test_planner_follows_relevance_over_distance_squared():

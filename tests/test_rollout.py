@@ -4,25 +4,14 @@ flights, the rollout's cost against a replay by hand, the metric it aims at, and
 import numpy as np
 import pytest
 
-from etnapatrol import PatrolEnv, PatrolMap
+from etnapatrol import PatrolEnv
 from etnapatrol.classical import make_baseline
 from etnapatrol.classical.baselines import RandomLegalWalk
 from etnapatrol.classical.rollout import IdlenessPlanner, RolloutPlanner
 from etnapatrol.problem.metrics import path_metrics
 
-# A corridor of five cells, R_abs0 = 10, 200, 50, 255, 100 (w = R_abs0 / 255), flown from its west end.
-CORRIDOR = PatrolMap.from_arrays(np.ones((1, 5), bool), np.array([[10.0, 200, 50, 255, 100]]),
-                                 name="corridor", takeoff=(0, 0))
-
-
-def fly(policy, env, moves, seed=0):
-    env.reset(seed=seed)
-    policy.reset(env)
-    cells = [env.agent_cell[1]]
-    for _ in range(moves):
-        env.step(policy.act(None, env))
-        cells.append(env.agent_cell[1])
-    return cells
+# the five-cell corridor (R_abs0 = 10, 200, 50, 255, 100; w = R_abs0 / 255), flown from its west end
+from corridor import CORRIDOR, fly
 
 
 def test_idleness_planner_follows_weighted_idleness_over_distance():
