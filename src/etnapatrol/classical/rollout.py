@@ -39,19 +39,18 @@ class _IdlenessScores:
     """The idleness planner's rule over every env of a :class:`PatrolDynamics` at once."""
 
     def __init__(self, dynamics: PatrolDynamics, exponent: float):
-        self.distance, self.first_move = routing(dynamics.map.grid)
+        distance, self.first_move = routing(dynamics.map.grid)
         self.weight = dynamics.weight
-        distance = self.distance.astype(np.float64)
+        distance = distance.astype(np.float64)
         target = (distance > 0) & dynamics.metric_mask[None, :] & (self.weight > 0)[None, :]
         with np.errstate(divide="ignore"):
-            # (N, N): row = the drone's cell; 0 where a cell is no target (itself, unreachable,
-            # outside the metric, no relevance)
-            self.discount = np.where(target, distance ** -float(exponent), 0.0)
-        self.weighted_discount = self.discount * self.weight[None, :]
+            # (N, N): row = the drone's cell; w_c / d**exponent, 0 where a cell is no target
+            # (itself, unreachable, outside the metric, no relevance)
+            self.weighted_discount = np.where(target, distance ** -float(exponent), 0.0) * self.weight[None, :]
 
-    def moves(self, dynamics: PatrolDynamics, fallback: np.ndarray | None = None) -> np.ndarray:
+    def moves(self, dynamics: PatrolDynamics) -> np.ndarray:
         """(B,) the planner's move in each env: the first move toward its best cell; where no cell
-        scores (nothing else reachable), the first legal move, or ``fallback``."""
+        scores (nothing else reachable), the first legal move."""
         here = dynamics.positions
         scores = self.weighted_discount[here] * dynamics.idleness()
         best = np.argmax(scores, axis=1)  # the first maximum: the lowest cell index wins a tie
@@ -131,10 +130,7 @@ class RolloutPlanner:
         """(8,) the weighted idleness (times sum w) each first move's rollout accumulates; inf for
         an illegal move."""
         base, sim = _dynamics(env), self._sim
-        sim.cells_i[:] = base.cells_i[0]
-        sim.cells_f[:] = base.cells_f[0]
-        sim.env_i[:] = base.env_i[0]
-        sim.env_f[:] = base.env_f[0]
+        sim.broadcast_from(base)
         legal = sim.legal_moves()[0].copy()
         cost = np.zeros(N_ACTIONS)
         moves = np.arange(N_ACTIONS)

@@ -94,11 +94,7 @@ class LookaheadPolicy:
         base, sim = base_env.dynamics, self._simulator(env)
         params = base.params
         masked = action_mask is not None or self.masks_illegal
-        # Every row starts from the env's state.
-        sim.cells_i[:] = base.cells_i[0]
-        sim.cells_f[:] = base.cells_f[0]
-        sim.env_i[:] = base.env_i[0]
-        sim.env_f[:] = base.env_f[0]
+        sim.broadcast_from(base)  # every row starts from the env's state
         rows = np.arange(len(self.sequences))
         returns = np.zeros(len(rows))
         allowed = np.ones(len(rows), dtype=bool)

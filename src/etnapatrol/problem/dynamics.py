@@ -623,6 +623,15 @@ class PatrolDynamics:
         _preview_rewards_kernel(self.cells_i, self.cells_f, self.env_i, self.neighbours, self.weight, self._p, out)
         return out
 
+    def broadcast_from(self, other: "PatrolDynamics", row: int = 0) -> None:
+        """Put env ``row`` of ``other`` (same map and parameters) into every env of this batch: the
+        searches over the real dynamics (the lookahead, the rollout) start each simulated env from
+        the env's state so."""
+        self.cells_i[:] = other.cells_i[row]
+        self.cells_f[:] = other.cells_f[row]
+        self.env_i[:] = other.env_i[row]
+        self.env_f[:] = other.env_f[row]
+
     def idleness(self, rows: Any = slice(None)) -> np.ndarray:
         """(B, N) float: each cell's idleness now as ``weighted_idleness`` counts it
         (:mod:`etnapatrol.problem.metrics`): the moves since its last visit, or the episode's
