@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from etnapatrol.files import interval_cell, record_flights, replace_between, write_between
+from etnapatrol.files import replace_between, write_between
+from etnapatrol.measures.evaluation import interval_cell, record_flights
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "lookahead"

@@ -19,7 +19,8 @@ import json
 import sys
 from pathlib import Path
 
-from etnapatrol.files import interval_cell, record_flights, replace_between, write_between
+from etnapatrol.files import replace_between, write_between
+from etnapatrol.measures.evaluation import interval_cell, record_flights
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "rollout"

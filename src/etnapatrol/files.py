@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "interval_cell", "record_flights", "replace_between", "table_script", "torch_save_atomic",
+__all__ = ["atomic_path", "replace_between", "table_script", "torch_save_atomic",
            "write_between", "write_json_atomic"]
 
 
@@ -94,27 +94,3 @@ def table_script(description: str, render, path: Path, start: str, end: str, arg
     else:
         print(table, end="")
     return 0
-
-
-def interval_cell(stat: dict, digits: int = 1) -> str:
-    """``mean [ci_low, ci_high]`` of a summary entry (``EvaluationResult.summary()[metric]``)."""
-    return f"{stat['mean']:.{digits}f} [{stat['ci_low']:.{digits}f}, {stat['ci_high']:.{digits}f}]"
-
-
-def record_flights(policy: Any, env: Any, n_episodes: int, path: Path, note: str = "", **fields: Any) -> dict:
-    """Fly ``policy`` for ``n_episodes`` seeded episodes (seeds 0.., one after the other, so that
-    the seconds of two records compare) and write its record to ``path``: ``fields``, the seconds
-    an episode took, the machine, ``note`` (what ran beside) and the evaluation
-    (``EvaluationResult.to_dict()``). Returns the record. What the flown-policy tables of
-    ``scripts/`` (lookahead_table, rollout_table) read."""
-    import platform
-    import time
-
-    from .measures.evaluation import evaluate_policy
-
-    start = time.perf_counter()
-    result = evaluate_policy(policy, env, n_episodes=n_episodes, seed=0, batched=False)
-    record = {**fields, "seconds_per_episode": (time.perf_counter() - start) / n_episodes,
-              "machine": f"{platform.node()} ({platform.machine()})", "note": note, **result.to_dict()}
-    Path(path).write_text(json.dumps(record, indent=1, default=float) + "\n")
-    return record

@@ -17,6 +17,8 @@ takes the start reading (the env's random start cells, or the map's take-off cel
 from __future__ import annotations
 
 import json
+import platform
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -39,6 +41,8 @@ __all__ = [
     "difference_interval",
     "evaluate_policy",
     "get_protocol",
+    "interval_cell",
+    "record_flights",
     "seed_interval",
     "summarize",
     "trend_verdict",
@@ -398,3 +402,24 @@ def _result(policy, env, seed, masked, log, returns, visits, interest, paths) ->
     return EvaluationResult(policy=_policy_name(policy), seed=seed, masked=masked, metrics=metrics,
                             visit_counts=visits, final_interest=interest, paths=paths,
                             map_name=env.patrol_map.name)
+
+
+def interval_cell(stat: dict, digits: int = 1) -> str:
+    """``mean [ci_low, ci_high]`` of a summary entry (``EvaluationResult.summary()[metric]``)."""
+    return f"{stat['mean']:.{digits}f} [{stat['ci_low']:.{digits}f}, {stat['ci_high']:.{digits}f}]"
+
+
+def record_flights(policy: Any, env: PatrolEnv, n_episodes: int, path: Path, note: str = "", /,
+                   **fields: Any) -> dict:
+    """Fly ``policy`` for ``n_episodes`` seeded episodes (seeds 0.., one after the other, so that
+    the seconds of two records compare) and write its record to ``path``: ``fields``, the seconds
+    an episode took, the machine, ``note`` (what ran beside) and the evaluation
+    (``EvaluationResult.to_dict()``). Returns the record. What the flown-policy tables of
+    ``scripts/`` (lookahead_table, rollout_table) read."""
+    start = time.perf_counter()
+    result = evaluate_policy(policy, env, n_episodes=n_episodes, seed=0, batched=False)
+    record = {**fields, "seconds_per_episode": (time.perf_counter() - start) / n_episodes,
+              "machine": f"{platform.node()} ({platform.machine()})", "note": note, **result.to_dict()}
+    with atomic_path(Path(path)) as tmp:
+        tmp.write_text(json.dumps(record, indent=1, default=float) + "\n")
+    return record
