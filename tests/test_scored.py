@@ -1,0 +1,100 @@
+"""The scored planner (etnapatrol.classical.scored) and the policy search for its coefficients
+(etnapatrol.runs.policy_search): the hand coefficients are the idleness planner, move for move; a
+coefficient flies the way its formula says on the corridor; the batched flight measures what
+evaluate_policy measures; the search holds the test's starts out, improves on the hand planner,
+repeats itself under a seed; files and bad input fail in one line."""
+
+import json
+
+import numpy as np
+import pytest
+
+from etnapatrol import PatrolEnv
+from etnapatrol.classical import make_baseline
+from etnapatrol.classical.scored import HAND, Coefficients, ScoredPlanner
+from etnapatrol.measures.evaluation import evaluate_policy
+from etnapatrol.runs.policy_search import (HELD_OUT, SearchResult, fly_weighted_idleness, held_out_starts,
+                                           load_planner, search_coefficients, training_starts)
+
+from corridor import CORRIDOR, fly
+
+
+@pytest.fixture(scope="module")
+def etna():
+    return PatrolEnv(map="etna", obs="position", relevance="interest", max_steps=300)
+
+
+def test_the_hand_coefficients_fly_the_idleness_planner_move_for_move(etna):
+    ours = evaluate_policy(ScoredPlanner(HAND), etna, n_episodes=4, seed=0, batched=False)
+    hand = evaluate_policy(make_baseline("planner-idleness"), etna, n_episodes=4, seed=0, batched=False)
+    assert all(np.array_equal(a, b) for a, b in zip(ours.paths, hand.paths))
+
+
+def test_the_distance_coefficient_trades_relevance_for_nearness_on_the_corridor():
+    # From cell 0 at t=0 every cell is unvisited (I = 300); w = 10, 200, 50, 255, 100 (/255).
+    # The hand rule w I / d picks cell 1 (200 / 1 beats 255 / 3). With distance 0 the score is w I
+    # alone: cell 3 (255) is the target, and the planner flies straight to it.
+    env = PatrolEnv(map=CORRIDOR, obs="position", start="takeoff")
+    assert fly(ScoredPlanner(HAND), env, 1) == [0, 1]
+    assert fly(ScoredPlanner(Coefficients(distance=0.0)), env, 3) == [0, 1, 2, 3]
+
+
+def test_the_batched_flight_measures_what_evaluate_policy_measures(etna):
+    coefficients = Coefficients(weight=0.7, arrive=0.5, distance=1.2, left=-0.4, near=0.8, log_ell=0.5)
+    result = evaluate_policy(ScoredPlanner(coefficients), etna, n_episodes=3, seed=0, batched=False)
+    starts = np.array([path[0] for path in result.paths])  # (row, column) of each episode's start
+    measured = fly_weighted_idleness(etna, coefficients, starts[:, 0] * etna.dynamics.width + starts[:, 1])
+    np.testing.assert_allclose(measured, result.metrics["weighted_idleness"], rtol=1e-12)
+    assert result.metrics["illegal_moves"].sum() == 0
+
+
+def test_training_starts_hold_the_tests_starts_out(etna):
+    held = held_out_starts(etna)
+    assert 1 < len(held) <= HELD_OUT
+    starts = training_starts(etna, 200, np.random.default_rng(0))
+    assert not set(starts.tolist()) & held
+    assert set(starts.tolist()) <= set(etna.dynamics.start_cells.tolist())
+
+
+def test_the_search_improves_on_the_idleness_planner_and_repeats_under_a_seed(etna):
+    first = search_coefficients(etna, seed=3, n_starts=3, generations=2)
+    assert first.training_wi < first.hand_training_wi  # 2 generations of 24 candidates are enough
+    assert first.history == sorted(first.history, reverse=True)  # the best never gets worse
+    again = search_coefficients(etna, seed=3, n_starts=3, generations=2)
+    assert again.coefficients == first.coefficients and again.training_wi == first.training_wi
+
+
+def test_a_search_saves_and_loads_and_bad_files_say_what_is_wrong(tmp_path):
+    result = SearchResult(coefficients=Coefficients(near=0.5), maps=["etna"], seed=0, training_wi=1.0,
+                          hand_training_wi=2.0, n_starts=1, generations=1, evaluations=1, seconds=0.1)
+    path = result.save(tmp_path / "s.json")
+    planner = load_planner(path)
+    assert planner.name == "planner-learned" and planner.coefficients == Coefficients(near=0.5)
+    with pytest.raises(FileNotFoundError, match="scorer_table.py --measure"):
+        load_planner(tmp_path / "missing.json")
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not a readable scored-planner file"):
+        load_planner(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ValueError, match="not a scored-planner file"):
+        load_planner(tmp_path / "other.json")
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(weight="1"), "weight='1': use a finite number"),
+    (dict(distance=float("nan")), "distance=nan"),
+    (dict(arrive=-1.0), "arrive=-1.0: use a number >= 0"),
+    (dict(left=True), "left=True"),
+])
+def test_bad_coefficients_say_which_and_why(bad, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        Coefficients(**bad)
+
+
+def test_unknown_coefficients_and_search_arguments_are_refused(etna):
+    with pytest.raises(ValueError, match=r"unknown coefficients \['speed'\]"):
+        Coefficients.from_dict({"speed": 1.0})
+    with pytest.raises(ValueError, match="generations=0: use a whole number >= 1"):
+        search_coefficients(etna, generations=0)
+    with pytest.raises(ValueError, match="name at least one map"):
+        search_coefficients([])
