@@ -310,6 +310,29 @@ def test_export_flies_a_run_with_lookahead(capsys, tmp_path, trained_runs):
     assert "--lookahead searches a trained single-drone agent's Q-values" in capsys.readouterr().err
 
 
+def test_export_flies_a_learned_planner_from_its_search_file(capsys, tmp_path):
+    from etnapatrol.classical.scored import Coefficients
+    from etnapatrol.runs.policy_search import SearchResult
+
+    search = SearchResult(coefficients=Coefficients(distance=1.3, near=0.5), maps=["etna", "alps"], seed=0,
+                          training_wi=1.0, hand_training_wi=2.0, n_starts=1, generations=1, evaluations=1,
+                          seconds=0.1).save(tmp_path / "pooled.json")
+    out = tmp_path / "learned.plan"
+    assert main(["export", "--policy", "planner-learned", "--weights", str(search), "--map", "alps",
+                 "--moves", "40", "-o", str(out)]) == 0
+    assert "planner-learned on alps, 40 moves" in capsys.readouterr().out
+    assert len(read_plan(out)["items"]) > 2  # take-off, waypoints, return to launch
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    for argv, message in [([], "give its file with --weights"),
+                          (["--weights", str(tmp_path / "none.json")], "no such scored-planner file"),
+                          (["--weights", str(tmp_path / "bad.json")], "not a scored-planner file")]:
+        assert main(["export", "--policy", "planner-learned", *argv, "-o", str(tmp_path / "x.plan")]) == 2
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and message in lines[0], lines
+    assert main(["export", "--policy", "tour", "--weights", str(search), "-o", str(tmp_path / "x.plan")]) == 2
+    assert "use it with one of them" in capsys.readouterr().err
+
+
 def test_export_errors_are_one_line(capsys, tmp_path, trained_runs):
     cases = [
         (["--policy", "tour", "-o", str(tmp_path / "x.kml")], "add --format"),

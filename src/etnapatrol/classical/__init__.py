@@ -9,6 +9,9 @@
 - :mod:`~etnapatrol.classical.planners`: the relevance-first planners.
 - :mod:`~etnapatrol.classical.rollout`: the idleness planner, and rollout improvement over it on
   the real dynamics.
+- :mod:`~etnapatrol.classical.scored`: the idleness planner's rule widened to six coefficients;
+  learned ones come from :mod:`etnapatrol.runs.policy_search` (not in :data:`BASELINES`: a
+  learned planner is flown from its search's file).
 
 The registry of them all by name is here: :data:`BASELINES` and :func:`make_baseline` (what the
 CLI, the study and the bounds of :mod:`etnapatrol.measures.optimum` list). A new classical policy

@@ -43,9 +43,12 @@ def register(subparsers) -> None:
     p.add_argument("--policy", metavar="NAME",
                    help="a baseline instead of a run: random, greedy, lawnmower, tour, or any name "
                         "`etnapatrol baselines` knows; or general: a trained general agent (--weights, "
-                        "else the latest finished general run under --dir) on any map that fits its window")
+                        "else the latest finished general run under --dir) on any map that fits its window; "
+                        "or planner-learned: the scored planner of a policy search (--weights FILE.json, "
+                        "e.g. results/scorer/search/pooled_seed0.json), on any map")
     p.add_argument("--weights", type=Path, default=None, metavar="PATH",
-                   help="--policy general: a general run's folder, its agent.pt, or a kept policy file")
+                   help="--policy general: a general run's folder, its agent.pt, or a kept policy file; "
+                        "--policy planner-learned: a policy search's file")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
     p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
@@ -94,6 +97,10 @@ def _format(args) -> str:
     return by_suffix[suffix]
 
 
+#: The --policy name of the scored planner whose coefficients a policy search learned.
+LEARNED_PLANNER = "planner-learned"
+
+
 def run_export(args) -> int:
     from ..field.export import patrol_path, write_patrol
     from ..problem.maps import load_map, map_frame
@@ -116,16 +123,15 @@ def run_export(args) -> int:
     if args.start is not None and len(args.start) > 1:
         raise UserError(f"--start names {len(args.start)} cells for one drone; give one, or --drones {len(args.start)}")
     args.start = args.start[0] if args.start else None
-    if args.weights is not None and args.policy != "general":
-        raise UserError("--weights names a general agent's weights; use it with --policy general")
+    if args.weights is not None and args.policy not in ("general", LEARNED_PLANNER):
+        raise UserError("--weights names a general agent's weights (--policy general) or a policy search's "
+                        f"file (--policy {LEARNED_PLANNER}); use it with one of them")
     if args.policy == "general":
         path = _general_path(args)
     elif args.policy is not None:
-        from ..classical import make_baseline
-
         patrol_map = load_map(args.map or "etna")
         map_frame(patrol_map)   # a map without an anchor fails before any flying
-        policy = make_baseline(args.policy)
+        policy = _learned_planner(args.weights) if args.policy == LEARNED_PLANNER else _baseline(args.policy)
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
         path = _run_path(args)
@@ -144,6 +150,26 @@ def run_export(args) -> int:
     if stuck:
         print(f"etnapatrol export: warning: {stuck}", file=sys.stderr)
     return 0
+
+
+def _baseline(name: str):
+    from ..classical import make_baseline
+
+    return make_baseline(name)
+
+
+def _learned_planner(weights):
+    """The scored planner of a saved policy search (etnapatrol.runs.policy_search)."""
+    from ..runs.policy_search import load_planner
+
+    if weights is None:
+        raise UserError(f"--policy {LEARNED_PLANNER} flies the coefficients of a policy search: give its file "
+                        f"with --weights, e.g. --weights results/scorer/search/pooled_seed0.json "
+                        f"(made by scripts/scorer_table.py --measure)")
+    try:
+        return load_planner(weights)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UserError(f"--weights: {exc}") from None
 
 
 def _masking(path) -> str:

@@ -10,6 +10,8 @@
 - :mod:`~etnapatrol.runs.progress`: the progress bars of one run or a plan of runs.
 - :mod:`~etnapatrol.runs.training`: :func:`~etnapatrol.runs.training.train`, the loop around
   ``DQNAgent.learn`` with its log, evaluations, checkpoints and resume.
+- :mod:`~etnapatrol.runs.policy_search`: the scored planner's coefficients learned on the
+  weighted idleness (:func:`~etnapatrol.runs.policy_search.search_coefficients`).
 - :mod:`~etnapatrol.runs.executors`: :func:`~etnapatrol.runs.executors.train_many` behind a
   local or Ray executor.
 
