@@ -36,13 +36,17 @@ MAPS = {"etna": "etna", "alps": "alps", "unseen": str(ROOT / "results" / "genera
 TRAINED = {"etna": ("etna",), "alps": ("alps",), "pooled": ("etna", "alps")}
 #: (map flown, search): the per-map planners on their maps, the pooled one on all three
 FLIGHTS = (("etna", "etna"), ("alps", "alps"), ("etna", "pooled"), ("alps", "pooled"), ("unseen", "pooled"))
+#: the flights of the rollout over the learned planner (about 4 s an episode alone, 12 beside two runs)
+ROLLOUT_FLIGHTS = (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled"))
 SEEDS = (0, 1, 2, 3, 4)
 METRICS = ("kappa", "t_eff", "weighted_idleness")
 
 
 def measure(seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
-            generations: int = 15, n_starts: int = 16) -> None:
-    """Search each seed's coefficients (skipping a search already saved) and fly them."""
+            generations: int = 15, n_starts: int = 16, rollout: bool = True) -> None:
+    """Search each seed's coefficients and fly them, then (``rollout``) fly the rollout over them,
+    seed by seed; a search or a record already saved is kept, so a stopped measure resumes."""
+    from etnapatrol.classical.scored import ScoredRollout
     from etnapatrol.problem.env import PatrolEnv
     from etnapatrol.runs.policy_search import SearchResult, search_coefficients
 
@@ -57,12 +61,17 @@ def measure(seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECOR
             result.save(path)
             print(f"{path.name}: training WI {result.training_wi:.1f} (idleness planner "
                   f"{result.hand_training_wi:.1f}), {result.seconds:.0f} s", flush=True)
-        for map_name, trained in FLIGHTS:
+        flights = [(m, t, "") for m, t in FLIGHTS] + [(m, t, "_rollout") for m, t in ROLLOUT_FLIGHTS if rollout]
+        for map_name, trained, kind in flights:
+            path = out / f"{map_name}_{trained}{kind}_seed{seed}.json"
+            if path.is_file():
+                continue
             result = SearchResult.load(out / "search" / f"{trained}_seed{seed}.json")
             env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
-            path = out / f"{map_name}_{trained}_seed{seed}.json"
-            record = record_flights(result.planner(), env, n_episodes, path, note, map_key=map_name,
-                                    trained=trained, trained_on=result.maps, seed=seed,
+            policy = (ScoredRollout(result.coefficients, name="rollout over planner-learned") if kind
+                      else result.planner())
+            record = record_flights(policy, env, n_episodes, path, note, map_key=map_name, trained=trained,
+                                    trained_on=result.maps, seed=seed, kind=kind.strip("_") or "planner",
                                     coefficients=result.coefficients.to_dict())
             s = record["summary"]
             print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
@@ -73,11 +82,15 @@ def _summary(path: Path) -> dict:
     return json.loads(path.read_text())["summary"]
 
 
-def over_seeds(map_name: str, trained: str, folder: Path = RECORDS) -> tuple[int, dict] | None:
-    """(seeds, metric -> (mean of seed means, 95% interval over seeds)) of a row; None if unmeasured."""
-    files = sorted(folder.glob(f"{map_name}_{trained}_seed*.json"))
+def over_seeds(map_name: str, trained: str, kind: str = "", folder: Path = RECORDS) -> tuple[int, dict] | None:
+    """(seeds, metric -> (mean of the seed means, its 95% interval over seeds)) of a row; one seed:
+    its mean and its interval over the episodes; None if unmeasured."""
+    files = sorted(folder.glob(f"{map_name}_{trained}{kind}_seed*.json"))
     if not files:
         return None
+    if len(files) == 1:
+        s = _summary(files[0])
+        return 1, {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}
     values = {}
     for metric in METRICS:
         means = np.array([_summary(f)[metric]["mean"] for f in files])
@@ -89,34 +102,45 @@ def _cell(value, digits: int) -> str:
     return f"{value[0]:.{digits}f} [{value[1]:.{digits}f}, {value[2]:.{digits}f}]"
 
 
+def _row(map_name: str, label: str, seeds, values: dict) -> str:
+    return (f"| {map_name.capitalize()} | {label} | {seeds} | "
+            + " | ".join(_cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
+
+
 def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
+    """The table: on each map the idleness planner and the rollout (results/rollout/), then each
+    learned planner and the rollout over it, mean [95% interval over seeds]; and one sentence per
+    learned row against the hand planner it generalises and the rollout."""
     lines = ["| map | policy | seeds | kappa | T_eff | weighted idleness |", "|---|---|---|---|---|---|"]
-    verdicts = []
+    readings = []
     for map_name in MAPS:
-        reference = {}
+        reference = {slug: _summary(rollout / f"{map_name}_{slug}.json") for slug in ("planner-idleness", "rollout100")}
         for slug, label in (("planner-idleness", "planner-idleness (the hand coefficients)"),
-                            ("rollout100", "rollout, horizon 100")):
-            s = _summary(rollout / f"{map_name}_{slug}.json")
-            reference[slug] = s
-            lines.append(f"| {map_name.capitalize()} | {label} | | " + " | ".join(
-                _cell((s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]), 3 if m == "kappa" else 1) for m in METRICS) + " |")
-        for trained in ("etna", "alps", "pooled"):
-            row = over_seeds(map_name, trained, folder)
-            if row is None:
-                continue
-            n, values = row
-            where = ("trained on this map" if trained == map_name else
-                     f"trained on {' and '.join(m.capitalize() for m in TRAINED[trained])}"
+                            ("rollout100", "rollout over planner-idleness, horizon 100")):
+            s = reference[slug]
+            lines.append(_row(map_name, label, "", {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}))
+        for trained in TRAINED:
+            where = ("searched on this map" if trained == map_name else
+                     f"searched on {' and '.join(m.capitalize() for m in TRAINED[trained])}"
                      + (", never on this map" if map_name not in TRAINED[trained] else ""))
-            lines.append(f"| {map_name.capitalize()} | planner-learned, {where} | {n} | " + " | ".join(
-                _cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
-            base = reference["planner-idleness"]["weighted_idleness"]["mean"]
-            roll = reference["rollout100"]["weighted_idleness"]["mean"]
-            wi = values["weighted_idleness"][0]
-            verdicts.append(f"{map_name.capitalize()} ({where}): {wi:.1f}, {100 * (wi / base - 1):+.1f}% against "
-                            f"the idleness planner's {base:.1f}, {100 * (wi / roll - 1):+.1f}% against the rollout's "
-                            f"{roll:.1f}")
-    return "\n".join(lines) + "\n\nWeighted idleness of the learned planner (mean over seeds): " + "; ".join(verdicts) + ".\n"
+            for kind, label, against in (("", f"planner-learned, {where}", "planner-idleness"),
+                                         ("_rollout", f"rollout over planner-learned ({where}), horizon 100",
+                                          "rollout100")):
+                row = over_seeds(map_name, trained, kind, folder)
+                if row is None:
+                    continue
+                lines.append(_row(map_name, label, row[0], row[1]))
+                wi, wi_low, wi_high = row[1]["weighted_idleness"]
+                ref = reference[against]["weighted_idleness"]["mean"]
+                roll = reference["rollout100"]["weighted_idleness"]["mean"]
+                text = f"{map_name.capitalize()}, {label}: {wi:.1f}, {100 * (wi / ref - 1):+.1f}% against {against}'s {ref:.1f}"
+                if against != "rollout100":
+                    text += f", {100 * (wi / roll - 1):+.1f}% against the rollout's {roll:.1f}"
+                elif wi_high < roll:
+                    text += " (its interval below the rollout's mean)"
+                readings.append(text)
+    return ("\n".join(lines) + "\n\nWeighted idleness (mean over seeds), from the records: "
+            + "; ".join(readings) + ".\n")
 
 
 def with_block(doc: str, table: str) -> str:

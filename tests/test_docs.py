@@ -180,6 +180,7 @@ def _script(name: str):
     ("planners_table", "planners.md", ()),                          # the planners flown again
     ("lookahead_table", "planners.md", (ROOT / "results" / "lookahead",)),  # from the committed records
     ("rollout_table", "planners.md", (ROOT / "results" / "rollout",)),      # from the committed records
+    ("scorer_table", "planners.md", (ROOT / "results" / "scorer",)),        # from the committed records
 ])
 def test_a_generated_table_is_what_its_script_gives(name, page, args):
     module = _script(name)

@@ -11,7 +11,8 @@ import pytest
 
 from etnapatrol import PatrolEnv
 from etnapatrol.classical import make_baseline
-from etnapatrol.classical.scored import HAND, Coefficients, ScoredPlanner
+from etnapatrol.classical.rollout import RolloutPlanner
+from etnapatrol.classical.scored import HAND, Coefficients, ScoredPlanner, ScoredRollout
 from etnapatrol.measures.evaluation import evaluate_policy
 from etnapatrol.runs.policy_search import (HELD_OUT, SearchResult, fly_weighted_idleness, held_out_starts,
                                            load_planner, search_coefficients, training_starts)
@@ -28,6 +29,13 @@ def test_the_hand_coefficients_fly_the_idleness_planner_move_for_move(etna):
     ours = evaluate_policy(ScoredPlanner(HAND), etna, n_episodes=4, seed=0, batched=False)
     hand = evaluate_policy(make_baseline("planner-idleness"), etna, n_episodes=4, seed=0, batched=False)
     assert all(np.array_equal(a, b) for a, b in zip(ours.paths, hand.paths))
+
+
+def test_the_rollout_over_the_hand_coefficients_is_the_rollout():
+    env = PatrolEnv(map="alps", obs="position", relevance="interest", max_steps=60)
+    ours = evaluate_policy(ScoredRollout(HAND, horizon=20), env, n_episodes=2, seed=0, batched=False)
+    theirs = evaluate_policy(RolloutPlanner(horizon=20), env, n_episodes=2, seed=0, batched=False)
+    assert all(np.array_equal(a, b) for a, b in zip(ours.paths, theirs.paths))
 
 
 def test_the_distance_coefficient_trades_relevance_for_nearness_on_the_corridor():

@@ -22,11 +22,11 @@ from dataclasses import asdict, astuple, dataclass, fields
 
 import numpy as np
 
-from ..problem.dynamics import PatrolDynamics
-from .rollout import _dynamics
+from ..problem.dynamics import N_ACTIONS, PatrolDynamics
+from .rollout import RolloutPlanner, _dynamics
 from .routing import routing
 
-__all__ = ["Coefficients", "HAND", "CellScores", "ScoredPlanner"]
+__all__ = ["Coefficients", "HAND", "CellScores", "ScoredPlanner", "ScoredRollout"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,10 @@ class CellScores:
             moves[stuck] = np.where(legal.any(axis=1), np.argmax(legal, axis=1), 0)
         return moves
 
+    def cost(self, dynamics: PatrolDynamics) -> np.ndarray:
+        """(B,) ``sum_c w_c I_c`` now: one move's term of the weighted idleness (times sum w)."""
+        return dynamics.idleness() @ self.weight
+
 
 class ScoredPlanner:
     """Fly toward the cell of highest score under ``coefficients`` (a :class:`Coefficients`, or a
@@ -142,3 +146,20 @@ class ScoredPlanner:
 
     def act(self, obs, env, action_mask=None) -> int:
         return int(self._rule.moves(_dynamics(env))[0])
+
+
+class ScoredRollout(RolloutPlanner):
+    """Rollout improvement (:class:`~etnapatrol.classical.rollout.RolloutPlanner`) with the scored
+    planner under ``coefficients`` as its base policy; at :data:`HAND`, the ``rollout`` itself."""
+
+    def __init__(self, coefficients: Coefficients | dict = HAND, horizon: int = 100, name: str = "rollout-scored"):
+        super().__init__(horizon=horizon)
+        self.coefficients = ScoredPlanner(coefficients).coefficients
+        self.name = name
+
+    def reset(self, env) -> None:
+        dynamics = _dynamics(env)
+        if self._of is not dynamics:
+            self._sim = PatrolDynamics(dynamics.map, dynamics.params, N_ACTIONS, dynamics.relevance)
+            self._rule = CellScores(dynamics, self.coefficients)
+            self._of = dynamics
