@@ -82,10 +82,11 @@ def _learned(map_name: str) -> list[tuple[str, dict[str, tuple[float, float, flo
         depth = path.stem.rsplit("lookahead", 1)[1]
         values = {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in ("kappa", "t_eff", "weighted_idleness")}
         rows.append((f"`patrol` agent + lookahead {depth} (1 seed, run {data['run']})", values))
-    files = _seed_files(SCORER, f"{map_name}_{map_name}")
-    if files:
-        rows.append((f"`planner-learned`, 6 coefficients by policy search on this map ({len(files)} seeds)",
-                     _over_seeds(files)))
+    for kind, label in (("", "`planner-learned`, 6 coefficients by policy search on this map"),
+                        ("_rollout", "rollout over `planner-learned` (searched on this map)")):
+        files = _seed_files(SCORER, f"{map_name}_{map_name}{kind}")
+        if files:
+            rows.append((f"{label} ({len(files)} seed{'s' * (len(files) > 1)})", _over_seeds(files)))
     return rows
 
 
@@ -149,11 +150,13 @@ def _unseen_rows() -> list[str]:
         if m_values is not None:
             searched.append((f"`patrol` agent trained on this map + lookahead {depth} ({len(map_files)} "
                              f"seed{'s' * (len(map_files) > 1)})", m_values, _verdict(m_values, classical)))
-    learned = _seed_files(SCORER, "unseen_pooled")
-    if learned:
-        values = _over_seeds(learned)
-        rows.append((f"`planner-learned`, searched on Etna and the Alps, never on this map ({len(learned)} seeds)",
-                     values, _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
+    for kind, label in (("", "`planner-learned`, searched on Etna and the Alps, never on this map"),
+                        ("_rollout", "rollout over `planner-learned` (searched on Etna and the Alps)")):
+        learned = _seed_files(SCORER, f"unseen_pooled{kind}")
+        if learned:
+            values = _over_seeds(learned)
+            rows.append((f"{label} ({len(learned)} seed{'s' * (len(learned) > 1)})", values,
+                         _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
     if p_values is not None:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,
                      _verdict(p_values, classical)))

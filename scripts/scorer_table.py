@@ -107,11 +107,35 @@ def _row(map_name: str, label: str, seeds, values: dict) -> str:
             + " | ".join(_cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
 
 
+def _searches(folder: Path) -> str:
+    """One sentence: how large the searches were, what they cost, what ran beside, and the
+    seconds an episode of each kind of flight took."""
+    searches = [json.loads(p.read_text()) for p in sorted((folder / "search").glob("*.json"))]
+    flights = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    if not searches or not flights:
+        return "(no searches yet: run `python scripts/scorer_table.py --measure`)"
+    seconds = {t: [s["seconds"] for s in searches if s["maps"] == list(TRAINED[t])] for t in TRAINED}
+    spans = ", ".join(f"{t} {min(v):.0f} to {max(v):.0f} s" for t, v in seconds.items() if v)
+    per = {kind: [f["seconds_per_episode"] for f in flights if f.get("kind", "planner") == kind]
+           for kind in ("planner", "rollout")}
+    notes = sorted({f["note"] for f in flights if f["note"]})
+    return (f"{len(searches)} searches, each over {searches[0]['n_starts']} training starts a map for "
+            f"{searches[0]['generations']} generations ({searches[0]['evaluations']} candidate flights); "
+            f"seconds a search: {spans}. Seconds an episode: learned planner "
+            f"{min(per['planner']):.2f} to {max(per['planner']):.2f}"
+            + (f", rollout over it {min(per['rollout']):.1f} to {max(per['rollout']):.1f}" if per["rollout"] else "")
+            + f", on {flights[0]['machine']}" + (f" ({'; '.join(notes)})" if notes else "")
+            + f". Interest relevance, {flights[0]['n_episodes']} episodes of 300 moves from the seeded starts "
+            f"0..{flights[0]['n_episodes'] - 1}, held out of training; mean [95% interval over seeds] (one seed: "
+            f"over its episodes).")
+
+
 def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
     """The table: on each map the idleness planner and the rollout (results/rollout/), then each
     learned planner and the rollout over it, mean [95% interval over seeds]; and one sentence per
     learned row against the hand planner it generalises and the rollout."""
-    lines = ["| map | policy | seeds | kappa | T_eff | weighted idleness |", "|---|---|---|---|---|---|"]
+    lines = [_searches(folder), "", "| map | policy | seeds | kappa | T_eff | weighted idleness |",
+             "|---|---|---|---|---|---|"]
     readings = []
     for map_name in MAPS:
         reference = {slug: _summary(rollout / f"{map_name}_{slug}.json") for slug in ("planner-idleness", "rollout100")}

@@ -77,16 +77,31 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
     assert "item 6 **met** (WI +7% against the per-map agent + lookahead 2)" in rows[1]
 
 
-def test_the_rollout_flies_the_lowest_weighted_idleness_of_every_row_on_every_map():
-    # The README, under the goal table: "the rollout flies the lowest of every policy here on all
-    # three maps". Read from the rendered rows, learned ones included.
+def _rows():
+    """(map, policy, (WI mean, low, high), verdict) of each rendered row of the goal table."""
     import re
 
-    best = {}
+    rows = []
     for line in patrol_goal.render().splitlines()[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
-        wi = float(re.match(r"[\d.]+", cells[4]).group())
-        if cells[0] not in best or wi < best[cells[0]][1]:
-            best[cells[0]] = (cells[1], wi)
-    assert set(best) == {"Etna", "Alps", "unseen"}
-    assert {policy for policy, _ in best.values()} == {"rollout"}, best
+        wi = tuple(float(x) for x in re.findall(r"[\d.]+", cells[4]))
+        rows.append((cells[0], cells[1], wi, cells[5]))
+    return rows
+
+
+def test_the_readmes_reading_of_the_learned_planner_is_the_records():
+    # The README, under the goal table: planner-learned "beats every other classical policy on each
+    # map"; "as the rollout's base it beats the rollout on the Alps and the unseen map, not on
+    # Etna"; "no row meets T_eff".
+    rows = _rows()
+    classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
+    for map_name in ("Etna", "Alps", "unseen"):
+        learned = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("`planner-learned`")]
+        assert len(learned) == 1, (map_name, learned)
+        others = [wi[0] for (m, p), wi in classical.items() if m == map_name and p != "rollout"]
+        assert learned[0][0] < min(others), (map_name, learned, others)
+        over = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")]
+        assert len(over) == 1, (map_name, over)
+        below = over[0][2] < classical[(map_name, "rollout")][0]  # its interval below the rollout's mean
+        assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
+    assert all("T_eff" in verdict for _, _, _, verdict in rows if verdict)

@@ -106,3 +106,29 @@ def test_unknown_coefficients_and_search_arguments_are_refused(etna):
         search_coefficients(etna, generations=0)
     with pytest.raises(ValueError, match="name at least one map"):
         search_coefficients([])
+
+
+def test_docs_reading_of_the_learned_planner_is_the_committed_records():
+    # docs/planners.md: the search lowers the hand planner's weighted idleness on every map, most on
+    # the Alps; searched on Etna and the Alps together it flies each within 1% of the planner
+    # searched on it alone, and the unseen map below the hand planner.
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("scorer_table", root / "scripts" / "scorer_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+
+    def wi(map_name, trained, kind=""):
+        return table.over_seeds(map_name, trained, kind)[1]["weighted_idleness"][0]
+
+    def hand(map_name):
+        return json.loads((table.ROLLOUT / f"{map_name}_planner-idleness.json").read_text())["summary"][
+            "weighted_idleness"]["mean"]
+
+    gain = {m: 1 - wi(m, m) / hand(m) for m in ("etna", "alps")}
+    assert all(g > 0 for g in gain.values()) and gain["alps"] > gain["etna"], gain
+    for m in ("etna", "alps"):
+        assert abs(wi(m, "pooled") / wi(m, m) - 1) < 0.01, m
+    assert wi("unseen", "pooled") < hand("unseen")

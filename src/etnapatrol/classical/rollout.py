@@ -48,11 +48,15 @@ class _IdlenessScores:
             # (itself, unreachable, outside the metric, no relevance)
             self.weighted_discount = np.where(target, distance ** -float(exponent), 0.0) * self.weight[None, :]
 
+    def scores(self, dynamics: PatrolDynamics) -> np.ndarray:
+        """(B, N) each cell's score from each env's drone, ``w_c I_c / d**exponent``; 0 where no target."""
+        return self.weighted_discount[dynamics.positions] * dynamics.idleness()
+
     def moves(self, dynamics: PatrolDynamics) -> np.ndarray:
         """(B,) the planner's move in each env: the first move toward its best cell; where no cell
         scores (nothing else reachable), the first legal move."""
         here = dynamics.positions
-        scores = self.weighted_discount[here] * dynamics.idleness()
+        scores = self.scores(dynamics)
         best = np.argmax(scores, axis=1)  # the first maximum: the lowest cell index wins a tie
         moves = self.first_move[here, best]
         stuck = scores[np.arange(len(here)), best] <= 0
@@ -91,7 +95,11 @@ class IdlenessPlanner:
     def reset(self, env) -> None:
         dynamics = _dynamics(env)
         if self._of is not dynamics:
-            self._rule, self._of = _IdlenessScores(dynamics, self.exponent), dynamics
+            self._rule, self._of = self._make_rule(dynamics), dynamics
+
+    def _make_rule(self, dynamics: PatrolDynamics) -> _IdlenessScores:
+        """The batched rule it flies (a subclass's scores: :mod:`etnapatrol.classical.scored`)."""
+        return _IdlenessScores(dynamics, self.exponent)
 
     def act(self, obs, env, action_mask=None) -> int:
         return int(self._rule.moves(_dynamics(env))[0])
@@ -123,8 +131,12 @@ class RolloutPlanner:
         dynamics = _dynamics(env)
         if self._of is not dynamics:
             self._sim = PatrolDynamics(dynamics.map, dynamics.params, N_ACTIONS, dynamics.relevance)
-            self._rule = _IdlenessScores(dynamics, self.exponent)
+            self._rule = self._make_rule(dynamics)
             self._of = dynamics
+
+    def _make_rule(self, dynamics: PatrolDynamics) -> _IdlenessScores:
+        """The base policy's batched rule (a subclass's: :class:`etnapatrol.classical.scored.ScoredRollout`)."""
+        return _IdlenessScores(dynamics, self.exponent)
 
     def move_costs(self, env) -> np.ndarray:
         """(8,) the weighted idleness (times sum w) each first move's rollout accumulates; inf for

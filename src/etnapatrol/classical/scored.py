@@ -22,8 +22,8 @@ from dataclasses import asdict, astuple, dataclass, fields
 
 import numpy as np
 
-from ..problem.dynamics import N_ACTIONS, PatrolDynamics
-from .rollout import RolloutPlanner, _dynamics
+from ..problem.dynamics import PatrolDynamics
+from .rollout import IdlenessPlanner, RolloutPlanner, _IdlenessScores
 from .routing import routing
 
 __all__ = ["Coefficients", "HAND", "CellScores", "ScoredPlanner", "ScoredRollout"]
@@ -72,10 +72,12 @@ class Coefficients:
 HAND = Coefficients()
 
 
-class CellScores:
-    """The planner's rule over every env of a :class:`PatrolDynamics` at once."""
+class CellScores(_IdlenessScores):
+    """The planner's rule over every env of a :class:`PatrolDynamics` at once: the idleness
+    planner's move rule and rollout cost (``moves``, ``cost``) over these scores."""
 
     def __init__(self, dynamics: PatrolDynamics, coefficients: Coefficients = HAND):
+        # the base's own table (w / d**exponent) is not built: ``static`` and ``scores`` replace it
         c = self.coefficients = coefficients
         distance, self.first_move = routing(dynamics.map.grid)
         self.weight = dynamics.weight
@@ -86,7 +88,8 @@ class CellScores:
         # (N, N), row = the drone's cell: the factors that do not change, d**-a_d * w**a_w (in the
         # idleness planner's order of products, so that HAND flies it to the last bit); 0 where
         # no target
-        self.static = np.where(target, self.distance ** -c.distance, 0.0) * (np.where(self.weight > 0, self.weight, 1.0) ** c.weight)[None, :]
+        relevance = np.where(self.weight > 0, self.weight, 1.0) ** c.weight
+        self.static = np.where(target, self.distance ** -c.distance, 0.0) * relevance[None, :]
         self.kernel = None
         if c.near:
             reach = d >= 0
@@ -95,8 +98,8 @@ class CellScores:
             self.kernel *= (self.weight / max(self.weight.sum(), 1e-12))[None, :]
 
     def scores(self, dynamics: PatrolDynamics) -> np.ndarray:
-        """(B, N) each cell's score (the exponential of the module's formula) from each env's
-        drone; 0 for a cell that is no target."""
+        """(B, N) each cell's score (the module's formula) from each env's drone; 0 for a cell
+        that is no target."""
         c = self.coefficients
         here = dynamics.positions
         idle = dynamics.idleness()
@@ -108,44 +111,18 @@ class CellScores:
             s *= (1e-3 + idle @ self.kernel.T) ** c.near
         return s
 
-    def moves(self, dynamics: PatrolDynamics) -> np.ndarray:
-        """(B,) the first move toward each env's best cell; the first legal move where no cell scores."""
-        here = dynamics.positions
-        s = self.scores(dynamics)
-        best = np.argmax(s, axis=1)  # the first maximum: the lowest cell index wins a tie
-        moves = self.first_move[here, best]
-        stuck = s[np.arange(len(here)), best] <= 0
-        if stuck.any():
-            legal = dynamics.legal_moves()[stuck]
-            moves[stuck] = np.where(legal.any(axis=1), np.argmax(legal, axis=1), 0)
-        return moves
 
-    def cost(self, dynamics: PatrolDynamics) -> np.ndarray:
-        """(B,) ``sum_c w_c I_c`` now: one move's term of the weighted idleness (times sum w)."""
-        return dynamics.idleness() @ self.weight
-
-
-class ScoredPlanner:
+class ScoredPlanner(IdlenessPlanner):
     """Fly toward the cell of highest score under ``coefficients`` (a :class:`Coefficients`, or a
     dict of them), re-chosen every move. ``name`` says where the coefficients came from."""
 
     def __init__(self, coefficients: Coefficients | dict = HAND, name: str = "planner-scored"):
-        if isinstance(coefficients, dict):
-            coefficients = Coefficients.from_dict(coefficients)
-        if not isinstance(coefficients, Coefficients):
-            raise TypeError(f"coefficients: a Coefficients or a dict of them, not {type(coefficients).__name__}")
-        self.coefficients = coefficients
+        super().__init__()
+        self.coefficients = _coefficients(coefficients)
         self.name = name
-        self._rule: CellScores | None = None
-        self._of = None
 
-    def reset(self, env) -> None:
-        dynamics = _dynamics(env)
-        if self._of is not dynamics:
-            self._rule, self._of = CellScores(dynamics, self.coefficients), dynamics
-
-    def act(self, obs, env, action_mask=None) -> int:
-        return int(self._rule.moves(_dynamics(env))[0])
+    def _make_rule(self, dynamics: PatrolDynamics) -> CellScores:
+        return CellScores(dynamics, self.coefficients)
 
 
 class ScoredRollout(RolloutPlanner):
@@ -154,12 +131,16 @@ class ScoredRollout(RolloutPlanner):
 
     def __init__(self, coefficients: Coefficients | dict = HAND, horizon: int = 100, name: str = "rollout-scored"):
         super().__init__(horizon=horizon)
-        self.coefficients = ScoredPlanner(coefficients).coefficients
+        self.coefficients = _coefficients(coefficients)
         self.name = name
 
-    def reset(self, env) -> None:
-        dynamics = _dynamics(env)
-        if self._of is not dynamics:
-            self._sim = PatrolDynamics(dynamics.map, dynamics.params, N_ACTIONS, dynamics.relevance)
-            self._rule = CellScores(dynamics, self.coefficients)
-            self._of = dynamics
+    def _make_rule(self, dynamics: PatrolDynamics) -> CellScores:
+        return CellScores(dynamics, self.coefficients)
+
+
+def _coefficients(coefficients) -> Coefficients:
+    if isinstance(coefficients, dict):
+        coefficients = Coefficients.from_dict(coefficients)
+    if not isinstance(coefficients, Coefficients):
+        raise TypeError(f"coefficients: a Coefficients or a dict of them, not {type(coefficients).__name__}")
+    return coefficients
