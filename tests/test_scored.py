@@ -86,6 +86,11 @@ def test_a_search_saves_and_loads_and_bad_files_say_what_is_wrong(tmp_path):
     (tmp_path / "other.json").write_text(json.dumps({"format": "something else"}))
     with pytest.raises(ValueError, match="not a scored-planner file"):
         load_planner(tmp_path / "other.json")
+    damaged = json.loads(path.read_text())
+    del damaged["seed"]
+    (tmp_path / "damaged.json").write_text(json.dumps(damaged))
+    with pytest.raises(ValueError, match="a damaged scored-planner file"):
+        load_planner(tmp_path / "damaged.json")
 
 
 @pytest.mark.parametrize("bad, message", [

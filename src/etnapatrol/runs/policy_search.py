@@ -129,7 +129,10 @@ class SearchResult:
                              f"{data.get('format') if isinstance(data, dict) else None!r}, not {FORMAT!r})")
         data = dict(data)
         data.pop("format")
-        return cls(coefficients=Coefficients.from_dict(data.pop("coefficients")), **data)
+        try:
+            return cls(coefficients=Coefficients.from_dict(data.pop("coefficients")), **data)
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{path}: a damaged scored-planner file ({err}); search again") from None
 
 
 def load_planner(path) -> ScoredPlanner:
