@@ -56,6 +56,7 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
                             for m, v in (("kappa", kappa), ("t_eff", t_eff), ("weighted_idleness", wi))}}
 
     monkeypatch.setattr(patrol_goal, "GENERAL", tmp_path)
+    monkeypatch.setattr(patrol_goal, "SCORER", tmp_path / "scorer")  # no learned planner yet
     assert "not measured" in patrol_goal._unseen_rows()[0]
     (tmp_path / "general_seed0.json").write_text(json.dumps(record(0.96, 60.0, 125.0)))
     (tmp_path / "per_map_seed0.json").write_text(json.dumps(record(0.99, 50.0, 120.0)))
@@ -75,6 +76,14 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
     rows = patrol_goal._unseen_rows()
     assert len(rows) == 5 and "`patrol` agent trained on this map + lookahead 2 (1 seed)" in rows[3]
     assert "item 6 **met** (WI +7% against the per-map agent + lookahead 2)" in rows[1]
+    # the learned planner searched on other maps (scripts/scorer_table.py) is held to both goals too,
+    # over its seeds, after the general agent's rows
+    (tmp_path / "scorer").mkdir()
+    for seed, wi in enumerate((100.0, 104.0)):
+        (tmp_path / "scorer" / f"unseen_pooled_seed{seed}.json").write_text(json.dumps(record(0.99, 55.0, wi)))
+    rows = patrol_goal._unseen_rows()
+    assert len(rows) == 6 and "`planner-learned`, searched on Etna and the Alps, never on this map (2 seeds)" in rows[2]
+    assert "| **met**; item 6 **met** (WI -15% against the per-map agent) |" in rows[2]
 
 
 def _rows():
