@@ -157,7 +157,8 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
                 wi, wi_low, wi_high = row[1]["weighted_idleness"]
                 ref = reference[against]["weighted_idleness"]["mean"]
                 roll = reference["rollout100"]["weighted_idleness"]["mean"]
-                text = f"{map_name.capitalize()}, {label}: {wi:.1f}, {100 * (wi / ref - 1):+.1f}% against {against}'s {ref:.1f}"
+                name = "the rollout" if against == "rollout100" else against
+                text = f"{map_name.capitalize()}, {label}: {wi:.1f}, {100 * (wi / ref - 1):+.1f}% against {name}'s {ref:.1f}"
                 if against != "rollout100":
                     text += f", {100 * (wi / roll - 1):+.1f}% against the rollout's {roll:.1f}"
                 elif wi_high < roll:
