@@ -150,12 +150,12 @@ def _unseen_rows() -> list[str]:
         if m_values is not None:
             searched.append((f"`patrol` agent trained on this map + lookahead {depth} ({len(map_files)} "
                              f"seed{'s' * (len(map_files) > 1)})", m_values, _verdict(m_values, classical)))
-    for kind, label in (("", "`planner-learned`, searched on Etna and the Alps, never on this map"),
-                        ("_rollout", "rollout over `planner-learned` (searched on Etna and the Alps)")):
+    for kind, policy in (("", "`planner-learned`, searched on Etna and the Alps, never on this map"),
+                         ("_rollout", "rollout over `planner-learned` (searched on Etna and the Alps)")):
         learned = _seed_files(SCORER, f"unseen_pooled{kind}")
         if learned:
             values = _over_seeds(learned)
-            rows.append((f"{label} ({len(learned)} seed{'s' * (len(learned) > 1)})", values,
+            rows.append((f"{policy} ({len(learned)} seed{'s' * (len(learned) > 1)})", values,
                          _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
     if p_values is not None:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,
