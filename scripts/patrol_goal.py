@@ -21,10 +21,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 
 from etnapatrol.files import table_script
-from etnapatrol.measures.evaluation import seed_interval
+from etnapatrol.measures.evaluation import over_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 PATROL = ROOT / "results" / "patrol"
@@ -53,16 +52,8 @@ def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
 
 
 def _over_seeds(files: list[Path]) -> dict[str, tuple[float, float, float]]:
-    """metric -> (mean of the seed means, its 95% interval over seeds); one seed: its mean and
-    its interval over the episodes (a seed interval of one seed has zero width)."""
-    if len(files) == 1:
-        s = _summary(files[0])
-        return {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}
-    values = {}
-    for metric in METRICS:
-        means = np.array([_summary(f)[metric]["mean"] for f in files])
-        values[metric] = (float(means.mean()), *seed_interval(means))
-    return values
+    """metric -> (mean of the seed means, its 95% interval over seeds) of the records ``files``."""
+    return over_seeds([_summary(f) for f in files], METRICS)
 
 
 def _seed_files(folder: Path, prefix: str) -> list[Path]:
@@ -80,7 +71,7 @@ def _learned(map_name: str) -> list[tuple[str, dict[str, tuple[float, float, flo
         data = json.loads(path.read_text())
         s = data["summary"]
         depth = path.stem.rsplit("lookahead", 1)[1]
-        values = {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in ("kappa", "t_eff", "weighted_idleness")}
+        values = over_seeds([s], METRICS)
         rows.append((f"`patrol` agent + lookahead {depth} (1 seed, run {data['run']})", values))
     for kind, label in (("", "`planner-learned`, 6 coefficients by policy search on this map"),
                         ("_rollout", "rollout over `planner-learned` (searched on this map)")):
@@ -161,7 +152,7 @@ def _unseen_rows() -> list[str]:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,
                      _verdict(p_values, classical)))
     rows += searched
-    rows += [(name, {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}, "")
+    rows += [(name, over_seeds([s], METRICS), "")
              for name, s in classical.items()]
     return [f"| {label} | {name} | {_cell(v['kappa'], 3)} | {_cell(v['t_eff'], 1)} | "
             f"{_cell(v['weighted_idleness'], 1)} | {verdict} |" for name, v, verdict in rows]
@@ -180,7 +171,7 @@ def render() -> str:
             lines.append(f"| {label} | {name} | {_cell(values['kappa'], 3)} | {_cell(values['t_eff'], 1)} | "
                          f"{_cell(values['weighted_idleness'], 1)} | {_verdict(values, classical)} |")
         for name, s in classical.items():
-            values = {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in ("kappa", "t_eff", "weighted_idleness")}
+            values = over_seeds([s], METRICS)
             lines.append(f"| {label} | {name} | {_cell(values['kappa'], 3)} | {_cell(values['t_eff'], 1)} | "
                          f"{_cell(values['weighted_idleness'], 1)} | |")
     lines += _unseen_rows()

@@ -20,10 +20,8 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from etnapatrol.files import replace_between, write_between
-from etnapatrol.measures.evaluation import record_flights, seed_interval
+from etnapatrol.measures.evaluation import over_seeds, record_flights
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "scorer"
@@ -82,20 +80,11 @@ def _summary(path: Path) -> dict:
     return json.loads(path.read_text())["summary"]
 
 
-def over_seeds(map_name: str, trained: str, kind: str = "", folder: Path = RECORDS) -> tuple[int, dict] | None:
+def seed_row(map_name: str, trained: str, kind: str = "", folder: Path = RECORDS) -> tuple[int, dict] | None:
     """(seeds, metric -> (mean of the seed means, its 95% interval over seeds)) of a row; one seed:
     its mean and its interval over the episodes; None if unmeasured."""
     files = sorted(folder.glob(f"{map_name}_{trained}{kind}_seed*.json"))
-    if not files:
-        return None
-    if len(files) == 1:
-        s = _summary(files[0])
-        return 1, {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}
-    values = {}
-    for metric in METRICS:
-        means = np.array([_summary(f)[metric]["mean"] for f in files])
-        values[metric] = (float(means.mean()), *seed_interval(means))
-    return len(files), values
+    return (len(files), over_seeds([_summary(f) for f in files], METRICS)) if files else None
 
 
 def _cell(value, digits: int) -> str:
@@ -141,8 +130,7 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
         reference = {slug: _summary(rollout / f"{map_name}_{slug}.json") for slug in ("planner-idleness", "rollout100")}
         for slug, label in (("planner-idleness", "planner-idleness (the hand coefficients)"),
                             ("rollout100", "rollout over planner-idleness, horizon 100")):
-            s = reference[slug]
-            lines.append(_row(map_name, label, "", {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in METRICS}))
+            lines.append(_row(map_name, label, "", over_seeds([reference[slug]], METRICS)))
         for trained in TRAINED:
             where = ("searched on this map" if trained == map_name else
                      f"searched on {' and '.join(m.capitalize() for m in TRAINED[trained])}"
@@ -150,7 +138,7 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
             for kind, label, against in (("", f"planner-learned, {where}", "planner-idleness"),
                                          ("_rollout", f"rollout over planner-learned ({where}), horizon 100",
                                           "rollout100")):
-                row = over_seeds(map_name, trained, kind, folder)
+                row = seed_row(map_name, trained, kind, folder)
                 if row is None:
                     continue
                 lines.append(_row(map_name, label, row[0], row[1]))

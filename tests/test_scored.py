@@ -126,7 +126,7 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
     spec.loader.exec_module(table)
 
     def wi(map_name, trained, kind=""):
-        return table.over_seeds(map_name, trained, kind)[1]["weighted_idleness"][0]
+        return table.seed_row(map_name, trained, kind)[1]["weighted_idleness"][0]
 
     def hand(map_name):
         return json.loads((table.ROLLOUT / f"{map_name}_planner-idleness.json").read_text())["summary"][

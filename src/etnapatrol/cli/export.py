@@ -129,9 +129,11 @@ def run_export(args) -> int:
     if args.policy == "general":
         path = _general_path(args)
     elif args.policy is not None:
+        from ..classical import make_baseline
+
         patrol_map = load_map(args.map or "etna")
         map_frame(patrol_map)   # a map without an anchor fails before any flying
-        policy = _learned_planner(args.weights) if args.policy == LEARNED_PLANNER else _baseline(args.policy)
+        policy = _learned_planner(args.weights) if args.policy == LEARNED_PLANNER else make_baseline(args.policy)
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
         path = _run_path(args)
@@ -150,12 +152,6 @@ def run_export(args) -> int:
     if stuck:
         print(f"etnapatrol export: warning: {stuck}", file=sys.stderr)
     return 0
-
-
-def _baseline(name: str):
-    from ..classical import make_baseline
-
-    return make_baseline(name)
 
 
 def _learned_planner(weights):

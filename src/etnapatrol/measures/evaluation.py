@@ -42,6 +42,7 @@ __all__ = [
     "evaluate_policy",
     "get_protocol",
     "interval_cell",
+    "over_seeds",
     "record_flights",
     "seed_interval",
     "summarize",
@@ -137,6 +138,22 @@ def seed_interval(seed_means: np.ndarray, confidence: float = 0.95, n_resamples:
     0.167] was drawn for a kappa before). With few seeds it is narrower than a t interval, so
     read it with the seed means beside it (every table and figure gives them)."""
     return confidence_interval(seed_means, confidence, n_resamples=n_resamples, seed=seed)
+
+
+def over_seeds(summaries: list[dict], metrics) -> dict[str, tuple[float, float, float]]:
+    """metric -> (mean of the seed means, its 95% interval over seeds) of per-seed summaries
+    (``EvaluationResult.summary()``, one a seed); one summary: its mean and its interval over the
+    episodes (an interval over one seed has zero width). What the tables of learned rows read."""
+    if not summaries:
+        raise ValueError("over_seeds: no summaries (no seed recorded)")
+    if len(summaries) == 1:
+        s = summaries[0]
+        return {m: (s[m]["mean"], s[m]["ci_low"], s[m]["ci_high"]) for m in metrics}
+    values = {}
+    for metric in metrics:
+        means = np.array([s[metric]["mean"] for s in summaries])
+        values[metric] = (float(means.mean()), *seed_interval(means))
+    return values
 
 
 def difference_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95, n_resamples: int = 10_000,
