@@ -69,6 +69,21 @@ def test_reference_implementation_by_hand():
     assert m.full_coverage_step == 2
 
 
+@pytest.mark.parametrize("revisit, lower", [(15, True), (19, True), (21, False), (250, False)])
+def test_a_revisit_lowers_t_eff_only_before_twice_the_first_visit(revisit, lower):
+    # docs/planners.md (the front of T_eff against the weighted idleness): a cell's term is L / n
+    # (its last visit over its visits), so a second visit at t lowers it from L only if
+    # t / 2 < L, here t < 20; a late revisit of a cell covered early raises T_eff, while it lowers
+    # the weighted idleness (the revisit ends a wait). The other cells are visited once, early.
+    grid = np.ones((1, 3), bool)
+    once = {(0, 0): [10], (0, 1): [1], (0, 2): [2]}
+    twice = {**once, (0, 0): [10, revisit]}
+    before = metrics_from_visit_times(once, np.full((1, 3), 255.0), grid, elapsed=300)
+    after = metrics_from_visit_times(twice, np.full((1, 3), 255.0), grid, elapsed=300)
+    assert (after.t_eff < before.t_eff) == lower
+    assert after.avg_idleness < before.avg_idleness
+
+
 def test_transit_cells_count_in_no_metric():
     grid = np.ones((1, 3), bool)
     transit = np.array([[False, True, False]])

@@ -14,8 +14,8 @@ from etnapatrol.classical import make_baseline
 from etnapatrol.classical.rollout import RolloutPlanner
 from etnapatrol.classical.scored import HAND, Coefficients, ScoredPlanner, ScoredRollout
 from etnapatrol.measures.evaluation import evaluate_policy
-from etnapatrol.runs.policy_search import (HELD_OUT, SearchResult, fly_weighted_idleness, held_out_starts,
-                                           load_planner, search_coefficients, training_starts)
+from etnapatrol.runs.policy_search import (HELD_OUT, SearchResult, fly_metrics, fly_weighted_idleness,
+                                           held_out_starts, load_planner, search_coefficients, training_starts)
 
 from corridor import CORRIDOR, fly
 
@@ -54,6 +54,9 @@ def test_the_batched_flight_measures_what_evaluate_policy_measures(etna):
     measured = fly_weighted_idleness(etna, coefficients, starts[:, 0] * etna.dynamics.width + starts[:, 1])
     np.testing.assert_allclose(measured, result.metrics["weighted_idleness"], rtol=1e-12)
     assert result.metrics["illegal_moves"].sum() == 0
+    flown = fly_metrics(etna, coefficients, starts[:, 0] * etna.dynamics.width + starts[:, 1])
+    for metric in ("weighted_idleness", "kappa", "t_eff"):
+        np.testing.assert_allclose(flown[metric], result.metrics[metric], rtol=1e-12, err_msg=metric)
 
 
 def test_training_starts_hold_the_tests_starts_out(etna):
@@ -70,6 +73,24 @@ def test_the_search_improves_on_the_idleness_planner_and_repeats_under_a_seed(et
     assert first.history == sorted(first.history, reverse=True)  # the best never gets worse
     again = search_coefficients(etna, seed=3, n_starts=3, generations=2)
     assert again.coefficients == first.coefficients and again.training_wi == first.training_wi
+
+
+def test_a_t_eff_weight_buys_t_eff_with_weighted_idleness_and_the_kappa_floor_holds(etna):
+    # Two searches from the same seed and starts, one on the weighted idleness alone and one on
+    # WI + 4 T_eff: the second ends at a lower training T_eff and a higher weighted idleness (the
+    # two figures trade), and each reports its own figures; a floor above every candidate's kappa
+    # costs the penalty, so the objective's history lies above the floor-free one.
+    plain = search_coefficients(etna, seed=1, n_starts=3, generations=2)
+    traded = search_coefficients(etna, seed=1, n_starts=3, generations=2, t_eff_weight=4.0)
+    assert traded.training_t_eff < plain.training_t_eff and traded.training_wi > plain.training_wi
+    assert traded.history[-1] == pytest.approx(traded.training_wi + 4.0 * traded.training_t_eff)
+    assert plain.t_eff_weight == 0.0 and traded.t_eff_weight == 4.0
+    floored = search_coefficients(etna, seed=1, n_starts=3, generations=2, min_kappa=1.0)
+    assert floored.min_kappa == 1.0 and floored.history[-1] >= plain.history[-1]
+    for bad, message in ((dict(t_eff_weight=-1.0), "t_eff_weight=-1.0: use a finite number >= 0"),
+                         (dict(min_kappa=1.5), "min_kappa=1.5: use a number from 0 to 1")):
+        with pytest.raises(ValueError, match=message):
+            search_coefficients(etna, **bad)
 
 
 def test_a_search_saves_and_loads_and_bad_files_say_what_is_wrong(tmp_path):
@@ -137,3 +158,33 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
     for m in ("etna", "alps"):
         assert abs(wi(m, "pooled") / wi(m, m) - 1) < 0.01, m
     assert wi("unseen", "pooled") < hand("unseen")
+
+
+def test_docs_reading_of_the_t_eff_front_is_the_committed_records():
+    # docs/planners.md (T_eff against the weighted idleness): no searched point and no switch
+    # enters the goal's corner (T_eff below the best classical one at kappa >= 0.95 and weighted
+    # idleness below the best classical one); a weight on T_eff lowers T_eff and raises the
+    # weighted idleness; the planner's coverage followed by 50 moves of patrol gives back most of
+    # its T_eff advantage.
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("scorer_front", root / "scripts" / "scorer_front.py")
+    front = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(front)
+    doc = (root / "docs" / "planners.md").read_text()
+    assert front.render() in doc, "run python scripts/scorer_front.py --write"
+    for map_name in front.MAPS:
+        classical = front._classical(map_name)
+        _, t_best = front._best(classical, "t_eff", front.KAPPA_FLOOR)
+        _, w_best = front._best(classical, "weighted_idleness")
+        searched = {lam: v for lam, _, v in front.points(map_name)}
+        switched = {(then, at): v for then in front.THEN for at, v in front.switch_points(map_name, then)}
+        assert set(searched) == set(front.LAMBDAS) and len(switched) == sum(map(len, front.THEN.values()))
+        for v in [*searched.values(), *switched.values()]:
+            assert not (v["t_eff"][0] < t_best and v["weighted_idleness"][0] < w_best), (map_name, v)
+        plain, heavy = searched[0.0], searched[max(front.LAMBDAS)]
+        assert heavy["t_eff"][0] < plain["t_eff"][0] and heavy["weighted_idleness"][0] > plain["weighted_idleness"][0]
+        alone, patrol, late = (switched[("learned", k)]["t_eff"][0] for k in (300, 0, 250))
+        assert (late - alone) / (patrol - alone) > 0.5, (map_name, alone, patrol, late)
