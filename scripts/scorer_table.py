@@ -4,6 +4,7 @@ own map and, trained on Etna and the Alps together, on the unseen map; beside th
 planner it starts from and the rollout.
 
     python scripts/scorer_table.py --measure [--seeds 0 1 2 3 4] [--note "..."]
+    python scripts/scorer_table.py --multi etna alps unseen [--seeds ...]   # the rollout over two bases
     python scripts/scorer_table.py [--write]          # the table from results/scorer/
 
 Each seed searches three times: on Etna, on the Alps, and on both (``pooled``). Each search's
@@ -11,6 +12,11 @@ result is results/scorer/search/<trained>_seed<S>.json; each flight record (20 e
 moves from the seeded starts 0..19, held out of training, interest relevance) is
 results/scorer/<map>_<trained>_seed<S>.json, with the seconds an episode took beside whatever ran
 (``--note``).
+
+``--multi`` flies the rollout over two bases, the learned planner and the hand one
+(``etnapatrol.classical.rollout.MultiBaseRollout``), into results/scorer/<map>_<trained>_multi_seed<S>.json,
+and once a map its control, the rollout over three hand bases (planner-idleness at the distance
+exponents 1, 0.5 and 2), into results/rollout/<map>_multi-hand.json (a row of the rollout table too).
 """
 
 from __future__ import annotations
@@ -36,6 +42,11 @@ TRAINED = {"etna": ("etna",), "alps": ("alps",), "pooled": ("etna", "alps")}
 FLIGHTS = (("etna", "etna"), ("alps", "alps"), ("etna", "pooled"), ("alps", "pooled"), ("unseen", "pooled"))
 #: the flights of the rollout over the learned planner (about 4 s an episode alone, 12 beside two runs)
 ROLLOUT_FLIGHTS = (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled"))
+#: the flights of the rollout over two bases, the learned planner and the hand one (about twice
+#: the rollout's cost), and its control: the rollout over three hand bases (planner-idleness at the
+#: distance exponents 1, 0.5 and 2), in results/rollout/<map>_multi-hand.json
+MULTI_FLIGHTS = (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled"))
+CONTROL_EXPONENTS = (1.0, 0.5, 2.0)
 SEEDS = (0, 1, 2, 3, 4)
 METRICS = ("kappa", "t_eff", "weighted_idleness")
 
@@ -76,6 +87,43 @@ def measure(seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECOR
                   f"weighted idleness {s['weighted_idleness']['mean']:.1f}", flush=True)
 
 
+def measure_multi(maps, seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
+                  rollout: Path = ROLLOUT) -> None:
+    """Fly the rollout over the learned and the hand planner on ``maps`` (of MULTI_FLIGHTS), seed by
+    seed, and once per map its control over three hand bases; a record already saved is kept."""
+    from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
+    from etnapatrol.classical.scored import ScoredRollout
+    from etnapatrol.problem.env import PatrolEnv
+    from etnapatrol.runs.policy_search import SearchResult
+
+    for map_name, trained in MULTI_FLIGHTS:
+        if map_name not in maps:
+            continue
+        env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
+        control = rollout / f"{map_name}_multi-hand.json"
+        if not control.is_file():
+            policy = MultiBaseRollout([RolloutPlanner(exponent=e) for e in CONTROL_EXPONENTS],
+                                      name="rollout over planner-idleness at exponents 1, 0.5, 2")
+            record_flights(policy, env, n_episodes, control, note, order=(list(MAPS).index(map_name), 20),
+                           map_key=map_name, label="rollout over 3 hand bases (planner-idleness at exponents 1, "
+                           "0.5, 2), horizon 100", horizon=100, kind="multi-hand", exponents=list(CONTROL_EXPONENTS))
+            print(f"{control.name}: weighted idleness "
+                  f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
+        for seed in seeds:
+            path = out / f"{map_name}_{trained}_multi_seed{seed}.json"
+            if path.is_file():
+                continue
+            result = SearchResult.load(out / "search" / f"{trained}_seed{seed}.json")
+            policy = MultiBaseRollout([ScoredRollout(result.coefficients), RolloutPlanner()],
+                                      name="rollout over planner-learned and planner-idleness")
+            record = record_flights(policy, env, n_episodes, path, note, map_key=map_name, trained=trained,
+                                    trained_on=result.maps, seed=seed, kind="multi",
+                                    coefficients=result.coefficients.to_dict(), horizon=100)
+            s = record["summary"]
+            print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
+                  f"weighted idleness {s['weighted_idleness']['mean']:.1f}", flush=True)
+
+
 def _summary(path: Path) -> dict:
     return json.loads(path.read_text())["summary"]
 
@@ -106,13 +154,15 @@ def _searches(folder: Path) -> str:
     seconds = {t: [s["seconds"] for s in searches if s["maps"] == list(TRAINED[t])] for t in TRAINED}
     spans = ", ".join(f"{t} {min(v):.0f} to {max(v):.0f} s" for t, v in seconds.items() if v)
     per = {kind: [f["seconds_per_episode"] for f in flights if f.get("kind", "planner") == kind]
-           for kind in ("planner", "rollout")}
+           for kind in ("planner", "rollout", "multi")}
     notes = sorted({f["note"] for f in flights if f["note"]})
     return (f"{len(searches)} searches, each over {searches[0]['n_starts']} training starts a map for "
             f"{searches[0]['generations']} generations ({searches[0]['evaluations']} candidate flights); "
             f"seconds a search: {spans}. Seconds an episode: learned planner "
             f"{min(per['planner']):.2f} to {max(per['planner']):.2f}"
             + (f", rollout over it {min(per['rollout']):.1f} to {max(per['rollout']):.1f}" if per["rollout"] else "")
+            + (f", rollout over it and the hand planner {min(per['multi']):.1f} to {max(per['multi']):.1f}"
+               if per["multi"] else "")
             + f", on {flights[0]['machine']}" + (f" ({'; '.join(notes)})" if notes else "")
             + f". Interest relevance, {flights[0]['n_episodes']} episodes of 300 moves from the seeded starts "
             f"0..{flights[0]['n_episodes'] - 1}, held out of training; mean [95% interval over seeds] (one seed: "
@@ -131,13 +181,20 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
         for slug, label in (("planner-idleness", "planner-idleness (the hand coefficients)"),
                             ("rollout100", "rollout over planner-idleness, horizon 100")):
             lines.append(_row(map_name, label, "", over_seeds([reference[slug]], METRICS)))
+        control = rollout / f"{map_name}_multi-hand.json"
+        if control.is_file():
+            reference["multi-hand"] = _summary(control)
+            lines.append(_row(map_name, "rollout over planner-idleness at exponents 1, 0.5 and 2 (three hand bases), "
+                              "horizon 100", "", over_seeds([reference["multi-hand"]], METRICS)))
         for trained in TRAINED:
             where = ("searched on this map" if trained == map_name else
                      f"searched on {' and '.join(m.capitalize() for m in TRAINED[trained])}"
                      + (", never on this map" if map_name not in TRAINED[trained] else ""))
             for kind, label, against in (("", f"planner-learned, {where}", "planner-idleness"),
                                          ("_rollout", f"rollout over planner-learned ({where}), horizon 100",
-                                          "rollout100")):
+                                          "rollout100"),
+                                         ("_multi", f"rollout over planner-learned ({where}) and planner-idleness, "
+                                          "horizon 100", "rollout100")):
                 row = seed_row(map_name, trained, kind, folder)
                 if row is None:
                     continue
@@ -151,6 +208,9 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
                     text += f", {100 * (wi / roll - 1):+.1f}% against the rollout's {roll:.1f}"
                 elif wi_high < roll:
                     text += " (its interval below the rollout's mean)"
+                if kind == "_multi" and "multi-hand" in reference:
+                    hand3 = reference["multi-hand"]["weighted_idleness"]["mean"]
+                    text += f"; {100 * (wi / hand3 - 1):+.1f}% against the three hand bases' {hand3:.1f}"
                 readings.append(text)
     return ("\n".join(lines) + "\n\nWeighted idleness (mean over seeds), from the records: "
             + "; ".join(readings) + ".\n")
@@ -163,12 +223,16 @@ def with_block(doc: str, table: str) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--measure", action="store_true", help="search and fly (about 40 min beside two runs)")
+    parser.add_argument("--multi", nargs="+", choices=[m for m, _ in MULTI_FLIGHTS], metavar="MAP",
+                        help="fly the rollout over the learned and the hand planner (and its control) on these maps")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     parser.add_argument("--note", default="", help="what ran beside the flights (kept in each record)")
     parser.add_argument("--write", action="store_true", help=f"rewrite the table in {DOC.relative_to(ROOT)}")
     args = parser.parse_args(argv)
     if args.measure:
         measure(seeds=args.seeds, note=args.note)
+    if args.multi:
+        measure_multi(args.multi, seeds=args.seeds, note=args.note)
     table = render()
     if args.write:
         write_between(DOC, START, END, table)

@@ -32,7 +32,7 @@ def test_the_verdict_names_each_miss_against_the_right_policy():
     values = {"kappa": (0.9, 0.88, 0.92), "t_eff": (40.0, 39.0, 41.0), "weighted_idleness": (141.0, 139.0, 143.0)}
     verdict = patrol_goal._verdict(values, CLASSICAL)
     assert verdict.startswith("not met: kappa 0.050 short")
-    assert "WI +0% against tour's 141.0" in verdict  # its interval reaches the tour's mean
+    assert "WI 0.0% against tour's 141.0" in verdict  # its interval reaches the tour's mean
     # greedy's T_eff 20 does not count: greedy does not reach kappa 0.95
     assert "T_eff +18% against planner's 34.0" in verdict
 
@@ -57,6 +57,7 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
 
     monkeypatch.setattr(patrol_goal, "GENERAL", tmp_path)
     monkeypatch.setattr(patrol_goal, "SCORER", tmp_path / "scorer")  # no learned planner yet
+    monkeypatch.setattr(patrol_goal, "ROLLOUT", tmp_path / "rollout")  # nor the rollout over three hand bases
     assert "not measured" in patrol_goal._unseen_rows()[0]
     (tmp_path / "general_seed0.json").write_text(json.dumps(record(0.96, 60.0, 125.0)))
     (tmp_path / "per_map_seed0.json").write_text(json.dumps(record(0.99, 50.0, 120.0)))
@@ -84,6 +85,12 @@ def test_the_unseen_rows_come_from_the_general_records(tmp_path, monkeypatch):
     rows = patrol_goal._unseen_rows()
     assert len(rows) == 6 and "`planner-learned`, searched on Etna and the Alps, never on this map (2 seeds)" in rows[2]
     assert "| **met**; item 6 **met** (WI -15% against the per-map agent) |" in rows[2]
+    # the rollout over three hand bases, where measured, is a classical row and a bar of its own
+    (tmp_path / "rollout").mkdir()
+    (tmp_path / "rollout" / "unseen_multi-hand.json").write_text(json.dumps(record(0.99, 57.0, 101.0)))
+    rows = patrol_goal._unseen_rows()
+    assert len(rows) == 7 and f"| {patrol_goal.MULTI_HAND} |" in rows[-1]
+    assert f"not met: WI +1.0% against {patrol_goal.MULTI_HAND}'s 101.0" in rows[2]
 
 
 def _rows():
@@ -99,18 +106,24 @@ def _rows():
 
 
 def test_the_readmes_reading_of_the_learned_planner_is_the_records():
-    # The README, under the goal table: planner-learned "beats every other classical policy on each
-    # map"; "as the rollout's base it beats the rollout on the Alps and the unseen map, not on
-    # Etna"; "no row meets T_eff".
+    # The README, under the goal table: planner-learned "beats every classical policy but the
+    # rollouts on each map"; "as the rollout's base it beats the rollout over the hand planner on
+    # the Alps and the unseen map, not on Etna"; "a rollout over three hand bases does as well on
+    # every map" (its mean within or below the learned row's interval), "and no learned row's
+    # weighted idleness lies below every classical policy's"; "no row meets T_eff".
     rows = _rows()
     classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
+    hand = patrol_goal.MULTI_HAND
     for map_name in ("Etna", "Alps", "unseen"):
         learned = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("`planner-learned`")]
         assert len(learned) == 1, (map_name, learned)
-        others = [wi[0] for (m, p), wi in classical.items() if m == map_name and p != "rollout"]
+        others = [wi[0] for (m, p), wi in classical.items() if m == map_name and p not in ("rollout", hand)]
         assert learned[0][0] < min(others), (map_name, learned, others)
-        over = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")]
+        over = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
+                and "`planner-idleness`" not in p]
         assert len(over) == 1, (map_name, over)
         below = over[0][2] < classical[(map_name, "rollout")][0]  # its interval below the rollout's mean
         assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
+        assert classical[(map_name, hand)][0] <= over[0][2], (map_name, over, classical[(map_name, hand)])
+    assert all("WI" in verdict.split("; item 6")[0] for _, _, _, verdict in rows if verdict)
     assert all("T_eff" in verdict for _, _, _, verdict in rows if verdict)

@@ -7,7 +7,8 @@ import pytest
 from etnapatrol import PatrolEnv
 from etnapatrol.classical import make_baseline
 from etnapatrol.classical.baselines import RandomLegalWalk
-from etnapatrol.classical.rollout import IdlenessPlanner, RolloutPlanner
+from etnapatrol.classical.rollout import IdlenessPlanner, MultiBaseRollout, RolloutPlanner
+from etnapatrol.measures.evaluation import evaluate_policy
 from etnapatrol.problem.metrics import path_metrics
 
 # the five-cell corridor (R_abs0 = 10, 200, 50, 255, 100; w = R_abs0 / 255), flown from its west end
@@ -90,6 +91,29 @@ def test_rollout_of_one_move_visits_the_most_weighted_idle_neighbour():
     rollout = RolloutPlanner(horizon=1)
     rollout.reset(env)
     assert rollout.act(None, env) == int(np.argmax(gain))
+
+
+def test_a_rollout_over_several_bases_scores_each_move_by_its_best_base():
+    # One base: the rollout itself, move for move. Two bases: each move's cost is the lesser of the
+    # two rollouts' (so it is at most either), and it flies the cheapest move.
+    env = PatrolEnv(map="alps", obs="position", relevance="interest", max_steps=60)
+    one = evaluate_policy(MultiBaseRollout([RolloutPlanner(horizon=15)]), env, n_episodes=2, seed=0, batched=False)
+    alone = evaluate_policy(RolloutPlanner(horizon=15), env, n_episodes=2, seed=0, batched=False)
+    assert all(np.array_equal(a, b) for a, b in zip(one.paths, alone.paths))
+    bases = [RolloutPlanner(horizon=15), RolloutPlanner(horizon=15, exponent=2.0)]
+    multi = MultiBaseRollout(bases)
+    env.reset(seed=3)
+    multi.reset(env)
+    differ = 0
+    for _ in range(5):
+        costs = multi.move_costs(env)
+        each = [b.move_costs(env) for b in bases]
+        np.testing.assert_array_equal(costs, np.minimum(*each))
+        differ += not np.array_equal(*each)
+        env.step(multi.act(None, env))
+    assert differ  # the two bases disagree somewhere, so the minimum is a choice
+    with pytest.raises(ValueError, match="one or more RolloutPlanner"):
+        MultiBaseRollout([IdlenessPlanner()])
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True, "60"])

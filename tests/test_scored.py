@@ -158,6 +158,14 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
     for m in ("etna", "alps"):
         assert abs(wi(m, "pooled") / wi(m, m) - 1) < 0.01, m
     assert wi("unseen", "pooled") < hand("unseen")
+    # the control: the rollout over three hand bases flies as low as the rollout over the learned
+    # planner on every map (its mean within or below that row's interval), and the rollout over the
+    # learned and the hand planner flies no clearly lower than it (its interval reaches the control)
+    for m, trained in (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled")):
+        control = json.loads((table.ROLLOUT / f"{m}_multi-hand.json").read_text())["summary"]
+        control = control["weighted_idleness"]["mean"]
+        assert control <= table.seed_row(m, trained, "_rollout")[1]["weighted_idleness"][2], m
+        assert table.seed_row(m, trained, "_multi")[1]["weighted_idleness"][2] >= control, m
 
 
 def test_docs_reading_of_the_t_eff_front_is_the_committed_records():

@@ -15,6 +15,9 @@ judged by is the weighted idleness (:mod:`etnapatrol.problem.metrics`): the mean
   :class:`~etnapatrol.problem.dynamics.PatrolDynamics`, and flies the move whose rollout
   accumulates the least weighted idleness, ``sum_k sum_c w_c I_c(t + k)``. The simulator is the
   model; nothing is learned. The rollout is cut at the episode's end.
+* :class:`MultiBaseRollout`: rollout over several base policies at once (Bertsekas, Tsitsiklis and
+  Wu 1997's "superheuristic"): each first move is scored by the best of its base policies'
+  rollouts, so it improves on whichever base continues best from each state.
 
 Both only make the first moves of shortest paths (or legal first moves), so they never make an
 illegal move; ties go to the lowest cell index or move. Neither draws a random number: a flight is
@@ -28,7 +31,7 @@ import numpy as np
 from ..problem.dynamics import N_ACTIONS, PatrolDynamics
 from .routing import routing
 
-__all__ = ["IdlenessPlanner", "RolloutPlanner"]
+__all__ = ["IdlenessPlanner", "MultiBaseRollout", "RolloutPlanner"]
 
 
 def _dynamics(env) -> PatrolDynamics:
@@ -43,7 +46,7 @@ class _IdlenessScores:
         self.weight = dynamics.weight
         distance = distance.astype(np.float64)
         target = (distance > 0) & dynamics.metric_mask[None, :] & (self.weight > 0)[None, :]
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
             # (N, N): row = the drone's cell; w_c / d**exponent, 0 where a cell is no target
             # (itself, unreachable, outside the metric, no relevance)
             self.weighted_discount = np.where(target, distance ** -float(exponent), 0.0) * self.weight[None, :]
@@ -160,3 +163,28 @@ class RolloutPlanner:
         if not np.isfinite(cost).any():  # no legal move (a one-cell area)
             return 0
         return int(np.argmin(cost))
+
+
+class MultiBaseRollout:
+    """Rollout over several base policies: each first move costs the least of what the
+    ``rollouts`` (each a :class:`RolloutPlanner`, with its own base and horizon) accumulate after
+    it, and the cheapest move is flown. With one rollout it is that rollout, move for move; each
+    move costs the sum of theirs.
+    """
+
+    def __init__(self, rollouts, name: str = "rollout-multi"):
+        self.rollouts = list(rollouts)
+        if not self.rollouts or not all(isinstance(r, RolloutPlanner) for r in self.rollouts):
+            raise ValueError("MultiBaseRollout: give one or more RolloutPlanner (or ScoredRollout) "
+                             "instances, one per base policy")
+        self.name = name
+
+    def reset(self, env) -> None:
+        for rollout in self.rollouts:
+            rollout.reset(env)
+
+    def move_costs(self, env) -> np.ndarray:
+        """(8,) each first move's least cost over the base policies; inf for an illegal move."""
+        return np.min([rollout.move_costs(env) for rollout in self.rollouts], axis=0)
+
+    act = RolloutPlanner.act
