@@ -23,7 +23,7 @@ from pathlib import Path
 
 
 from etnapatrol.files import table_script
-from etnapatrol.measures.evaluation import over_seeds
+from etnapatrol.measures.evaluation import over_seeds, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 PATROL = ROOT / "results" / "patrol"
@@ -175,13 +175,8 @@ def _unseen_rows() -> list[str]:
     rows += searched
     rows += [(name, over_seeds([s], METRICS), "")
              for name, s in classical.items()]
-    return [f"| {label} | {name} | {_cell(v['kappa'], 3)} | {_cell(v['t_eff'], 1)} | "
-            f"{_cell(v['weighted_idleness'], 1)} | {verdict} |" for name, v, verdict in rows]
-
-
-def _cell(value: tuple[float, float, float], digits: int) -> str:
-    mean, low, high = value
-    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+    return [f"| {label} | {name} | {seed_cell(v['kappa'], 3)} | {seed_cell(v['t_eff'], 1)} | "
+            f"{seed_cell(v['weighted_idleness'], 1)} | {verdict} |" for name, v, verdict in rows]
 
 
 def render() -> str:
@@ -189,12 +184,12 @@ def render() -> str:
     for map_name, label in MAPS.items():
         classical = _classical(map_name)
         for name, values in _learned(map_name):
-            lines.append(f"| {label} | {name} | {_cell(values['kappa'], 3)} | {_cell(values['t_eff'], 1)} | "
-                         f"{_cell(values['weighted_idleness'], 1)} | {_verdict(values, classical)} |")
+            lines.append(f"| {label} | {name} | {seed_cell(values['kappa'], 3)} | {seed_cell(values['t_eff'], 1)} | "
+                         f"{seed_cell(values['weighted_idleness'], 1)} | {_verdict(values, classical)} |")
         for name, s in classical.items():
             values = over_seeds([s], METRICS)
-            lines.append(f"| {label} | {name} | {_cell(values['kappa'], 3)} | {_cell(values['t_eff'], 1)} | "
-                         f"{_cell(values['weighted_idleness'], 1)} | |")
+            lines.append(f"| {label} | {name} | {seed_cell(values['kappa'], 3)} | {seed_cell(values['t_eff'], 1)} | "
+                         f"{seed_cell(values['weighted_idleness'], 1)} | |")
     lines += _unseen_rows()
     return "\n".join(lines) + "\n"
 

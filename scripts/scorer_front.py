@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 
 from etnapatrol.files import write_between
-from etnapatrol.measures.evaluation import over_seeds, record_flights
+from etnapatrol.measures.evaluation import over_seeds, record_flights, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "scorer" / "front"
@@ -158,9 +158,8 @@ def render(folder: Path = RECORDS) -> str:
         if not found:
             continue
         for lam, _, v in found:
-            lines.append(f"| {map_name.capitalize()} | {lam:g} | " + " | ".join(
-                f"{v[m][0]:.{3 if m == 'kappa' else 1}f} [{v[m][1]:.{3 if m == 'kappa' else 1}f}, "
-                f"{v[m][2]:.{3 if m == 'kappa' else 1}f}]" for m in METRICS) + " |")
+            lines.append(f"| {map_name.capitalize()} | {lam:g} | "
+                         + " | ".join(seed_cell(v[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
         classical = _classical(map_name)
         t_name, t_best = _best(classical, "t_eff", KAPPA_FLOOR)
         w_name, w_best = _best(classical, "weighted_idleness")

@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 
 from etnapatrol.files import replace_between, write_between
-from etnapatrol.measures.evaluation import over_seeds, record_flights
+from etnapatrol.measures.evaluation import over_seeds, record_flights, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "scorer"
@@ -135,13 +135,9 @@ def seed_row(map_name: str, trained: str, kind: str = "", folder: Path = RECORDS
     return (len(files), over_seeds([_summary(f) for f in files], METRICS)) if files else None
 
 
-def _cell(value, digits: int) -> str:
-    return f"{value[0]:.{digits}f} [{value[1]:.{digits}f}, {value[2]:.{digits}f}]"
-
-
 def _row(map_name: str, label: str, seeds, values: dict) -> str:
     return (f"| {map_name.capitalize()} | {label} | {seeds} | "
-            + " | ".join(_cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
+            + " | ".join(seed_cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
 
 
 def _searches(folder: Path) -> str:

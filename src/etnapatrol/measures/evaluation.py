@@ -43,6 +43,7 @@ __all__ = [
     "get_protocol",
     "interval_cell",
     "over_seeds",
+    "seed_cell",
     "record_flights",
     "seed_interval",
     "summarize",
@@ -154,6 +155,12 @@ def over_seeds(summaries: list[dict], metrics) -> dict[str, tuple[float, float, 
         means = np.array([s[metric]["mean"] for s in summaries])
         values[metric] = (float(means.mean()), *seed_interval(means))
     return values
+
+
+def seed_cell(value: tuple[float, float, float], digits: int = 1) -> str:
+    """``mean [low, high]`` of one metric of :func:`over_seeds` (the tables' cell)."""
+    mean, low, high = value
+    return f"{mean:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def difference_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95, n_resamples: int = 10_000,
