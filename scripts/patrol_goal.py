@@ -23,7 +23,7 @@ from pathlib import Path
 
 
 from etnapatrol.files import table_script
-from etnapatrol.measures.evaluation import over_seeds, seed_cell
+from etnapatrol.measures.evaluation import best_of, over_seeds, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 PATROL = ROOT / "results" / "patrol"
@@ -101,18 +101,15 @@ def _share(value: float, reference: float) -> str:
 
 
 def _verdict(values: dict, classical: dict[str, dict]) -> str:
-    wi_name = min(classical, key=lambda n: classical[n]["weighted_idleness"]["mean"])
-    wi_best = classical[wi_name]["weighted_idleness"]["mean"]
-    eligible = {n: s for n, s in classical.items() if s["kappa"]["mean"] >= KAPPA_GOAL}
-    te_name = min(eligible, key=lambda n: eligible[n]["t_eff"]["mean"])
-    te_best = eligible[te_name]["t_eff"]["mean"]
+    wi_name, wi_best = best_of(classical, "weighted_idleness")
+    te_name, te_best = best_of(classical, "t_eff", KAPPA_GOAL)
     misses = []
     if values["kappa"][0] < KAPPA_GOAL:
         misses.append(f"kappa {KAPPA_GOAL - values['kappa'][0]:.3f} short")
     if not values["weighted_idleness"][2] < wi_best:
         misses.append(f"WI {_share(values['weighted_idleness'][0], wi_best)} against {wi_name}'s {wi_best:.1f}")
     if not values["t_eff"][2] < te_best:
-        misses.append(f"T_eff {100 * (values['t_eff'][0] / te_best - 1):+.0f}% against {te_name}'s {te_best:.1f}")
+        misses.append(f"T_eff {_share(values['t_eff'][0], te_best)} against {te_name}'s {te_best:.1f}")
     return "**met**" if not misses else "not met: " + "; ".join(misses)
 
 

@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 
 from etnapatrol.files import write_between
-from etnapatrol.measures.evaluation import over_seeds, record_flights, seed_cell
+from etnapatrol.measures.evaluation import best_of, over_seeds, record_flights, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "scorer" / "front"
@@ -142,12 +142,6 @@ def points(map_name: str, folder: Path = RECORDS) -> list[tuple[float, int, dict
     return out
 
 
-def _best(classical: dict[str, dict], metric: str, kappa_floor: float = 0.0) -> tuple[str, float]:
-    eligible = {n: s for n, s in classical.items() if s["kappa"]["mean"] >= kappa_floor}
-    name = min(eligible, key=lambda n: eligible[n][metric]["mean"])
-    return name, eligible[name][metric]["mean"]
-
-
 def render(folder: Path = RECORDS) -> str:
     """The table of the front on each map, and one reading per map: the lowest T_eff any searched
     point reaches with kappa >= 0.95, and its weighted idleness, against the best classical ones."""
@@ -161,8 +155,8 @@ def render(folder: Path = RECORDS) -> str:
             lines.append(f"| {map_name.capitalize()} | {lam:g} | "
                          + " | ".join(seed_cell(v[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
         classical = _classical(map_name)
-        t_name, t_best = _best(classical, "t_eff", KAPPA_FLOOR)
-        w_name, w_best = _best(classical, "weighted_idleness")
+        t_name, t_best = best_of(classical, "t_eff", KAPPA_FLOOR)
+        w_name, w_best = best_of(classical, "weighted_idleness")
         covering = [(lam, v) for lam, _, v in found if v["kappa"][0] >= KAPPA_FLOOR]
         if not covering:
             readings.append(f"{map_name.capitalize()}: no searched point reaches kappa {KAPPA_FLOOR}")
@@ -232,8 +226,8 @@ def figure(path: Path = FIGURE, folder: Path = RECORDS) -> Path:
         for name, s in classical.items():
             ax.plot(s["weighted_idleness"]["mean"], s["t_eff"]["mean"], "s", color=policy_colour(name), label=name)
         # the goal's corner: below the best classical weighted idleness and the best T_eff at kappa >= 0.95
-        _, w_best = _best(classical, "weighted_idleness")
-        _, t_best = _best(classical, "t_eff", KAPPA_FLOOR)
+        _, w_best = best_of(classical, "weighted_idleness")
+        _, t_best = best_of(classical, "t_eff", KAPPA_FLOOR)
         left, bottom = ax.get_xlim()[0], ax.get_ylim()[0]
         ax.add_patch(matplotlib.patches.Rectangle((left, bottom), w_best - left, t_best - bottom, color="gold",
                                                   alpha=0.25, zorder=0, label="the goal's corner (empty)"))

@@ -185,8 +185,8 @@ def test_docs_reading_of_the_t_eff_front_is_the_committed_records():
     assert front.render() in doc, "run python scripts/scorer_front.py --write"
     for map_name in front.MAPS:
         classical = front._classical(map_name)
-        _, t_best = front._best(classical, "t_eff", front.KAPPA_FLOOR)
-        _, w_best = front._best(classical, "weighted_idleness")
+        _, t_best = front.best_of(classical, "t_eff", front.KAPPA_FLOOR)
+        _, w_best = front.best_of(classical, "weighted_idleness")
         searched = {lam: v for lam, _, v in front.points(map_name)}
         switched = {(then, at): v for then in front.THEN for at, v in front.switch_points(map_name, then)}
         assert set(searched) == set(front.LAMBDAS) and len(switched) == sum(map(len, front.THEN.values()))

@@ -44,6 +44,7 @@ __all__ = [
     "interval_cell",
     "over_seeds",
     "seed_cell",
+    "best_of",
     "record_flights",
     "seed_interval",
     "summarize",
@@ -155,6 +156,14 @@ def over_seeds(summaries: list[dict], metrics) -> dict[str, tuple[float, float, 
         means = np.array([s[metric]["mean"] for s in summaries])
         values[metric] = (float(means.mean()), *seed_interval(means))
     return values
+
+
+def best_of(summaries: dict[str, dict], metric: str, min_kappa: float = 0.0) -> tuple[str, float]:
+    """(name, mean) of the policy with the lowest mean ``metric`` among ``summaries`` (name ->
+    summary) whose mean kappa is at least ``min_kappa``: the bar a goal table holds a row to."""
+    eligible = {n: s for n, s in summaries.items() if s["kappa"]["mean"] >= min_kappa}
+    name = min(eligible, key=lambda n: eligible[n][metric]["mean"])
+    return name, eligible[name][metric]["mean"]
 
 
 def seed_cell(value: tuple[float, float, float], digits: int = 1) -> str:
