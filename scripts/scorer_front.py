@@ -183,7 +183,15 @@ def render(folder: Path = RECORDS) -> str:
                 f"switched after {', '.join(str(a) for a, _ in found)} moves, the lowest T_eff is {v['t_eff'][0]:.1f} "
                 f"(after {at} moves, weighted idleness {v['weighted_idleness'][0]:.1f}); the planner alone "
                 f"{alone['t_eff'][0]:.1f} (weighted idleness {alone['weighted_idleness'][0]:.1f})")
+    randoms = []
+    for map_name in MAPS:
+        r = json.loads((PATROL / f"baselines_{map_name}.json").read_text()).get("random", {}).get("summary")
+        if r:
+            randoms.append(f"{map_name.capitalize()} kappa {r['kappa']['mean']:.3f}, T_eff {r['t_eff']['mean']:.1f}, "
+                           f"weighted idleness {r['weighted_idleness']['mean']:.1f}")
     text = "\n".join(lines) + "\n\nFrom the records: " + "; ".join(readings) + ".\n"
+    if randoms:
+        text += "\nThe random walk on the same episodes, off the figure's axes: " + "; ".join(randoms) + ".\n"
     if switches:
         text += "\nThe planner's first k moves, then a patrol: " + "; ".join(switches) + ".\n"
     return text
