@@ -26,8 +26,10 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from etnapatrol.files import replace_between, write_between
-from etnapatrol.measures.evaluation import over_seeds, record_flights, seed_cell
+from etnapatrol.measures.evaluation import over_seeds, paired_difference, record_flights, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "scorer"
@@ -135,6 +137,23 @@ def seed_row(map_name: str, trained: str, kind: str = "", folder: Path = RECORDS
     return (len(files), over_seeds([_summary(f) for f in files], METRICS)) if files else None
 
 
+def paired_reading(map_name: str, trained: str, kind: str, folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
+    """The weighted idleness a row's flights differ by from the three hand bases' rollout (its
+    control) flown from the same starts, start by start: mean [95% interval over seeds], and what
+    it reads as; "" if the row or its control is unmeasured."""
+    control, files = rollout / f"{map_name}_multi-hand.json", sorted(folder.glob(f"{map_name}_{trained}{kind}_seed*.json"))
+    if not control.is_file() or not files:
+        return ""
+    episodes = lambda path: np.asarray(json.loads(path.read_text())["episodes"]["weighted_idleness"])  # noqa: E731
+    runs, base = [episodes(f) for f in files], episodes(control)
+    diff, low, high = paired_difference(runs, base)
+    reading = ("lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable")
+    starts = [int((run < base).sum()) for run in runs]
+    return (f"paired with the three hand bases from the same starts, {diff:+.2f} [{low:+.2f}, {high:+.2f}] "
+            f"over {len(files)} seed{'s' * (len(files) > 1)}, lower in {sum((run - base).mean() < 0 for run in runs)} "
+            f"of them and on {min(starts)} to {max(starts)} of a seed's {base.size} starts: {reading}")
+
+
 def _row(map_name: str, label: str, seeds, values: dict) -> str:
     return (f"| {map_name.capitalize()} | {label} | {seeds} | "
             + " | ".join(seed_cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
@@ -207,6 +226,8 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
                 if kind == "_multi" and "multi-hand" in reference:
                     hand3 = reference["multi-hand"]["weighted_idleness"]["mean"]
                     text += f"; {100 * (wi / hand3 - 1):+.1f}% against the three hand bases' {hand3:.1f}"
+                if kind in ("_rollout", "_multi") and "multi-hand" in reference:
+                    text += "; " + paired_reading(map_name, trained, kind, folder, rollout)
                 readings.append(text)
     return ("\n".join(lines) + "\n\nWeighted idleness (mean over seeds), from the records: "
             + "; ".join(readings) + ".\n")

@@ -109,8 +109,9 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
     # The README, under the goal table: planner-learned "beats every classical policy but the
     # rollouts on each map"; "as the rollout's base it beats the rollout over the hand planner on
     # the Alps and the unseen map, not on Etna"; "a rollout over three hand bases does as well on
-    # every map" (its mean within or below the learned row's interval), "and no learned row's
-    # weighted idleness lies below every classical policy's"; "no row meets T_eff".
+    # every map" (its mean within or below the learned row's interval); "over the learned and the
+    # hand planner together the rollout flies below every classical policy on the unseen map only,
+    # by under 1%" (the one row whose verdict meets WI); "no row meets T_eff".
     rows = _rows()
     classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
     hand = patrol_goal.MULTI_HAND
@@ -125,5 +126,8 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         below = over[0][2] < classical[(map_name, "rollout")][0]  # its interval below the rollout's mean
         assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
         assert classical[(map_name, hand)][0] <= over[0][2], (map_name, over, classical[(map_name, hand)])
-    assert all("WI" in verdict.split("; item 6")[0] for _, _, _, verdict in rows if verdict)
+    below = [(m, p, wi) for m, p, wi, verdict in rows if verdict and "WI" not in verdict.split("; item 6")[0]]
+    assert [(m, p) for m, p, _ in below] == [("unseen", "rollout over `planner-learned` (searched on Etna and the "
+                                                         "Alps) and `planner-idleness` (5 seeds)")], below
+    assert 0 < 1 - below[0][2][0] / classical[("unseen", hand)][0] < 0.01, (below, classical[("unseen", hand)])
     assert all("T_eff" in verdict for _, _, _, verdict in rows if verdict)

@@ -162,6 +162,28 @@ def test_difference_interval_and_verdicts():
         trend_verdict(0.1, 0.2, 2)
 
 
+def test_paired_difference_takes_the_starts_spread_out():
+    from etnapatrol.measures.evaluation import confidence_interval, paired_difference
+
+    rng = np.random.default_rng(0)
+    starts = rng.normal(125.0, 5.0, size=20)  # the start cells' spread: far larger than the change
+    control = starts
+    runs = [starts - 0.5 + rng.normal(0, 0.1, size=20) for _ in range(5)]  # 0.5 lower from every start
+    diff, low, high = paired_difference(runs, control)
+    assert diff == pytest.approx(np.mean([r.mean() for r in runs]) - control.mean())
+    assert low <= diff <= high < 0  # paired: the change reads as one
+    run_low, run_high = confidence_interval(runs[0])
+    control_low, control_high = confidence_interval(control)
+    assert run_low < control_high and control_low < run_high  # unpaired, the starts' spread hides it
+    one, low1, high1 = paired_difference(runs[:1], control)  # one seed: over its episodes
+    assert low1 <= one <= high1 < 0
+    assert paired_difference([control], control) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="20 episodes"):
+        paired_difference([control[:10]], control)
+    with pytest.raises(ValueError, match="one or more runs"):
+        paired_difference([], control)
+
+
 def _result(kappas, t_effs):
     from etnapatrol.measures.evaluation import EvaluationResult
 

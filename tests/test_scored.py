@@ -5,6 +5,7 @@ evaluate_policy measures; the search holds the test's starts out, improves on th
 repeats itself under a seed; files and bad input fail in one line."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -159,13 +160,23 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
         assert abs(wi(m, "pooled") / wi(m, m) - 1) < 0.01, m
     assert wi("unseen", "pooled") < hand("unseen")
     # the control: the rollout over three hand bases flies as low as the rollout over the learned
-    # planner on every map (its mean within or below that row's interval), and the rollout over the
-    # learned and the hand planner flies no clearly lower than it (its interval reaches the control)
+    # planner on every map (its mean within or below that row's interval), and paired with it
+    # start by start the rollout over the learned planner differs on no map; the rollout over the
+    # learned and the hand planner flies clearly lower than it on the unseen map only (its interval
+    # below the control's figure there, reaching it on Etna and the Alps; paired: lower), by under
+    # 1%, on 6 to 14 of a seed's 20 starts ("about half")
     for m, trained in (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled")):
         control = json.loads((table.ROLLOUT / f"{m}_multi-hand.json").read_text())["summary"]
         control = control["weighted_idleness"]["mean"]
         assert control <= table.seed_row(m, trained, "_rollout")[1]["weighted_idleness"][2], m
-        assert table.seed_row(m, trained, "_multi")[1]["weighted_idleness"][2] >= control, m
+        assert table.paired_reading(m, trained, "_rollout").endswith("no difference distinguishable"), m
+        multi = table.seed_row(m, trained, "_multi")[1]["weighted_idleness"]
+        paired = table.paired_reading(m, trained, "_multi")
+        assert (multi[2] < control) == (m == "unseen") == paired.endswith(": lower"), (m, multi, control, paired)
+        if m == "unseen":
+            assert 0 < 1 - multi[0] / control < 0.01, (multi, control)
+            low, high = (int(x) for x in re.search(r"on (\d+) to (\d+) of a seed's 20 starts", paired).groups())
+            assert 6 <= low <= high <= 14, paired
 
 
 def test_docs_reading_of_the_t_eff_front_is_the_committed_records():

@@ -43,6 +43,7 @@ __all__ = [
     "get_protocol",
     "interval_cell",
     "over_seeds",
+    "paired_difference",
     "seed_cell",
     "best_of",
     "record_flights",
@@ -156,6 +157,24 @@ def over_seeds(summaries: list[dict], metrics) -> dict[str, tuple[float, float, 
         means = np.array([s[metric]["mean"] for s in summaries])
         values[metric] = (float(means.mean()), *seed_interval(means))
     return values
+
+
+def paired_difference(runs, control) -> tuple[float, float, float]:
+    """(mean, low, high) of how much ``runs`` (one sequence of per-episode values a seed) differ
+    from ``control`` (the same episodes, from the same seeded starts, of one deterministic policy),
+    start by start: each seed's mean paired difference, their mean over seeds and its 95% interval
+    over seeds (:func:`seed_interval`); one seed: the interval over its episodes. Pairing takes the
+    start cells' spread out of the interval, so a small change reads as a change or as none."""
+    control = np.asarray(control, dtype=np.float64)
+    runs = [np.asarray(run, dtype=np.float64) for run in runs]
+    if not runs or any(run.shape != control.shape for run in runs):
+        raise ValueError(f"paired_difference: give one or more runs of {control.shape[0]} episodes each, "
+                         f"flown from the control's starts (got {[run.shape[0] for run in runs]} episodes)")
+    diffs = [run - control for run in runs]
+    if len(diffs) == 1:
+        return (float(diffs[0].mean()), *confidence_interval(diffs[0]))
+    means = np.array([d.mean() for d in diffs])
+    return (float(means.mean()), *seed_interval(means))
 
 
 def best_of(summaries: dict[str, dict], metric: str, min_kappa: float = 0.0) -> tuple[str, float]:
