@@ -130,6 +130,11 @@ def _summary(path: Path) -> dict:
     return json.loads(path.read_text())["summary"]
 
 
+def _episodes(path: Path, metric: str = "weighted_idleness") -> np.ndarray:
+    """A flight record's per-episode values of ``metric``, in the order of its seeded starts."""
+    return np.asarray(json.loads(path.read_text())["episodes"][metric])
+
+
 def seed_row(map_name: str, trained: str, kind: str = "", folder: Path = RECORDS) -> tuple[int, dict] | None:
     """(seeds, metric -> (mean of the seed means, its 95% interval over seeds)) of a row; one seed:
     its mean and its interval over the episodes; None if unmeasured."""
@@ -144,14 +149,14 @@ def paired_reading(map_name: str, trained: str, kind: str, folder: Path = RECORD
     control, files = rollout / f"{map_name}_multi-hand.json", sorted(folder.glob(f"{map_name}_{trained}{kind}_seed*.json"))
     if not control.is_file() or not files:
         return ""
-    episodes = lambda path: np.asarray(json.loads(path.read_text())["episodes"]["weighted_idleness"])  # noqa: E731
-    runs, base = [episodes(f) for f in files], episodes(control)
+    runs, base = [_episodes(f) for f in files], _episodes(control)
     diff, low, high = paired_difference(runs, base)
     reading = ("lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable")
-    starts = [int((run < base).sum()) for run in runs]
+    lower = [run < base for run in runs]  # start by start, each seed
+    seeds_lower = sum(np.mean(run - base) < 0 for run in runs)
     return (f"paired with the three hand bases from the same starts, {diff:+.2f} [{low:+.2f}, {high:+.2f}] "
-            f"over {len(files)} seed{'s' * (len(files) > 1)}, lower in {sum((run - base).mean() < 0 for run in runs)} "
-            f"of them and on {min(starts)} to {max(starts)} of a seed's {base.size} starts: {reading}")
+            f"over {len(files)} seed{'s' * (len(files) > 1)}, lower in {seeds_lower} of them and on "
+            f"{min(map(np.sum, lower))} to {max(map(np.sum, lower))} of a seed's {base.size} starts: {reading}")
 
 
 def _row(map_name: str, label: str, seeds, values: dict) -> str:
