@@ -14,6 +14,14 @@ command runs again. Each finished run's record (config, CSVs, done.json, and its
 every protocol and start reading, from its best weights) goes to ``<results-dir>/records/runs/<hash>/``;
 the weights stay in the runs folder for the notebooks' other results.
 
+``--queue`` replaces the fixed split: the process works through the whole plan and skips the runs
+another process is training (their folder's lock is held, ``etnapatrol.runs.store.is_locked``),
+re-reading the records before each run, so that processes started at any time, as many as there
+are cores, share what is left and none sits idle behind a long shard while another's is empty:
+
+    python scripts/study_runs.py --only 02 03 04 05 --queue --until 12:25 --runs-dir ../study-runs3/runs &
+    python scripts/study_runs.py --only 02 03 04 05 --queue --until 12:25 --runs-dir ../study-runs3/runs &
+
 ``--until HH:MM`` (UTC, the next such time) starts a run only if its estimated time left (the mean wall time of
 the recorded runs of its cost class, ``etnapatrol.study.costs``, less what its checkpoint has
 done, with a 10% margin) ends before then: a session that will end takes the shard's next run
@@ -63,6 +71,15 @@ def shard_configs(budget: str, only, shard: tuple[int, int], results: Path, seed
     return [c for c in configs[k::n] if open_record(results, c) is None]
 
 
+def queue_configs(budget: str, only, results: Path, runs_dir: Path, order: str = "seed") -> list:
+    """The plan's runs with no record under ``results`` that no process is training now (their
+    folder under ``runs_dir`` is not locked): what ``--queue`` takes its next run from."""
+    from etnapatrol.runs.store import is_locked
+
+    return [c for c in shard_configs(budget, only, (0, 1), results, order=order)
+            if not is_locked(runs_dir / c.run_hash())]
+
+
 def parse_until(text: str) -> dt.datetime:
     try:
         hour, minute = (int(x) for x in text.split(":"))
@@ -74,12 +91,13 @@ def parse_until(text: str) -> dt.datetime:
     return deadline if deadline > now else deadline + dt.timedelta(days=1)
 
 
-def seconds_left(config, runs_dir: Path, measured) -> float | None:
-    """The estimated wall time still to train ``config``: its cost class's recorded mean, times the
-    share of its episodes its run folder has not done yet; None with nothing recorded to go by."""
+def seconds_left(config, runs_dir: Path, measured, loads=None) -> float | None:
+    """The estimated wall time still to train ``config``: its cost class's recorded mean (a class
+    with none: estimated by its step load, ``etnapatrol.study.costs``), times the share of its
+    episodes its run folder has not done yet; None with nothing recorded to go by."""
     from etnapatrol.study.costs import estimate_seconds
 
-    estimate = estimate_seconds(config, measured)
+    estimate = estimate_seconds(config, measured, loads)
     if estimate is None:
         return None
     from etnapatrol.runs.store import read_episodes
@@ -93,12 +111,13 @@ def fitting(configs: list, deadline: dt.datetime | None, runs_dir: Path, results
     if deadline is None:
         return configs[0] if configs else None
     from etnapatrol.runs.budgets import get_budget
-    from etnapatrol.study.costs import measured_times
+    from etnapatrol.study.costs import measured_loads, measured_times
 
     measured = measured_times(results, get_budget(budget))
+    loads = measured_loads(results, get_budget(budget))
     left = (deadline - dt.datetime.now(dt.timezone.utc)).total_seconds()
     for config in configs:
-        seconds = seconds_left(config, runs_dir, measured)
+        seconds = seconds_left(config, runs_dir, measured, loads)
         if seconds is not None and 1.1 * seconds < left:
             return config
     return None
@@ -109,6 +128,8 @@ def main(argv=None) -> int:
     parser.add_argument("--budget", default="study")
     parser.add_argument("--only", nargs="+", default=None, help="notebooks (names or numbers); default: all")
     parser.add_argument("--shard", type=parse_shard, default=(0, 1), help="K/N: this process's share of the plan")
+    parser.add_argument("--queue", action="store_true",
+                        help="take the next run of the whole plan that no other process is training (instead of --shard)")
     parser.add_argument("--runs-dir", type=Path, default=ROOT / "runs")
     parser.add_argument("--results-dir", type=Path, default=ROOT / "results", help="where the records go")
     parser.add_argument("--order", choices=("seed", "plan"), default="seed",
@@ -118,27 +139,44 @@ def main(argv=None) -> int:
     parser.add_argument("--dry-run", action="store_true", help="list this shard's runs and stop")
     args = parser.parse_args(argv)
 
-    from etnapatrol.runs.executors import train_many
+    from etnapatrol.runs.executors import TrainManyError, train_many
+    from etnapatrol.runs.store import RunLockedError
     from etnapatrol.study.readings import reading_evaluations
     from etnapatrol.study.run_records import write_record
 
-    configs = shard_configs(args.budget, args.only, args.shard, args.results_dir, order=args.order)
+    if args.queue and args.shard != (0, 1):
+        parser.error("--queue takes the whole plan: leave --shard out")
+    if args.queue:
+        configs = queue_configs(args.budget, args.only, args.results_dir, args.runs_dir, order=args.order)
+    else:
+        configs = shard_configs(args.budget, args.only, args.shard, args.results_dir, order=args.order)
     if args.dry_run:
         for c in configs:
             print(c.run_hash(), c.describe())
-        print(f"shard {args.shard[0]}/{args.shard[1]}: {len(configs)} runs without a record")
+        what = "the queue" if args.queue else f"shard {args.shard[0]}/{args.shard[1]}"
+        print(f"{what}: {len(configs)} runs without a record" + (" that no process is training" if args.queue else ""))
         return 0
-    todo, total = list(configs), len(configs)
-    while todo:
-        config = fitting(todo, args.until, args.runs_dir, args.results_dir, args.budget)
-        if config is None:
-            print(f"no run of the {len(todo)} left fits before {args.until:%H:%M} UTC: stopping", flush=True)
+    total, finished = len(configs), 0
+    while True:
+        if args.queue:  # what is left now: other processes record runs and hold others
+            configs = queue_configs(args.budget, args.only, args.results_dir, args.runs_dir, order=args.order)
+        if not configs:
             break
-        todo.remove(config)
-        run, = train_many([config], args.runs_dir, workers=1, progress=False, keep_checkpoint=False)
+        config = fitting(configs, args.until, args.runs_dir, args.results_dir, args.budget)
+        if config is None:
+            print(f"no run of the {len(configs)} left fits before {args.until:%H:%M} UTC: stopping", flush=True)
+            break
+        configs.remove(config)
+        try:
+            run, = train_many([config], args.runs_dir, workers=1, progress=False, keep_checkpoint=False)
+        except TrainManyError as exc:
+            if args.queue and all(isinstance(e, RunLockedError) for e in exc.failures.values()):
+                continue  # another process took it between the look and the lock
+            raise
         run.record = write_record(run, args.results_dir)
         reading_evaluations([run])  # every protocol and start reading, into the record
-        print(f"[{total - len(todo)}/{total}] recorded {run.hash} ({config.describe()}): {run.record}", flush=True)
+        finished += 1
+        print(f"[{finished}/{total}] recorded {run.hash} ({config.describe()}): {run.record}", flush=True)
     return 0
 
 

@@ -220,23 +220,26 @@ def progress_section(results: Path) -> list[str]:
 
 def _remaining_cost(results: Path, todo: set, names: list[str]) -> str:
     """The remaining runs' cost, each at the measured mean wall time of the recorded study runs of
-    its cost class (observation, batch, network size), else of all of them."""
+    its cost class (observation, batch, network size), else estimated by its step load from the
+    recorded classes (``etnapatrol.study.costs``)."""
     from etnapatrol.runs.budgets import BUDGETS
-    from etnapatrol.study.costs import estimate_seconds, measured_times
+    from etnapatrol.study.costs import cost_class, estimate_seconds, measured_loads, measured_times
     from etnapatrol.study.reproduce import plan_configs
 
     measured = measured_times(results, BUDGETS["study"])
+    loads = measured_loads(results, BUDGETS["study"])
     remaining = {config.run_hash(): config for _, _, config in plan_configs("study", only=names)
                  if config.run_hash() in todo}
-    estimates = [estimate_seconds(config, measured) for config in remaining.values()]
+    estimates = [estimate_seconds(config, measured, loads) for config in remaining.values()]
     total = sum(seconds for seconds, _ in estimates)
     like = sum(like_for_like for _, like_for_like in estimates)
-    overall = np.mean([t for times in measured.values() for t in times])
+    unmeasured = sorted({cost_class(config) for config in remaining.values()} - set(measured))
     classes = "; ".join(f"{key}: {np.mean(times) / 60:.0f} min (mean of {len(times)})"
                         for key, times in sorted(measured.items()))
     return (f"Measured a run at study, by what a gradient step costs: {classes}. At those times "
             f"({like} of the remaining {len(remaining)} runs have a recorded run of their class; the other "
-            f"{len(remaining) - like} are estimated at the mean of all, {overall / 60:.0f} min), the remaining "
+            f"{len(remaining) - like} ({', '.join(unmeasured)}) are estimated by what a gradient step "
+            "costs, the batch times the network's parameters, between the recorded classes), the remaining "
             f"runs take about {total / 3600:.0f} core-hours: {total / 3600 / 2:.0f} hours with two side by side on "
             "this machine's 2 cores.")
 

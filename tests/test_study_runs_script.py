@@ -114,3 +114,57 @@ def test_until_is_the_next_such_time_even_past_midnight():
         deadline = study_runs.parse_until(f"{target:%H:%M}")
         assert now < deadline <= now + dt.timedelta(days=1)
         assert (deadline.hour, deadline.minute) == (target.hour, target.minute)
+
+
+def test_a_class_with_no_record_is_estimated_by_its_step_load(tmp_path):
+    """A network x2 run has four times the parameters of x1, so its gradient step costs about four
+    times as much: it is estimated at about four times the x1 runs' time, not at the mean of all
+    (which once put it at 57 minutes and started it in a session that could not finish it)."""
+    import datetime as dt
+
+    from etnapatrol.runs.budgets import get_budget
+    from etnapatrol.runs.config import RunConfig
+    from etnapatrol.study.costs import estimate_seconds, measured_loads, measured_times, step_load
+
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    def sized(size):
+        return RunConfig.create(map="etna", preset="ddqn", obs="rgb", budget="study", seed=9,
+                                agent={"network_size": size})
+
+    base, small, half, big = sized(1.0), sized(0.1), sized(0.5), sized(2.0)
+    _record(results, base, 3600.0)
+    _record(results, small, 300.0)
+    measured = measured_times(results, get_budget("study"))
+    loads = measured_loads(results, get_budget("study"))
+    ratio = step_load(big) / step_load(base)
+    assert 3.5 < ratio < 4.5
+    assert estimate_seconds(big, measured, loads) == (pytest.approx(3600.0 * ratio), False)
+    seconds, like = estimate_seconds(half, measured, loads)
+    assert 300.0 < seconds < 3600.0 and not like  # between its neighbours' loads
+    assert estimate_seconds(base, measured, loads) == (3600.0, True)
+    assert estimate_seconds(big, measured) == (1950.0, False)  # no loads given: the mean of all
+    in_three_hours = dt.datetime.now(dt.timezone.utc) + dt.timedelta(hours=3)
+    assert study_runs.fitting([big.replace(seed=0), half.replace(seed=0)], in_three_hours, runs, results,
+                              "study") == half.replace(seed=0)
+
+
+def test_queue_skips_the_runs_another_process_is_training(tmp_path):
+    from etnapatrol.runs.store import is_locked, run_lock
+
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    plan = study_runs.queue_configs("study", ONLY, results, runs)
+    assert [c.run_hash() for c in plan] == [c.run_hash() for c in study_runs.shard_configs("study", ONLY, (0, 1), results)]
+    first = runs / plan[0].run_hash()
+    first.mkdir(parents=True)
+    assert not is_locked(first) and not is_locked(runs / "absent")
+    with run_lock(first):  # held as a training process holds it (another open file: flock conflicts)
+        assert is_locked(first)
+        left = study_runs.queue_configs("study", ONLY, results, runs)
+        assert [c.run_hash() for c in left] == [c.run_hash() for c in plan[1:]]
+    assert not is_locked(first)  # released, as the OS releases it when a process dies
+
+
+def test_queue_and_a_shard_together_are_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        study_runs.main(["--queue", "--shard", "0/2", "--dry-run", "--results-dir", str(tmp_path)])
+    assert "--queue takes the whole plan" in capsys.readouterr().err

@@ -53,6 +53,7 @@ __all__ = [
     "RESTART_FIX",
     "Run",
     "run_lock",
+    "is_locked",
     "RUN_TABLE_COLUMNS",
     "RunLockedError",
     "TIMING_COLUMNS",
@@ -440,6 +441,25 @@ def run_lock(run_dir: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def is_locked(run_dir: str | os.PathLike) -> bool:
+    """Whether another process holds ``run_dir``'s lock (:func:`run_lock`): it is training that run
+    now. False for a folder that does not exist or has never been locked, and off POSIX."""
+    try:
+        import fcntl
+    except ImportError:
+        return False
+    lock = Path(run_dir) / LOCK_FILE
+    if not lock.is_file():
+        return False
+    with open(lock, "a+") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        return False
 
 
 def load_checkpoint(path: str | os.PathLike, run_hash: str | None = None) -> dict[str, Any]:
