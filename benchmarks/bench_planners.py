@@ -4,7 +4,8 @@
 
 Flies whole 300-move episodes (seeds 0..episodes-1) and prints milliseconds a move (act and env
 step together) for the relevance-first planners, the idleness planner, the rollout at each
-horizon and the zero-Q lookahead at depths 2 and 3 (the searches of docs/planners.md), all on the
+horizon (compiled, and the NumPy loop it replaced at horizon 100: their ratio in one run) and
+the zero-Q lookahead at depths 2 and 3 (the searches of docs/planners.md), all on the
 same episodes, one after the other in one process so that other load hits them alike.
 """
 
@@ -31,8 +32,15 @@ def policies(horizons=(10, 100)):
     from etnapatrol.classical.rollout import RolloutPlanner
     from etnapatrol.learning.lookahead import LookaheadPolicy
 
+    class NumpyLoopRollout(RolloutPlanner):
+        """The rollout through its batched NumPy loop (what any other base rule flies)."""
+
+        def move_costs(self, env):
+            return self._move_costs_numpy(env)
+
     out = {name: make_baseline(name) for name in ("planner", "planner-revisit", "planner-idleness")}
     out.update({f"rollout, horizon {h}": RolloutPlanner(horizon=h) for h in horizons})
+    out[f"rollout, horizon {max(horizons)}, NumPy"] = NumpyLoopRollout(horizon=max(horizons))
     out.update({f"lookahead {d}, Q = 0": LookaheadPolicy(_ZeroQ(), depth=d) for d in (2, 3)})
     return out
 

@@ -239,7 +239,7 @@ def _remaining_cost(results: Path, todo: set, names: list[str]) -> str:
     return (f"Measured a run at study, by what a gradient step costs: {classes}. At those times "
             f"({like} of the remaining {len(remaining)} runs have a recorded run of their class; the other "
             f"{len(remaining) - like} ({', '.join(unmeasured)}) are estimated by what a gradient step "
-            "costs, the batch times the network's parameters, between the recorded classes), the remaining "
+            "costs, the batch times the network's parameters, from the recorded classes of its observation), the remaining "
             f"runs take about {total / 3600:.0f} core-hours: {total / 3600 / 2:.0f} hours with two side by side on "
             "this machine's 2 cores.")
 

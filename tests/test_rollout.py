@@ -177,3 +177,30 @@ def test_the_readings_of_docs_planners_hold_in_the_records():
     assert abs(wi[("unseen", "planner-idleness")][0] - wi[("unseen", "tour")][0]) < 1.0
     for m in ("etna", "unseen"):  # kappa rises from horizon 60 to 100
         assert wi[(m, "rollout, horizon 100")][2] > wi[(m, "rollout, horizon 60")][2] + 0.01, m
+
+
+@pytest.mark.parametrize("map_name, exponent", [("etna", 1.0), ("alps", 0.5), ("etna", 2.0)])
+def test_the_compiled_rollout_costs_what_the_numpy_loop_costs(map_name, exponent):
+    """The one-call kernel over the idleness planner against the batched NumPy loop it replaced,
+    move by move along a flight: the same costs, bit for bit (both sum the cells in index order),
+    so the same moves, the episode's end cutting both rollouts alike."""
+    env = PatrolEnv(map=map_name, obs="position", max_steps=90)
+    env.reset(seed=2)
+    rollout = RolloutPlanner(horizon=40, exponent=exponent)
+    rollout.reset(env)
+    for _ in range(90):
+        compiled, loop = rollout.move_costs(env), rollout._move_costs_numpy(env)
+        legal = np.isfinite(loop)
+        assert (np.isfinite(compiled) == legal).all()
+        np.testing.assert_array_equal(compiled, loop)
+        env.step(rollout.act(None, env))
+
+
+def test_a_rollout_over_another_base_rule_flies_the_numpy_loop():
+    from etnapatrol.classical.scored import ScoredRollout
+
+    env = PatrolEnv(map="etna", obs="position", max_steps=30)
+    env.reset(seed=1)
+    rollout = ScoredRollout(horizon=5)
+    rollout.reset(env)
+    np.testing.assert_array_equal(rollout.move_costs(env), rollout._move_costs_numpy(env))

@@ -14,7 +14,9 @@ judged by is the weighted idleness (:mod:`etnapatrol.problem.metrics`): the mean
   policy for ``horizon - 1`` moves, all in one batch of
   :class:`~etnapatrol.problem.dynamics.PatrolDynamics`, and flies the move whose rollout
   accumulates the least weighted idleness, ``sum_k sum_c w_c I_c(t + k)``. The simulator is the
-  model; nothing is learned. The rollout is cut at the episode's end.
+  model; nothing is learned. The rollout is cut at the episode's end. Over the idleness planner
+  the whole rollout is one compiled call (about 6 microseconds a simulated move of the batch;
+  ``benchmarks/bench_planners.py``); over another base rule, a loop of batched NumPy moves.
 * :class:`MultiBaseRollout`: rollout over several base policies at once (Bertsekas, Tsitsiklis and
   Wu 1997's "superheuristic"): each first move is scored by the best of its base policies'
   rollouts, so it improves on whichever base continues best from each state.
@@ -27,8 +29,9 @@ determined by its start cell.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from ..problem.dynamics import N_ACTIONS, PatrolDynamics
+from ..problem.dynamics import _LAST_VISIT, _POS, _T, _VISITS, N_ACTIONS, PatrolDynamics, _step_kernel
 from .routing import routing
 
 __all__ = ["IdlenessPlanner", "MultiBaseRollout", "RolloutPlanner"]
@@ -69,8 +72,51 @@ class _IdlenessScores:
         return moves
 
     def cost(self, dynamics: PatrolDynamics) -> np.ndarray:
-        """(B,) ``sum_c w_c I_c`` now: one move's term of the weighted idleness (times sum w)."""
-        return dynamics.idleness() @ self.weight
+        """(B,) ``sum_c w_c I_c`` now: one move's term of the weighted idleness (times sum w),
+        summed cell by cell in index order (``cumsum``, not a BLAS dot whose order depends on the
+        machine), as the compiled rollout sums it: two moves whose rollouts tie go to the lower
+        move on every machine and in both code paths."""
+        return np.cumsum(dynamics.idleness() * self.weight, axis=1)[:, -1]
+
+
+@njit(cache=True)
+def _idleness_rollout_kernel(steps, legal, weighted_discount, first_move, neighbours, max_steps,
+                             cells_i, cells_f, env_i, env_f, rabs0, weight, metric, n_metric, p,
+                             rewards, illegal, cost):
+    """The rollout of :class:`RolloutPlanner` over the idleness planner, all ``steps`` moves in one
+    call: env ``b`` flies move ``b`` (only where ``legal[b]``), then the planner's move
+    (:meth:`_IdlenessScores.moves`, its ties and its stuck rule included) for the rest, and ``cost``
+    accumulates ``sum_c w_c I_c`` after every move. The same moves as the NumPy loop it replaces
+    (``RolloutPlanner._move_costs_numpy``; a test holds them equal), without its per-move overhead."""
+    n_envs, n_cells = env_i.shape[0], cells_i.shape[2]
+    moves = np.arange(n_envs)
+    for k in range(steps):
+        if k:
+            for b in range(n_envs):
+                pos, t = env_i[b, _POS], env_i[b, _T]
+                best, best_score = 0, -1.0
+                for c in range(n_cells):
+                    idle = t - cells_i[b, _LAST_VISIT, c] if cells_i[b, _VISITS, c] > 0 else max_steps
+                    score = weighted_discount[pos, c] * idle
+                    if score > best_score:
+                        best, best_score = c, score
+                if best_score > 0:
+                    moves[b] = first_move[pos, best]
+                else:  # nothing scores: the first legal move, else 0
+                    moves[b] = 0
+                    for a in range(neighbours.shape[1]):
+                        if neighbours[pos, a] >= 0:
+                            moves[b] = a
+                            break
+        _step_kernel(moves, legal, cells_i, cells_f, env_i, env_f, neighbours, rabs0, weight,
+                     metric, n_metric, p, rewards, illegal)
+        for b in range(n_envs):
+            t = env_i[b, _T]
+            total = 0.0
+            for c in range(n_cells):
+                idle = t - cells_i[b, _LAST_VISIT, c] if cells_i[b, _VISITS, c] > 0 else max_steps
+                total += idle * weight[c]
+            cost[b] += total
 
 
 def _check_exponent(exponent) -> float:
@@ -143,13 +189,32 @@ class RolloutPlanner:
 
     def move_costs(self, env) -> np.ndarray:
         """(8,) the weighted idleness (times sum w) each first move's rollout accumulates; inf for
-        an illegal move."""
+        an illegal move. Over the idleness planner, one compiled call (``_idleness_rollout_kernel``);
+        over another base rule (a subclass's), the batched NumPy loop."""
+        if type(self._rule) is not _IdlenessScores:
+            return self._move_costs_numpy(env)
+        base, sim, rule = _dynamics(env), self._sim, self._rule
+        sim.broadcast_from(base)
+        legal = sim.legal_moves()[0].copy()
+        cost = np.zeros(N_ACTIONS)
+        _idleness_rollout_kernel(self._steps(base), legal, rule.weighted_discount, rule.first_move,
+                                 sim.neighbours, sim.params.max_steps, sim.cells_i, sim.cells_f, sim.env_i,
+                                 sim.env_f, sim.interest0, sim.weight, sim.metric_mask, sim.n_metric,
+                                 sim._p, sim.rewards, sim.illegal, cost)
+        return np.where(legal, cost, np.inf)
+
+    def _steps(self, base: PatrolDynamics) -> int:
+        """Moves a rollout flies from ``base``'s state: the horizon, cut at the episode's end (1 at least)."""
+        return max(min(self.horizon, base.params.max_steps - int(base.elapsed[0])), 1)
+
+    def _move_costs_numpy(self, env) -> np.ndarray:
+        """:meth:`move_costs` as a loop of batched NumPy moves, for any base rule."""
         base, sim = _dynamics(env), self._sim
         sim.broadcast_from(base)
         legal = sim.legal_moves()[0].copy()
         cost = np.zeros(N_ACTIONS)
         moves = np.arange(N_ACTIONS)
-        for k in range(max(min(self.horizon, base.params.max_steps - int(base.elapsed[0])), 1)):
+        for k in range(self._steps(base)):
             if k:
                 moves = self._rule.moves(sim)
             sim.step(moves, legal)
