@@ -52,13 +52,33 @@ MULTI_HAND = "hand 3-base rollout"
 
 def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
     """Policy -> summary of the classical policies on the patrol agent's law (its baselines file),
-    and the rollout over three hand bases where results/rollout/ holds it (same test episodes)."""
+    the rollout at its best measured horizon, and the rollout over three hand bases where
+    results/rollout/ holds them (same test episodes)."""
     data = json.loads((folder / f"baselines_{map_name}.json").read_text())
     out = {name: result["summary"] for name, result in data.items() if "summary" in result}
+    horizon, best = _best_rollout(map_name)
+    if best is not None:
+        out[f"rollout, horizon {horizon}"] = best  # the lowest WI of the horizons measured
     control = ROLLOUT / f"{map_name}_multi-hand.json"
     if control.is_file():
         out[MULTI_HAND] = _summary(control)
     return out
+
+
+def _best_rollout(map_name: str) -> tuple[int | None, dict | None]:
+    """The rollout at the horizon of least weighted idleness among results/rollout/'s records
+    (scripts/rollout_table.py, same test episodes) when that is not the default horizon (the
+    ``rollout`` row): the classical bar takes the best rollout measured, not only the default."""
+    import inspect
+
+    from etnapatrol.classical.rollout import RolloutPlanner
+
+    default = inspect.signature(RolloutPlanner).parameters["horizon"].default
+    records = [json.loads(p.read_text()) for p in sorted(ROLLOUT.glob(f"{map_name}_rollout*.json"))]
+    if not records:
+        return None, None
+    best = min(records, key=lambda r: r["summary"]["weighted_idleness"]["mean"])
+    return (None, None) if best["horizon"] == default else (best["horizon"], best["summary"])
 
 
 def _over_seeds(files: list[Path]) -> dict[str, tuple[float, float, float]]:

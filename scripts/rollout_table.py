@@ -2,7 +2,7 @@
 planner, and rollout improvement over it at several horizons, beside the classical policies it must
 beat (the tour and the two relevance-first planners), on Etna, the Alps and the unseen map.
 
-    python scripts/rollout_table.py --measure [--maps etna alps unseen] [--horizons 1 10 30 60 100]
+    python scripts/rollout_table.py --measure [--maps etna alps unseen] [--horizons 1 10 30 60 100 200 300]
     python scripts/rollout_table.py [--write]          # the table from results/rollout/
 
 Every policy flies 20 episodes of 300 moves from the seeded starts 0..19 (the goal table's test),
@@ -30,7 +30,7 @@ END = "<!-- rollout-table:end -->"
 #: map name -> what PatrolEnv takes (the unseen map is a gridmap folder, results/general/unseen)
 MAPS = {"etna": "etna", "alps": "alps", "unseen": str(ROOT / "results" / "general" / "unseen")}
 CLASSICAL = ("tour", "planner", "planner-revisit", "planner-idleness")
-HORIZONS = (1, 10, 30, 60, 100)
+HORIZONS = (1, 10, 30, 60, 100, 200, 300)
 
 
 def measure(maps=tuple(MAPS), horizons=HORIZONS, n_episodes: int = 20, note: str = "",
@@ -45,8 +45,8 @@ def measure(maps=tuple(MAPS), horizons=HORIZONS, n_episodes: int = 20, note: str
         env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
         rows = [(f"{name}", name, None, (m, i), lambda name=name: make_baseline(name))
                 for i, name in enumerate(CLASSICAL)]
-        rows += [(f"rollout{h}", f"rollout, horizon {h}", h, (m, 10 + i), lambda h=h: RolloutPlanner(horizon=h))
-                 for i, h in enumerate(horizons)]
+        rows += [(f"rollout{h}", f"rollout, horizon {h}", h, (m, 10, h), lambda h=h: RolloutPlanner(horizon=h))
+                 for h in horizons]  # ordered by horizon whichever horizons one --measure flies
         for slug, label, horizon, order, make in rows:
             path = out / f"{map_name}_{slug}.json"
             record = record_flights(make(), env, n_episodes, path, note, order=order, map_key=map_name,

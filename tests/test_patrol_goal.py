@@ -110,15 +110,17 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
     # rollouts on each map"; "as the rollout's base it beats the rollout over the hand planner on
     # the Alps and the unseen map, not on Etna"; "a rollout over three hand bases does as well on
     # every map" (its mean within or below the learned row's interval); "over the learned and the
-    # hand planner together the rollout flies below every classical policy on the unseen map only,
-    # by under 1%" (the one row whose verdict meets WI); "no row meets T_eff".
+    # hand planner together the rollout ties the best classical policy on every map" (no verdict
+    # meets WI, and its interval reaches the best classical mean); "on the unseen map the plain
+    # rollout at horizon 300 flies as low" (the best classical there); "no row meets T_eff".
     rows = _rows()
     classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
     hand = patrol_goal.MULTI_HAND
     for map_name in ("Etna", "Alps", "unseen"):
         learned = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("`planner-learned`")]
         assert len(learned) == 1, (map_name, learned)
-        others = [wi[0] for (m, p), wi in classical.items() if m == map_name and p not in ("rollout", hand)]
+        others = [wi[0] for (m, p), wi in classical.items()
+                  if m == map_name and p not in (hand,) and not p.startswith("rollout")]
         assert learned[0][0] < min(others), (map_name, learned, others)
         over = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
                 and "`planner-idleness`" not in p]
@@ -127,7 +129,12 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
         assert classical[(map_name, hand)][0] <= over[0][2], (map_name, over, classical[(map_name, hand)])
     below = [(m, p, wi) for m, p, wi, verdict in rows if verdict and "WI" not in verdict.split("; item 6")[0]]
-    assert [(m, p) for m, p, _ in below] == [("unseen", "rollout over `planner-learned` (searched on Etna and the "
-                                                         "Alps) and `planner-idleness` (5 seeds)")], below
-    assert 0 < 1 - below[0][2][0] / classical[("unseen", hand)][0] < 0.01, (below, classical[("unseen", hand)])
+    assert below == [], below
+    for map_name in ("Etna", "Alps", "unseen"):
+        best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
+        both = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
+                and "`planner-idleness`" in p]
+        assert len(both) == 1 and both[0][1] <= best <= both[0][2], (map_name, both, best)  # a tie
+    unseen = {p: wi[0] for (m, p), wi in classical.items() if m == "unseen"}
+    assert min(unseen, key=unseen.get) == "rollout, horizon 300", unseen
     assert all("T_eff" in verdict for _, _, _, verdict in rows if verdict)

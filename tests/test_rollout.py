@@ -168,8 +168,12 @@ def test_the_readings_of_docs_planners_hold_in_the_records():
         base = wi[(m, "planner-idleness")][0]
         assert base < wi[(m, "planner-revisit")][0], m
         assert wi[(m, "rollout, horizon 1")][0] > base - 1.0, m     # no better than the base
-        longer = [wi[(m, f"rollout, horizon {h}")][0] for h in (10, 30, 60, 100)]
-        assert longer[0] < base and longer == sorted(longer, reverse=True), m
+        at = {h: wi[(m, f"rollout, horizon {h}")][0] for h in (10, 100, 200, 300)}
+        assert at[10] < base and at[100] < at[10], m
+        if m == "unseen":  # beyond 100 moves: pays on the unseen map only, the lowest of its table
+            assert at[300] < at[100] - 1.0 and at[300] == min(v[0] for (k, _), v in wi.items() if k == m), m
+        else:
+            assert min(at[200], at[300]) >= at[100], m
         t_eff = wi[(m, "rollout, horizon 100")][1]
         assert t_eff > 1.4 * wi[(m, "planner")][1] and abs(t_eff - wi[(m, "tour")][1]) < 0.1 * wi[(m, "tour")][1], m
     assert wi[("etna", "planner-idleness")][0] < wi[("etna", "tour")][0]
