@@ -2,7 +2,8 @@
 agent's own reward law, with a verdict on each of the goal's three figures, from the records in
 results/patrol/ (`etnapatrol evaluate RUN --json`, `etnapatrol baselines --json`) and
 results/lookahead/ (scripts/lookahead_table.py), the learned planner from results/scorer/
-(scripts/scorer_table.py; its rollout over three hand bases, a classical row, from results/rollout/),
+(scripts/scorer_table.py; its rollouts over three and six hand bases, classical rows, from
+results/rollout/),
 and the general agent on a map no agent trained on from results/general/ (scripts/general_goal.py).
 
     python scripts/patrol_goal.py            # print the table
@@ -46,8 +47,10 @@ def _summary(path: Path) -> dict:
     return json.loads(path.read_text())["summary"]
 
 
-#: the rollout over three hand bases (scripts/scorer_table.py --multi), a classical row where measured
+#: the rollout over three and over six hand bases (scripts/scorer_table.py --multi, --ensemble),
+#: classical rows where measured
 MULTI_HAND = "hand 3-base rollout"
+MULTI_HAND6 = "hand 6-base rollout"
 
 
 def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
@@ -59,10 +62,23 @@ def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
     horizon, best = _best_rollout(map_name)
     if best is not None:
         out[f"rollout, horizon {horizon}"] = best  # the lowest WI of the horizons measured
-    control = ROLLOUT / f"{map_name}_multi-hand.json"
-    if control.is_file():
-        out[MULTI_HAND] = _summary(control)
+    for name, slug in ((MULTI_HAND, "multi-hand"), (MULTI_HAND6, "multi-hand6")):
+        control = ROLLOUT / f"{map_name}_{slug}.json"
+        if control.is_file():
+            out[name] = _summary(control)
     return out
+
+
+def _ensemble(map_name: str, trained: str, where: str) -> tuple[str, dict] | None:
+    """The rollout over the five searched planners and the hand one (one policy: its interval over
+    its episodes), where results/scorer/ holds it (scripts/scorer_table.py --ensemble)."""
+    path = SCORER / f"{map_name}_{trained}_ensemble.json"
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    return (f"rollout over the {len(record['seeds'])} `planner-learned` (seeds {record['seeds'][0]}-"
+            f"{record['seeds'][-1]}, {where}) and `planner-idleness`, one policy",
+            over_seeds([record["summary"]], METRICS))
 
 
 def _best_rollout(map_name: str) -> tuple[int | None, dict | None]:
@@ -109,6 +125,9 @@ def _learned(map_name: str) -> list[tuple[str, dict[str, tuple[float, float, flo
         files = _seed_files(SCORER, f"{map_name}_{map_name}{kind}")
         if files:
             rows.append((f"{label} ({len(files)} seed{'s' * (len(files) > 1)})", _over_seeds(files)))
+    ensemble = _ensemble(map_name, map_name, "searched on this map")
+    if ensemble:
+        rows.append(ensemble)
     return rows
 
 
@@ -186,6 +205,9 @@ def _unseen_rows() -> list[str]:
             values = _over_seeds(learned)
             rows.append((f"{policy} ({len(learned)} seed{'s' * (len(learned) > 1)})", values,
                          _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
+    ensemble = _ensemble("unseen", "pooled", "searched on Etna and the Alps")
+    if ensemble:
+        rows.append((*ensemble, _verdict(ensemble[1], classical) + "; " + _general_verdict(ensemble[1], p_values)))
     if p_values is not None:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,
                      _verdict(p_values, classical)))

@@ -5,6 +5,7 @@ planner it starts from and the rollout.
 
     python scripts/scorer_table.py --measure [--seeds 0 1 2 3 4] [--note "..."]
     python scripts/scorer_table.py --multi etna alps unseen [--seeds ...]   # the rollout over two bases
+    python scripts/scorer_table.py --ensemble etna alps unseen    # over the five learned and the hand one
     python scripts/scorer_table.py [--write]          # the table from results/scorer/
 
 Each seed searches three times: on Etna, on the Alps, and on both (``pooled``). Each search's
@@ -17,6 +18,11 @@ results/scorer/<map>_<trained>_seed<S>.json, with the seconds an episode took be
 (``etnapatrol.classical.rollout.MultiBaseRollout``), into results/scorer/<map>_<trained>_multi_seed<S>.json,
 and once a map its control, the rollout over three hand bases (planner-idleness at the distance
 exponents 1, 0.5 and 2), into results/rollout/<map>_multi-hand.json (a row of the rollout table too).
+
+``--ensemble`` flies one policy: the rollout over the five seeds' learned planners of a map and the
+hand one (six bases), into results/scorer/<map>_<trained>_ensemble.json (its interval: over its
+episodes), and once a map its control with as many bases, planner-idleness at six exponents, into
+results/rollout/<map>_multi-hand6.json.
 """
 
 from __future__ import annotations
@@ -126,6 +132,52 @@ def measure_multi(maps, seeds=SEEDS, n_episodes: int = 20, note: str = "", out: 
                   f"weighted idleness {s['weighted_idleness']['mean']:.1f}", flush=True)
 
 
+#: the rollout over the five searched planners of a map (seeds 0-4) and the hand one, one policy
+#: (about five times the rollout over one learned planner's cost), and its classical control with as
+#: many bases: planner-idleness at six distance exponents, in results/rollout/<map>_multi-hand6.json
+ENSEMBLE_FLIGHTS = MULTI_FLIGHTS
+CONTROL6_EXPONENTS = (1.0, 0.5, 2.0, 0.0, 1.5, 3.0)
+
+
+def measure_ensemble(maps, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
+                     rollout: Path = ROLLOUT, seeds=SEEDS) -> None:
+    """Fly the rollout over the ``seeds``' learned planners together with the hand planner on
+    ``maps`` (of ENSEMBLE_FLIGHTS) into <map>_<trained>_ensemble.json, and once per map its
+    control over six hand bases; a record already saved is kept."""
+    from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
+    from etnapatrol.classical.scored import ScoredRollout
+    from etnapatrol.problem.env import PatrolEnv
+    from etnapatrol.runs.policy_search import SearchResult
+
+    for map_name, trained in ENSEMBLE_FLIGHTS:
+        if map_name not in maps:
+            continue
+        env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
+        control = rollout / f"{map_name}_multi-hand6.json"
+        if not control.is_file():
+            policy = MultiBaseRollout([RolloutPlanner(exponent=e) for e in CONTROL6_EXPONENTS],
+                                      name="rollout over planner-idleness at six exponents")
+            record_flights(policy, env, n_episodes, control, note, order=(list(MAPS).index(map_name), 21),
+                           map_key=map_name, label="rollout over 6 hand bases (planner-idleness at exponents "
+                           "1, 0.5, 2, 0, 1.5, 3), horizon 100", horizon=100, kind="multi-hand6",
+                           exponents=list(CONTROL6_EXPONENTS))
+            print(f"{control.name}: weighted idleness "
+                  f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
+        path = out / f"{map_name}_{trained}_ensemble.json"
+        if path.is_file():
+            continue
+        results = [SearchResult.load(out / "search" / f"{trained}_seed{seed}.json") for seed in seeds]
+        policy = MultiBaseRollout([ScoredRollout(r.coefficients) for r in results] + [RolloutPlanner()],
+                                  name=f"rollout over {len(results)} planner-learned and planner-idleness")
+        record = record_flights(policy, env, n_episodes, path, note, map_key=map_name, trained=trained,
+                                trained_on=results[0].maps, seeds=list(seeds), kind="ensemble",
+                                coefficients=[r.coefficients.to_dict() for r in results], horizon=100)
+        s = record["summary"]
+        print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
+              f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {record['seconds_per_episode']:.1f} s/episode",
+              flush=True)
+
+
 def _summary(path: Path) -> dict:
     return json.loads(path.read_text())["summary"]
 
@@ -159,6 +211,23 @@ def paired_reading(map_name: str, trained: str, kind: str, folder: Path = RECORD
             f"{min(map(np.sum, lower))} to {max(map(np.sum, lower))} of a seed's {base.size} starts: {reading}")
 
 
+def ensemble_reading(map_name: str, trained: str, folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
+    """The ensemble row's weighted idleness against each hand control measured (three and six hand
+    bases), start by start: mean [95% interval over the starts] and what it reads as."""
+    runs = _episodes(folder / f"{map_name}_{trained}_ensemble.json")
+    parts = []
+    for slug, name in (("multi-hand", "three"), ("multi-hand6", "six")):
+        control = rollout / f"{map_name}_{slug}.json"
+        if not control.is_file():
+            continue
+        base = _episodes(control)
+        diff, low, high = paired_difference([runs], base)
+        reading = "lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable"
+        parts.append(f"paired with the {name} hand bases from the same starts, {diff:+.2f} [{low:+.2f}, "
+                     f"{high:+.2f}] over its {base.size} starts, lower on {int(np.sum(runs < base))}: {reading}")
+    return "; ".join(parts)
+
+
 def _row(map_name: str, label: str, seeds, values: dict) -> str:
     return (f"| {map_name.capitalize()} | {label} | {seeds} | "
             + " | ".join(seed_cell(values[m], 3 if m == "kappa" else 1) for m in METRICS) + " |")
@@ -174,7 +243,7 @@ def _searches(folder: Path) -> str:
     seconds = {t: [s["seconds"] for s in searches if s["maps"] == list(TRAINED[t])] for t in TRAINED}
     spans = ", ".join(f"{t} {min(v):.0f} to {max(v):.0f} s" for t, v in seconds.items() if v)
     per = {kind: [f["seconds_per_episode"] for f in flights if f.get("kind", "planner") == kind]
-           for kind in ("planner", "rollout", "multi")}
+           for kind in ("planner", "rollout", "multi", "ensemble")}
     notes = sorted({f["note"] for f in flights if f["note"]})
     return (f"{len(searches)} searches, each over {searches[0]['n_starts']} training starts a map for "
             f"{searches[0]['generations']} generations ({searches[0]['evaluations']} candidate flights); "
@@ -183,6 +252,8 @@ def _searches(folder: Path) -> str:
             + (f", rollout over it {min(per['rollout']):.1f} to {max(per['rollout']):.1f}" if per["rollout"] else "")
             + (f", rollout over it and the hand planner {min(per['multi']):.1f} to {max(per['multi']):.1f}"
                if per["multi"] else "")
+            + (f", rollout over the five and the hand planner {min(per['ensemble']):.1f} to "
+               f"{max(per['ensemble']):.1f}" if per["ensemble"] else "")
             + f", on {flights[0]['machine']}" + (f" ({'; '.join(notes)})" if notes else "")
             + f". Interest relevance, {flights[0]['n_episodes']} episodes of 300 moves from the seeded starts "
             f"0..{flights[0]['n_episodes'] - 1}, held out of training; mean [95% interval over seeds] (one seed: "
@@ -206,6 +277,11 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
             reference["multi-hand"] = _summary(control)
             lines.append(_row(map_name, "rollout over planner-idleness at exponents 1, 0.5 and 2 (three hand bases), "
                               "horizon 100", "", over_seeds([reference["multi-hand"]], METRICS)))
+        control6 = rollout / f"{map_name}_multi-hand6.json"
+        if control6.is_file():
+            reference["multi-hand6"] = _summary(control6)
+            lines.append(_row(map_name, "rollout over planner-idleness at exponents 1, 0.5, 2, 0, 1.5 and 3 (six hand "
+                              "bases), horizon 100", "", over_seeds([reference["multi-hand6"]], METRICS)))
         for trained in TRAINED:
             where = ("searched on this map" if trained == map_name else
                      f"searched on {' and '.join(m.capitalize() for m in TRAINED[trained])}"
@@ -234,6 +310,15 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
                 if kind in ("_rollout", "_multi") and "multi-hand" in reference:
                     text += "; " + paired_reading(map_name, trained, kind, folder, rollout)
                 readings.append(text)
+            ensemble = folder / f"{map_name}_{trained}_ensemble.json"
+            if (map_name, trained) in ENSEMBLE_FLIGHTS and ensemble.is_file():
+                record = json.loads(ensemble.read_text())
+                label = (f"rollout over the {len(record['seeds'])} planner-learned ({where}, seeds "
+                         f"{record['seeds'][0]}-{record['seeds'][-1]}) and planner-idleness, one policy, horizon 100")
+                values = over_seeds([record["summary"]], METRICS)
+                lines.append(_row(map_name, label, f"{len(record['seeds'])} in one", values))
+                readings.append(f"{map_name.capitalize()}, {label}: {values['weighted_idleness'][0]:.1f}; "
+                                + ensemble_reading(map_name, trained, folder, rollout))
     return ("\n".join(lines) + "\n\nWeighted idleness (mean over seeds), from the records: "
             + "; ".join(readings) + ".\n")
 
@@ -247,6 +332,9 @@ def main(argv=None) -> int:
     parser.add_argument("--measure", action="store_true", help="search and fly (about 40 min beside two runs)")
     parser.add_argument("--multi", nargs="+", choices=[m for m, _ in MULTI_FLIGHTS], metavar="MAP",
                         help="fly the rollout over the learned and the hand planner (and its control) on these maps")
+    parser.add_argument("--ensemble", nargs="+", choices=[m for m, _ in ENSEMBLE_FLIGHTS], metavar="MAP",
+                        help="fly the rollout over the five learned planners and the hand one (and its control "
+                             "over six hand bases) on these maps")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     parser.add_argument("--note", default="", help="what ran beside the flights (kept in each record)")
     parser.add_argument("--write", action="store_true", help=f"rewrite the table in {DOC.relative_to(ROOT)}")
@@ -255,6 +343,8 @@ def main(argv=None) -> int:
         measure(seeds=args.seeds, note=args.note)
     if args.multi:
         measure_multi(args.multi, seeds=args.seeds, note=args.note)
+    if args.ensemble:
+        measure_ensemble(args.ensemble, note=args.note, seeds=args.seeds)
     table = render()
     if args.write:
         write_between(DOC, START, END, table)

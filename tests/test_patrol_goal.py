@@ -110,9 +110,11 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
     # rollouts on each map"; "as the rollout's base it beats the rollout over the hand planner on
     # the Alps and the unseen map, not on Etna"; "a rollout over three hand bases does as well on
     # every map" (its mean within or below the learned row's interval); "over the learned and the
-    # hand planner together the rollout ties the best classical policy on every map" (no verdict
-    # meets WI, and its interval reaches the best classical mean); "on the unseen map the plain
-    # rollout at horizon 300 flies as low" (the best classical there); "no row meets T_eff".
+    # hand planner together the rollout ties the best classical policy on every map" (its interval
+    # reaches the best classical mean); "on the unseen map the plain rollout at horizon 300 flies
+    # as low" (the best classical there); "over the five searched planners and the hand one, it
+    # flies below every classical policy on every map" (the only rows whose verdict meets
+    # WI); "no row meets T_eff".
     rows = _rows()
     classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
     hand = patrol_goal.MULTI_HAND
@@ -120,7 +122,7 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         learned = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("`planner-learned`")]
         assert len(learned) == 1, (map_name, learned)
         others = [wi[0] for (m, p), wi in classical.items()
-                  if m == map_name and p not in (hand,) and not p.startswith("rollout")]
+                  if m == map_name and p not in (hand, patrol_goal.MULTI_HAND6) and not p.startswith("rollout")]
         assert learned[0][0] < min(others), (map_name, learned, others)
         over = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
                 and "`planner-idleness`" not in p]
@@ -128,12 +130,16 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         below = over[0][2] < classical[(map_name, "rollout")][0]  # its interval below the rollout's mean
         assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
         assert classical[(map_name, hand)][0] <= over[0][2], (map_name, over, classical[(map_name, hand)])
-    below = [(m, p, wi) for m, p, wi, verdict in rows if verdict and "WI" not in verdict.split("; item 6")[0]]
-    assert below == [], below
+    below = [(m, p) for m, p, wi, verdict in rows if verdict and "WI" not in verdict.split("; item 6")[0]]
+    assert [m for m, _ in below] == ["Etna", "Alps", "unseen"] and all(p.endswith("one policy") for _, p in below), below
+    for map_name, policy in below:  # "the margin is under 1%"
+        best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
+        wi = next(wi for m, p, wi, _ in rows if (m, p) == (map_name, policy))
+        assert 0 < 1 - wi[0] / best < 0.01, (map_name, wi, best)
     for map_name in ("Etna", "Alps", "unseen"):
         best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
         both = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
-                and "`planner-idleness`" in p]
+                and "`planner-idleness`" in p and not p.endswith("one policy")]
         assert len(both) == 1 and both[0][1] <= best <= both[0][2], (map_name, both, best)  # a tie
     unseen = {p: wi[0] for (m, p), wi in classical.items() if m == "unseen"}
     assert min(unseen, key=unseen.get) == "rollout, horizon 300", unseen

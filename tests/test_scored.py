@@ -162,9 +162,8 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
     # the control: the rollout over three hand bases flies as low as the rollout over the learned
     # planner on every map (its mean within or below that row's interval), and paired with it
     # start by start the rollout over the learned planner differs on no map; the rollout over the
-    # learned and the hand planner flies clearly lower than it on the unseen map only (its interval
-    # below the control's figure there, reaching it on Etna and the Alps; paired: lower), by under
-    # 1%, on 6 to 14 of a seed's 20 starts ("about half")
+    # learned and the hand planner flies lower than it on Etna and the unseen map (its interval
+    # below the control's figure there, reaching it on the Alps; paired: lower), by under 1%
     for m, trained in (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled")):
         control = json.loads((table.ROLLOUT / f"{m}_multi-hand.json").read_text())["summary"]
         control = control["weighted_idleness"]["mean"]
@@ -172,11 +171,29 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
         assert table.paired_reading(m, trained, "_rollout").endswith("no difference distinguishable"), m
         multi = table.seed_row(m, trained, "_multi")[1]["weighted_idleness"]
         paired = table.paired_reading(m, trained, "_multi")
-        assert (multi[2] < control) == (m == "unseen") == paired.endswith(": lower"), (m, multi, control, paired)
-        if m == "unseen":
+        assert (multi[2] < control) == (m != "alps") == paired.endswith(": lower"), (m, multi, control, paired)
+        if m != "alps":
             assert 0 < 1 - multi[0] / control < 0.01, (multi, control)
-            low, high = (int(x) for x in re.search(r"on (\d+) to (\d+) of a seed's 20 starts", paired).groups())
-            assert 6 <= low <= high <= 14, paired
+    # six hand bases fly no differently from three (paired, start by start, on every map), and the
+    # rollout over the five searched planners and the hand one flies lower than both hand controls
+    # on every map (paired: lower), by under 1%, on most of the 20 starts; about 30 s an episode
+    # beside the study's runs, against about 1 s for the three hand bases
+    for m in ("etna", "alps", "unseen"):
+        three, six = (np.asarray(json.loads((table.ROLLOUT / f"{m}_{slug}.json").read_text())["episodes"][
+            "weighted_idleness"]) for slug in ("multi-hand", "multi-hand6"))
+        mean, low, high = table.paired_difference([six], three)
+        assert low <= 0 <= high, (m, mean, low, high)
+    for m, trained in (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled")):
+        reading = table.ensemble_reading(m, trained)
+        assert reading.count(": lower") == 2 and "higher" not in reading, (m, reading)
+        ensemble = json.loads((table.RECORDS / f"{m}_{trained}_ensemble.json").read_text())
+        assert ensemble["seeds"] == [0, 1, 2, 3, 4] and ensemble["n_episodes"] == 20
+        six = json.loads((table.ROLLOUT / f"{m}_multi-hand6.json").read_text())["summary"]["weighted_idleness"]["mean"]
+        assert 0 < 1 - ensemble["summary"]["weighted_idleness"]["mean"] / six < 0.01, m
+        lower = [int(x) for x in re.findall(r"lower on (\d+)", reading)]
+        assert len(lower) == 2 and all(n > 10 for n in lower), (m, reading)
+        three = json.loads((table.ROLLOUT / f"{m}_multi-hand.json").read_text())["seconds_per_episode"]
+        assert 20 < ensemble["seconds_per_episode"] < 45 and three < 2, (m, ensemble["seconds_per_episode"], three)
 
 
 def test_docs_reading_of_the_t_eff_front_is_the_committed_records():
