@@ -95,6 +95,24 @@ def measure(seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECOR
                   f"weighted idleness {s['weighted_idleness']['mean']:.1f}", flush=True)
 
 
+def _fly_hand_control(env, map_name: str, slug: str, exponents, name: str, order: int, n_episodes: int,
+                      note: str, rollout: Path) -> None:
+    """Fly a hand control, the rollout over planner-idleness at ``exponents`` (one base each), into
+    ``rollout``/<map>_<slug>.json unless it is recorded (a row of the rollout table too)."""
+    from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
+
+    control = rollout / f"{map_name}_{slug}.json"
+    if control.is_file():
+        return
+    policy = MultiBaseRollout([RolloutPlanner(exponent=e) for e in exponents], name=name)
+    listed = ", ".join(f"{e:g}" for e in exponents)
+    record_flights(policy, env, n_episodes, control, note, order=(list(MAPS).index(map_name), order),
+                   map_key=map_name, label=f"rollout over {len(exponents)} hand bases (planner-idleness at "
+                   f"exponents {listed}), horizon 100", horizon=100, kind=slug, exponents=list(exponents))
+    print(f"{control.name}: weighted idleness "
+          f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
+
+
 def measure_multi(maps, seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
                   rollout: Path = ROLLOUT) -> None:
     """Fly the rollout over the learned and the hand planner on ``maps`` (of MULTI_FLIGHTS), seed by
@@ -108,15 +126,8 @@ def measure_multi(maps, seeds=SEEDS, n_episodes: int = 20, note: str = "", out: 
         if map_name not in maps:
             continue
         env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
-        control = rollout / f"{map_name}_multi-hand.json"
-        if not control.is_file():
-            policy = MultiBaseRollout([RolloutPlanner(exponent=e) for e in CONTROL_EXPONENTS],
-                                      name="rollout over planner-idleness at exponents 1, 0.5, 2")
-            record_flights(policy, env, n_episodes, control, note, order=(list(MAPS).index(map_name), 20),
-                           map_key=map_name, label="rollout over 3 hand bases (planner-idleness at exponents 1, "
-                           "0.5, 2), horizon 100", horizon=100, kind="multi-hand", exponents=list(CONTROL_EXPONENTS))
-            print(f"{control.name}: weighted idleness "
-                  f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
+        _fly_hand_control(env, map_name, "multi-hand", CONTROL_EXPONENTS, "rollout over planner-idleness at "
+                          "exponents 1, 0.5, 2", 20, n_episodes, note, rollout)
         for seed in seeds:
             path = out / f"{map_name}_{trained}_multi_seed{seed}.json"
             if path.is_file():
@@ -153,16 +164,8 @@ def measure_ensemble(maps, n_episodes: int = 20, note: str = "", out: Path = REC
         if map_name not in maps:
             continue
         env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
-        control = rollout / f"{map_name}_multi-hand6.json"
-        if not control.is_file():
-            policy = MultiBaseRollout([RolloutPlanner(exponent=e) for e in CONTROL6_EXPONENTS],
-                                      name="rollout over planner-idleness at six exponents")
-            record_flights(policy, env, n_episodes, control, note, order=(list(MAPS).index(map_name), 21),
-                           map_key=map_name, label="rollout over 6 hand bases (planner-idleness at exponents "
-                           "1, 0.5, 2, 0, 1.5, 3), horizon 100", horizon=100, kind="multi-hand6",
-                           exponents=list(CONTROL6_EXPONENTS))
-            print(f"{control.name}: weighted idleness "
-                  f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
+        _fly_hand_control(env, map_name, "multi-hand6", CONTROL6_EXPONENTS, "rollout over planner-idleness at "
+                          "six exponents", 21, n_episodes, note, rollout)
         path = out / f"{map_name}_{trained}_ensemble.json"
         if path.is_file():
             continue
