@@ -55,7 +55,7 @@ MULTI_HAND6 = "hand 6-base rollout"
 
 def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
     """Policy -> summary of the classical policies on the patrol agent's law (its baselines file),
-    the rollout at its best measured horizon, and the rollout over three hand bases where
+    the rollout at its best measured horizon, and the rollouts over three and six hand bases where
     results/rollout/ holds them (same test episodes)."""
     data = json.loads((folder / f"baselines_{map_name}.json").read_text())
     out = {name: result["summary"] for name, result in data.items() if "summary" in result}

@@ -27,7 +27,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from etnapatrol.files import write_between
-from etnapatrol.measures.evaluation import paired_difference, record_flights
+from etnapatrol.measures.evaluation import difference_reading, paired_difference, record_flights
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "rollout" / "probes"
@@ -98,20 +98,21 @@ class NestedRollout:
         self.inner.reset(self._view)
 
     def move_costs(self, env) -> np.ndarray:
+        from etnapatrol.classical.rollout import RolloutPlanner
         from etnapatrol.problem.dynamics import N_ACTIONS
 
         base, sim = _dynamics(env), self._sim
         sim.broadcast_from(base)
         legal = sim.legal_moves()[0].copy()
         cost, moves = np.zeros(N_ACTIONS), np.arange(N_ACTIONS)
-        for k in range(max(min(self.horizon, base.params.max_steps - int(base.elapsed[0])), 1)):
+        for k in range(RolloutPlanner._steps(self, base)):
             if k:
                 for b in np.flatnonzero(legal):
                     self._one.broadcast_from(sim, row=b)
                     inner = self.inner.move_costs(self._view)
                     moves[b] = int(np.argmin(inner)) if np.isfinite(inner).any() else 0
             sim.step(moves, legal)
-            cost += np.cumsum(sim.idleness() * sim.weight, axis=1)[:, -1]
+            cost += self.inner._rule.cost(sim)  # sum_c w_c I_c, as the plain rollout sums it
         return np.where(legal, cost, np.inf)
 
     def act(self, obs, env, action_mask=None) -> int:
@@ -184,8 +185,8 @@ def rows(folder: Path = RECORDS) -> list[dict]:
 
 
 def verdict(paired: tuple[float, float, float]) -> str:
-    mean, low, high = paired
-    return "lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable"
+    """What a row's (mean, low, high) paired difference reads as (``difference_reading``)."""
+    return difference_reading(*paired[1:])
 
 
 def render(folder: Path = RECORDS) -> str:

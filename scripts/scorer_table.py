@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from etnapatrol.files import replace_between, write_between
-from etnapatrol.measures.evaluation import over_seeds, paired_difference, record_flights, seed_cell
+from etnapatrol.measures.evaluation import difference_reading, over_seeds, paired_difference, record_flights, seed_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "results" / "scorer"
@@ -206,7 +206,7 @@ def paired_reading(map_name: str, trained: str, kind: str, folder: Path = RECORD
         return ""
     runs, base = [_episodes(f) for f in files], _episodes(control)
     diff, low, high = paired_difference(runs, base)
-    reading = ("lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable")
+    reading = difference_reading(low, high)
     lower = [run < base for run in runs]  # start by start, each seed
     seeds_lower = sum(np.mean(run - base) < 0 for run in runs)
     return (f"paired with the three hand bases from the same starts, {diff:+.2f} [{low:+.2f}, {high:+.2f}] "
@@ -225,7 +225,7 @@ def ensemble_reading(map_name: str, trained: str, folder: Path = RECORDS, rollou
             continue
         base = _episodes(control)
         diff, low, high = paired_difference([runs], base)
-        reading = "lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable"
+        reading = difference_reading(low, high)
         parts.append(f"paired with the {name} hand bases from the same starts, {diff:+.2f} [{low:+.2f}, "
                      f"{high:+.2f}] over its {base.size} starts, lower on {int(np.sum(runs < base))}: {reading}")
     return "; ".join(parts)
@@ -275,16 +275,13 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
         for slug, label in (("planner-idleness", "planner-idleness (the hand coefficients)"),
                             ("rollout100", "rollout over planner-idleness, horizon 100")):
             lines.append(_row(map_name, label, "", over_seeds([reference[slug]], METRICS)))
-        control = rollout / f"{map_name}_multi-hand.json"
-        if control.is_file():
-            reference["multi-hand"] = _summary(control)
-            lines.append(_row(map_name, "rollout over planner-idleness at exponents 1, 0.5 and 2 (three hand bases), "
-                              "horizon 100", "", over_seeds([reference["multi-hand"]], METRICS)))
-        control6 = rollout / f"{map_name}_multi-hand6.json"
-        if control6.is_file():
-            reference["multi-hand6"] = _summary(control6)
-            lines.append(_row(map_name, "rollout over planner-idleness at exponents 1, 0.5, 2, 0, 1.5 and 3 (six hand "
-                              "bases), horizon 100", "", over_seeds([reference["multi-hand6"]], METRICS)))
+        for slug, label in (("multi-hand", "exponents 1, 0.5 and 2 (three hand bases)"),
+                            ("multi-hand6", "exponents 1, 0.5, 2, 0, 1.5 and 3 (six hand bases)")):
+            control = rollout / f"{map_name}_{slug}.json"
+            if control.is_file():
+                reference[slug] = _summary(control)
+                lines.append(_row(map_name, f"rollout over planner-idleness at {label}, horizon 100", "",
+                                  over_seeds([reference[slug]], METRICS)))
         for trained in TRAINED:
             where = ("searched on this map" if trained == map_name else
                      f"searched on {' and '.join(m.capitalize() for m in TRAINED[trained])}"

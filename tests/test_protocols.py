@@ -273,3 +273,12 @@ def test_classical_references_fly_each_claims_own_environment():
     best = rows["tuned DDQN, Alps: best test kappa"]
     expected = np.mean([np.max(g.metrics["kappa"]) for g in refs["random"]["tuned_alps"]])
     assert best["n_seeds"] == 2 and best["mean"] == pytest.approx(expected)
+
+
+def test_a_paired_difference_reads_by_where_its_interval_lies():
+    from etnapatrol.measures.evaluation import difference_reading
+
+    assert difference_reading(-0.9, -0.1) == "lower"
+    assert difference_reading(0.1, 0.9) == "higher"
+    assert difference_reading(-0.2, 0.3) == "no difference distinguishable"
+    assert difference_reading(0.0, 0.0) == "no difference distinguishable"  # the same flights

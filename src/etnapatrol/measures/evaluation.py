@@ -40,6 +40,7 @@ __all__ = [
     "best_of",
     "confidence_interval",
     "difference_interval",
+    "difference_reading",
     "evaluate_policy",
     "get_protocol",
     "interval_cell",
@@ -175,6 +176,12 @@ def paired_difference(runs, control) -> tuple[float, float, float]:
         return (float(diffs[0].mean()), *confidence_interval(diffs[0]))
     means = np.array([d.mean() for d in diffs])
     return (float(means.mean()), *seed_interval(means))
+
+
+def difference_reading(low: float, high: float) -> str:
+    """What a paired difference's 95% interval (:func:`paired_difference`: run minus control) reads
+    as: "lower" when it lies below 0, "higher" above, else "no difference distinguishable"."""
+    return "lower" if high < 0 else "higher" if low > 0 else "no difference distinguishable"
 
 
 def best_of(summaries: dict[str, dict], metric: str, min_kappa: float = 0.0) -> tuple[str, float]:
