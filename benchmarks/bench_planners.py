@@ -4,9 +4,12 @@
 
 Flies whole 300-move episodes (seeds 0..episodes-1) and prints milliseconds a move (act and env
 step together) for the relevance-first planners, the idleness planner, the rollout at each
-horizon (compiled, and the NumPy loop it replaced at horizon 100: their ratio in one run) and
-the zero-Q lookahead at depths 2 and 3 (the searches of docs/planners.md), all on the
-same episodes, one after the other in one process so that other load hits them alike.
+horizon (compiled, and the NumPy loop it replaced at horizon 100: their ratio in one run), the
+rollout over the map's learned planner of seed 0 (results/scorer/search/; compiled and NumPy),
+the rollout over the five learned planners and the hand one (scripts/scorer_table.py
+--ensemble; compiled) and the zero-Q lookahead at depths 2 and 3 (the searches of
+docs/planners.md), all on the same episodes, one after the other in one process so that other
+load hits them alike.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import argparse
 import platform
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -27,20 +31,39 @@ class _ZeroQ:
         return np.zeros((len(obs), 8))
 
 
-def policies(horizons=(10, 100)):
+SEARCHES = Path(__file__).resolve().parents[1] / "results" / "scorer" / "search"
+
+
+class _NumpyLoop:
+    """A rollout through its batched NumPy loop (what a base rule without a compiled one flies)."""
+
+    def move_costs(self, env):
+        return self._move_costs_numpy(env)
+
+
+def policies(horizons=(10, 100), map_name: str = "etna"):
     from etnapatrol.classical import make_baseline
-    from etnapatrol.classical.rollout import RolloutPlanner
+    from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
+    from etnapatrol.classical.scored import ScoredRollout
     from etnapatrol.learning.lookahead import LookaheadPolicy
+    from etnapatrol.runs.policy_search import SearchResult
 
-    class NumpyLoopRollout(RolloutPlanner):
-        """The rollout through its batched NumPy loop (what any other base rule flies)."""
+    class NumpyLoopRollout(_NumpyLoop, RolloutPlanner):
+        pass
 
-        def move_costs(self, env):
-            return self._move_costs_numpy(env)
+    class NumpyLoopScored(_NumpyLoop, ScoredRollout):
+        pass
 
     out = {name: make_baseline(name) for name in ("planner", "planner-revisit", "planner-idleness")}
     out.update({f"rollout, horizon {h}": RolloutPlanner(horizon=h) for h in horizons})
     out[f"rollout, horizon {max(horizons)}, NumPy"] = NumpyLoopRollout(horizon=max(horizons))
+    learned = [SEARCHES / f"{map_name}_seed{seed}.json" for seed in range(5)]
+    if all(path.is_file() for path in learned):
+        coefficients = [SearchResult.load(path).coefficients for path in learned]
+        out["rollout, learned planner"] = ScoredRollout(coefficients[0])
+        out["rollout, learned, NumPy"] = NumpyLoopScored(coefficients[0])
+        out["ensemble, 5 learned + hand"] = MultiBaseRollout([ScoredRollout(c) for c in coefficients]
+                                                             + [RolloutPlanner()])
     out.update({f"lookahead {d}, Q = 0": LookaheadPolicy(_ZeroQ(), depth=d) for d in (2, 3)})
     return out
 
@@ -71,7 +94,7 @@ def main(argv=None) -> int:
     print(f"{args.map}, {args.episodes} episodes of {args.max_steps} moves, {platform.node()} "
           f"({platform.machine()}), python {platform.python_version()}")
     print(f"{'policy':28s} {'ms / move':>10s} {'s / episode':>12s}")
-    for name, policy in policies(tuple(args.horizons)).items():
+    for name, policy in policies(tuple(args.horizons), args.map).items():
         ms_per_move(policy, env, 1)  # warm-up: numba kernels and the routing cache
         ms = ms_per_move(policy, env, args.episodes)
         print(f"{name:28s} {ms:10.3f} {ms * args.max_steps / 1000:12.2f}", flush=True)

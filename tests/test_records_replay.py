@@ -65,3 +65,16 @@ def test_learned_planner_rollout_records_replay(kind, n):
     record = json.loads((ROOT / "results" / "scorer" / f"etna_etna_{kind}_seed0.json").read_text())
     learned = ScoredRollout(record["coefficients"])
     _replay(learned if kind == "rollout" else MultiBaseRollout([learned, RolloutPlanner()]), "etna", record, n)
+
+
+def test_ensemble_record_replays():
+    # scripts/scorer_table.py --ensemble (the goal table's learned row): the rollout over the five
+    # learned planners and the hand one, flown through the NumPy loops when recorded and through
+    # the compiled kernels now; its first episode on the unseen map (about 10 s)
+    from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
+    from etnapatrol.classical.scored import ScoredRollout
+
+    record = json.loads((ROOT / "results" / "scorer" / "unseen_pooled_ensemble.json").read_text())
+    assert len(record["coefficients"]) == 5
+    policy = MultiBaseRollout([ScoredRollout(c) for c in record["coefficients"]] + [RolloutPlanner()])
+    _replay(policy, UNSEEN, record, 1)

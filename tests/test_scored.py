@@ -39,6 +39,48 @@ def test_the_rollout_over_the_hand_coefficients_is_the_rollout():
     assert all(np.array_equal(a, b) for a, b in zip(ours.paths, theirs.paths))
 
 
+@pytest.mark.parametrize("map_name, coefficients", [
+    ("etna", Coefficients(weight=0.6, arrive=1.9, distance=1.0, left=2.0, near=1.1, log_ell=0.6)),
+    ("alps", Coefficients(weight=0.9, arrive=0.3, distance=0.4, left=-1.4, near=-0.6, log_ell=2.3)),
+    ("etna", Coefficients(weight=0.8, arrive=0.0, distance=0.5, left=0.0, near=0.0)),
+])
+def test_the_compiled_scored_rollout_costs_what_the_numpy_loop_costs(map_name, coefficients):
+    """The one-call kernel over the scored planner (the idle weight around each cell kept up to date
+    move by move) against the batched NumPy loop that sums it again every move, along a flight
+    that ends inside the rollouts' horizon: the same costs, bit for bit, so the same moves."""
+    env = PatrolEnv(map=map_name, obs="position", relevance="interest", max_steps=80)
+    env.reset(seed=4)
+    rollout = ScoredRollout(coefficients, horizon=30)
+    rollout.reset(env)
+    for _ in range(80):
+        compiled, loop = rollout.move_costs(env), rollout._move_costs_numpy(env)
+        assert (np.isfinite(compiled) == np.isfinite(loop)).all()
+        np.testing.assert_array_equal(compiled, loop)
+        env.step(rollout.act(None, env))
+
+
+def test_a_rule_that_changes_the_scores_flies_the_numpy_loop():
+    """A subclass of the scored rule that defines its own scores but no compiled rollout of its own
+    is flown by the NumPy loop (the compiled kernel would fly the parent's scores)."""
+    from etnapatrol.classical.scored import CellScores
+
+    class Nearest(CellScores):
+        def scores(self, dynamics):
+            return np.where(self.static[dynamics.positions] > 0, 1.0 / self.distance[dynamics.positions], 0.0)
+
+    class NearestRollout(ScoredRollout):
+        def _make_rule(self, dynamics):
+            return Nearest(dynamics, self.coefficients)
+
+    env = PatrolEnv(map="etna", obs="position", max_steps=40)
+    env.reset(seed=1)
+    ours, parent = NearestRollout(horizon=10), ScoredRollout(horizon=10)
+    ours.reset(env)
+    parent.reset(env)
+    np.testing.assert_array_equal(ours.move_costs(env), ours._move_costs_numpy(env))
+    assert not np.array_equal(ours.move_costs(env), parent.move_costs(env))
+
+
 def test_the_distance_coefficient_trades_relevance_for_nearness_on_the_corridor():
     # From cell 0 at t=0 every cell is unvisited (I = 300); w = 10, 200, 50, 255, 100 (/255).
     # The hand rule w I / d picks cell 1 (200 / 1 beats 255 / 3). With distance 0 the score is w I

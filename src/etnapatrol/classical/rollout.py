@@ -16,7 +16,9 @@ judged by is the weighted idleness (:mod:`etnapatrol.problem.metrics`): the mean
   accumulates the least weighted idleness, ``sum_k sum_c w_c I_c(t + k)``. The simulator is the
   model; nothing is learned. The rollout is cut at the episode's end. Over the idleness planner
   the whole rollout is one compiled call (about 6 microseconds a simulated move of the batch;
-  ``benchmarks/bench_planners.py``); over another base rule, a loop of batched NumPy moves.
+  ``benchmarks/bench_planners.py``), as over the scored planners of
+  :mod:`etnapatrol.classical.scored` (their own kernel); over another base rule, a loop of
+  batched NumPy moves.
 * :class:`MultiBaseRollout`: rollout over several base policies at once (Bertsekas, Tsitsiklis and
   Wu 1997's "superheuristic"): each first move is scored by the best of its base policies'
   rollouts, so it improves on whichever base continues best from each state.
@@ -77,6 +79,16 @@ class _IdlenessScores:
         machine), as the compiled rollout sums it: two moves whose rollouts tie go to the lower
         move on every machine and in both code paths."""
         return np.cumsum(dynamics.idleness() * self.weight, axis=1)[:, -1]
+
+    def compiled_costs(self, sim: PatrolDynamics, legal: np.ndarray, steps: int) -> np.ndarray:
+        """(8,) what :meth:`RolloutPlanner._move_costs_numpy` accumulates over this rule, in one
+        compiled call (``_idleness_rollout_kernel``), from ``sim``'s envs (each a copy of one state)."""
+        cost = np.zeros(N_ACTIONS)
+        _idleness_rollout_kernel(steps, legal, self.weighted_discount, self.first_move, sim.neighbours,
+                                 sim.params.max_steps, sim.cells_i, sim.cells_f, sim.env_i, sim.env_f,
+                                 sim.interest0, sim.weight, sim.metric_mask, sim.n_metric, sim._p,
+                                 sim.rewards, sim.illegal, cost)
+        return cost
 
 
 @njit(cache=True)
@@ -189,18 +201,16 @@ class RolloutPlanner:
 
     def move_costs(self, env) -> np.ndarray:
         """(8,) the weighted idleness (times sum w) each first move's rollout accumulates; inf for
-        an illegal move. Over the idleness planner, one compiled call (``_idleness_rollout_kernel``);
-        over another base rule (a subclass's), the batched NumPy loop."""
-        if type(self._rule) is not _IdlenessScores:
+        an illegal move. A base rule whose class defines its own ``compiled_costs`` (the idleness
+        planner's, the scored planner's) flies the whole rollout in one compiled call; any other
+        (a subclass that changes the scores) flies the batched NumPy loop."""
+        compiled = type(self._rule).__dict__.get("compiled_costs")
+        if compiled is None:
             return self._move_costs_numpy(env)
-        base, sim, rule = _dynamics(env), self._sim, self._rule
+        base, sim = _dynamics(env), self._sim
         sim.broadcast_from(base)
         legal = sim.legal_moves()[0].copy()
-        cost = np.zeros(N_ACTIONS)
-        _idleness_rollout_kernel(self._steps(base), legal, rule.weighted_discount, rule.first_move,
-                                 sim.neighbours, sim.params.max_steps, sim.cells_i, sim.cells_f, sim.env_i,
-                                 sim.env_f, sim.interest0, sim.weight, sim.metric_mask, sim.n_metric,
-                                 sim._p, sim.rewards, sim.illegal, cost)
+        cost = compiled(self._rule, sim, legal, self._steps(base))
         return np.where(legal, cost, np.inf)
 
     def _steps(self, base: PatrolDynamics) -> int:

@@ -21,8 +21,9 @@ import math
 from dataclasses import asdict, astuple, dataclass, fields
 
 import numpy as np
+from numba import njit
 
-from ..problem.dynamics import PatrolDynamics
+from ..problem.dynamics import _LAST_VISIT, _POS, _T, _VISITS, N_ACTIONS, PatrolDynamics, _step_kernel
 from .rollout import IdlenessPlanner, RolloutPlanner, _IdlenessScores
 from .routing import routing
 
@@ -110,6 +111,142 @@ class CellScores(_IdlenessScores):
         if self.kernel is not None:
             s *= (1e-3 + idle @ self.kernel.T) ** c.near
         return s
+
+    def compiled_costs(self, sim: PatrolDynamics, legal: np.ndarray, steps: int) -> np.ndarray:
+        """(8,) what the rollout's NumPy loop accumulates over this rule, in one compiled call
+        (``_scored_rollout_kernel``): the same moves where no two cells' scores lie within a few
+        units in the last place (the idle weight around a cell is kept up to date move by move, not
+        summed again; tests/test_scored.py holds the two paths to the same costs and moves)."""
+        c, cost = self.coefficients, np.zeros(N_ACTIONS)
+        kernel_t = np.ascontiguousarray(self.kernel.T) if self.kernel is not None else np.zeros((1, 1))
+        _scored_rollout_kernel(steps, legal, self.static, self.distance, float(c.arrive), float(c.left),
+                               self.horizon, kernel_t, float(c.near) if self.kernel is not None else 0.0,
+                               self.first_move, sim.neighbours, sim.params.max_steps, sim.cells_i,
+                               sim.cells_f, sim.env_i, sim.env_f, sim.interest0, sim.weight, sim.metric_mask,
+                               sim.n_metric, sim._p, sim.rewards, sim.illegal, cost)
+        return cost
+
+
+@njit(cache=True)
+def _idle(cells_i, b, c, t, max_steps):
+    """Cell ``c``'s idleness in env ``b`` at step ``t``, as ``PatrolDynamics.idleness`` gives it."""
+    return float(t - cells_i[b, _LAST_VISIT, c]) if cells_i[b, _VISITS, c] > 0 else float(max_steps)
+
+
+@njit(cache=True)
+def _scored_rollout_kernel(steps, legal, static, distance, arrive, left, horizon, kernel_t, near,
+                           first_move, neighbours, max_steps, cells_i, cells_f, env_i, env_f, rabs0,
+                           weight, metric, n_metric, p, rewards, illegal, cost):
+    """The rollout over :class:`CellScores`, all ``steps`` moves in one call: env ``b`` flies move
+    ``b`` (only where ``legal[b]``), then the rule's move (:meth:`CellScores.scores` and the
+    idleness planner's choice of a cell, ties and stuck rule included) for the rest; ``cost``
+    accumulates ``sum_c w_c I_c`` after every move, in index order as the NumPy loop sums it.
+
+    The idle weight around each cell, ``N = K @ I`` with ``kernel_t = K.T``, is summed once from
+    each env's start and then kept up to date in O(N) a move rather than O(N^2): a move adds one to
+    the idleness of every visited cell (``visited_k``, the sum of ``K``'s columns over them) and
+    resets the cell flown to."""
+    n_envs, n_cells = env_i.shape[0], cells_i.shape[2]
+    moves = np.arange(n_envs)
+    use_near = near != 0.0
+    around = np.zeros((n_envs, n_cells))
+    visited_k = np.zeros((n_envs, n_cells))
+    if use_near:
+        for b in range(n_envs):
+            same = b > 0 and env_i[b, _T] == env_i[0, _T]
+            for c in range(n_cells):
+                if not same:
+                    break
+                same = (cells_i[b, _VISITS, c] > 0) == (cells_i[0, _VISITS, c] > 0) and \
+                    cells_i[b, _LAST_VISIT, c] == cells_i[0, _LAST_VISIT, c]
+            if same:  # a copy of env 0's state (``broadcast_from``): its sums
+                around[b] = around[0]
+                visited_k[b] = visited_k[0]
+                continue
+            t = env_i[b, _T]
+            for c2 in range(n_cells):
+                idle = _idle(cells_i, b, c2, t, max_steps)
+                seen = cells_i[b, _VISITS, c2] > 0
+                for c in range(n_cells):
+                    around[b, c] += kernel_t[c2, c] * idle
+                    if seen:
+                        visited_k[b, c] += kernel_t[c2, c]
+    target = np.empty(n_envs, dtype=np.int64)
+    reset_by = np.zeros(n_envs)
+    # the moves left once there, max(T - t - d, 1), are whole numbers: their power, looked up
+    left_power = np.ones(int(horizon) + 2)
+    if left != 0.0:
+        for n in range(1, left_power.shape[0]):
+            left_power[n] = float(n) ** left
+    part = np.zeros(n_cells)  # a cell's score before the factor of the idle weight around it
+    for k in range(steps):
+        if k:
+            for b in range(n_envs):
+                pos, t = env_i[b, _POS], env_i[b, _T]
+                best, best_score = 0, -1.0
+                top, top_part, low, high = -1, 0.0, np.inf, -np.inf
+                for c in range(n_cells):
+                    st = static[pos, c]
+                    score = 0.0
+                    if st != 0.0:
+                        idle = _idle(cells_i, b, c, t, max_steps)
+                        score = st * (idle + arrive * distance[pos, c]) if arrive != 0.0 else st * idle
+                        if left != 0.0:
+                            score *= left_power[int(max(horizon - t - distance[pos, c], 1.0))]
+                        if use_near:
+                            low, high = min(low, around[b, c]), max(high, around[b, c])
+                            if score > top_part:
+                                top, top_part = c, score
+                    part[c] = score
+                    if not use_near and score > best_score:
+                        best, best_score = c, score
+                if use_near:
+                    # the factor (1e-3 + N_c)**near at its largest over the cells: a cell whose
+                    # part times it stays below the exact score of the cell of the largest part
+                    # cannot be the best, and its power is not taken (the margin covers rounding)
+                    bound = (1e-3 + (high if near > 0 else low)) ** near if top >= 0 else 0.0
+                    floor = top_part * (1e-3 + around[b, top]) ** near if top >= 0 else 0.0
+                    for c in range(n_cells):
+                        score = part[c]
+                        if score != 0.0:
+                            if score * bound * (1.0 + 1e-9) < floor:
+                                continue
+                            score *= (1e-3 + around[b, c]) ** near
+                        if score > best_score:
+                            best, best_score = c, score
+                if best_score > 0:
+                    moves[b] = first_move[pos, best]
+                else:  # nothing scores: the first legal move, else 0
+                    moves[b] = 0
+                    for a in range(neighbours.shape[1]):
+                        if neighbours[pos, a] >= 0:
+                            moves[b] = a
+                            break
+        if use_near:  # the cell each env flies to, and what its idleness drops by
+            for b in range(n_envs):
+                v = neighbours[env_i[b, _POS], moves[b]]
+                target[b] = v
+                if v >= 0:
+                    seen = cells_i[b, _VISITS, v] > 0
+                    reset_by[b] = _idle(cells_i, b, v, env_i[b, _T], max_steps) + 1.0 if seen else float(max_steps)
+        _step_kernel(moves, legal, cells_i, cells_f, env_i, env_f, neighbours, rabs0, weight,
+                     metric, n_metric, p, rewards, illegal)
+        for b in range(n_envs):
+            if use_near and legal[b]:
+                v = target[b]
+                for c in range(n_cells):
+                    around[b, c] += visited_k[b, c]
+                if v >= 0:
+                    for c in range(n_cells):
+                        around[b, c] -= kernel_t[v, c] * reset_by[b]
+                    if cells_i[b, _VISITS, v] == 1:  # its first visit: now among the visited
+                        for c in range(n_cells):
+                            visited_k[b, c] += kernel_t[v, c]
+            t = env_i[b, _T]
+            total = 0.0
+            for c in range(n_cells):
+                total += _idle(cells_i, b, c, t, max_steps) * weight[c]
+            cost[b] += total
 
 
 class ScoredPlanner(IdlenessPlanner):
