@@ -9,7 +9,8 @@ rollout over the map's learned planner of seed 0 (results/scorer/search/; compil
 the rollout over the five learned planners and the hand one (scripts/scorer_table.py
 --ensemble; compiled) and the zero-Q lookahead at depths 2 and 3 (the searches of
 docs/planners.md), all on the same episodes, one after the other in one process so that other
-load hits them alike.
+load hits them alike. Then the policy search's flight (a batch of 16 whole episodes of the learned
+planner, what each candidate of a search flies): one compiled call against the step loop.
 """
 
 from __future__ import annotations
@@ -81,6 +82,31 @@ def ms_per_move(policy, env, episodes: int) -> float:
     return 1000.0 * (time.perf_counter() - start) / moves
 
 
+def search_flight_seconds(env, coefficients, compiled: bool, repeats: int = 10, n: int = 16) -> float:
+    """Seconds one policy-search candidate's flight takes: ``n`` whole episodes in one batch."""
+    from etnapatrol.classical.scored import CellScores
+    from etnapatrol.problem.dynamics import PatrolDynamics
+
+    from etnapatrol.runs.policy_search import training_starts
+
+    starts = training_starts(env, n, np.random.default_rng(0)).astype(np.int64)  # as a search draws them
+    best = np.inf
+    for _ in range(repeats):
+        base = env.dynamics
+        d = PatrolDynamics(base.map, base.params, n, base.relevance)
+        d.reset(np.arange(n), starts)
+        rule = CellScores(d, coefficients)
+        start = time.perf_counter()
+        if compiled:
+            rule.fly(d, base.params.max_steps)
+        else:
+            for _ in range(base.params.max_steps):
+                d.step(rule.moves(d))
+                rule.cost(d)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--map", default="etna")
@@ -98,6 +124,15 @@ def main(argv=None) -> int:
         ms_per_move(policy, env, 1)  # warm-up: numba kernels and the routing cache
         ms = ms_per_move(policy, env, args.episodes)
         print(f"{name:28s} {ms:10.3f} {ms * args.max_steps / 1000:12.2f}", flush=True)
+    learned = SEARCHES / f"{args.map}_seed0.json"
+    if learned.is_file():
+        from etnapatrol.runs.policy_search import SearchResult
+
+        coefficients = SearchResult.load(learned).coefficients
+        search_flight_seconds(env, coefficients, True, repeats=1)  # warm-up
+        compiled, loop = (search_flight_seconds(env, coefficients, c) for c in (True, False))
+        print(f"policy search, one candidate's flight (16 episodes, best of 10): compiled {compiled:.3f} s, "
+              f"step loop {loop:.3f} s ({loop / compiled:.1f}x)")
     return 0
 
 

@@ -40,3 +40,4 @@ def test_bench_planners_prints_a_row_a_policy(capsys):
     for name in bench.policies((3,)):
         assert name in out
     assert "rollout, horizon 3" in out and "lookahead 3, Q = 0" in out
+    assert "policy search, one candidate's flight" in out

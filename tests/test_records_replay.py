@@ -78,3 +78,17 @@ def test_ensemble_record_replays():
     assert len(record["coefficients"]) == 5
     policy = MultiBaseRollout([ScoredRollout(c) for c in record["coefficients"]] + [RolloutPlanner()])
     _replay(policy, UNSEEN, record, 1)
+
+
+def test_a_committed_policy_search_is_what_the_search_finds():
+    # scripts/scorer_table.py --measure: the search of Etna's seed 0 again (about 20 s), the
+    # same coefficients to the bit; its training figure up to the summation order of its flights
+    # (a BLAS dot when it was searched, cell by cell in index order since)
+    from etnapatrol.runs.policy_search import SearchResult, search_coefficients
+
+    committed = SearchResult.load(ROOT / "results" / "scorer" / "search" / "etna_seed0.json")
+    found = search_coefficients(["etna"], seed=committed.seed, n_starts=committed.n_starts,
+                                generations=committed.generations)
+    assert found.coefficients == committed.coefficients
+    assert found.evaluations == committed.evaluations
+    assert found.training_wi == pytest.approx(committed.training_wi, rel=1e-12)

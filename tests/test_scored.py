@@ -59,6 +59,32 @@ def test_the_compiled_scored_rollout_costs_what_the_numpy_loop_costs(map_name, c
         env.step(rollout.act(None, env))
 
 
+def test_a_compiled_flight_of_the_rule_is_its_step_loop(etna):
+    """``CellScores.fly`` (the policy search's flights, one compiled call) against stepping the
+    batch with the rule's moves: the same end state, metrics and summed idleness, bit for bit."""
+    from etnapatrol.classical.scored import CellScores
+    from etnapatrol.problem.dynamics import PatrolDynamics
+
+    starts = training_starts(etna, 12, np.random.default_rng(3))
+    coefficients = Coefficients(weight=0.6, arrive=1.9, distance=1.0, left=2.0, near=1.1, log_ell=0.6)
+    flown = []
+    for compiled in (True, False):
+        base = etna.dynamics
+        d = PatrolDynamics(base.map, base.params, len(starts), base.relevance)
+        d.reset(np.arange(len(starts)), starts.astype(np.int64))
+        rule = CellScores(d, coefficients)
+        if compiled:
+            total = rule.fly(d, 300)
+        else:
+            total = np.zeros(len(starts))
+            for _ in range(300):
+                d.step(rule.moves(d))
+                total += rule.cost(d)
+        flown.append((total, d.running_metrics().copy(), d.cells_i.copy()))
+    for a, b in zip(*flown):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_rule_that_changes_the_scores_flies_the_numpy_loop():
     """A subclass of the scored rule that defines its own scores but no compiled rollout of its own
     is flown by the NumPy loop (the compiled kernel would fly the parent's scores)."""

@@ -117,13 +117,24 @@ class CellScores(_IdlenessScores):
         (``_scored_rollout_kernel``): the same moves where no two cells' scores lie within a few
         units in the last place (the idle weight around a cell is kept up to date move by move, not
         summed again; tests/test_scored.py holds the two paths to the same costs and moves)."""
-        c, cost = self.coefficients, np.zeros(N_ACTIONS)
+        return self._fly(sim, legal, steps, forced=True)
+
+    def fly(self, dynamics: PatrolDynamics, steps: int) -> np.ndarray:
+        """Fly the rule ``steps`` moves in every env of ``dynamics`` (in place), in one compiled
+        call: the moves of ``steps`` calls of ``dynamics.step(self.moves(dynamics))``; returns (B,)
+        ``sum_c w_c I_c`` summed over the moves (cell by cell in index order), the weighted
+        idleness of the flight times ``steps * sum w``."""
+        return self._fly(dynamics, np.ones(dynamics.num_envs, dtype=np.bool_), steps, forced=False)
+
+    def _fly(self, sim: PatrolDynamics, legal: np.ndarray, steps: int, forced: bool) -> np.ndarray:
+        c, cost = self.coefficients, np.zeros(sim.num_envs)
         kernel_t = np.ascontiguousarray(self.kernel.T) if self.kernel is not None else np.zeros((1, 1))
-        _scored_rollout_kernel(steps, legal, self.static, self.distance, float(c.arrive), float(c.left),
-                               self.horizon, kernel_t, float(c.near) if self.kernel is not None else 0.0,
-                               self.first_move, sim.neighbours, sim.params.max_steps, sim.cells_i,
-                               sim.cells_f, sim.env_i, sim.env_f, sim.interest0, sim.weight, sim.metric_mask,
-                               sim.n_metric, sim._p, sim.rewards, sim.illegal, cost)
+        _scored_rollout_kernel(int(steps), legal, forced, self.static, self.distance, float(c.arrive),
+                               float(c.left), self.horizon, kernel_t,
+                               float(c.near) if self.kernel is not None else 0.0, self.first_move,
+                               sim.neighbours, sim.params.max_steps, sim.cells_i, sim.cells_f, sim.env_i,
+                               sim.env_f, sim.interest0, sim.weight, sim.metric_mask, sim.n_metric, sim._p,
+                               sim.rewards, sim.illegal, cost)
         return cost
 
 
@@ -134,12 +145,13 @@ def _idle(cells_i, b, c, t, max_steps):
 
 
 @njit(cache=True)
-def _scored_rollout_kernel(steps, legal, static, distance, arrive, left, horizon, kernel_t, near,
+def _scored_rollout_kernel(steps, legal, forced, static, distance, arrive, left, horizon, kernel_t, near,
                            first_move, neighbours, max_steps, cells_i, cells_f, env_i, env_f, rabs0,
                            weight, metric, n_metric, p, rewards, illegal, cost):
     """The rollout over :class:`CellScores`, all ``steps`` moves in one call: env ``b`` flies move
-    ``b`` (only where ``legal[b]``), then the rule's move (:meth:`CellScores.scores` and the
-    idleness planner's choice of a cell, ties and stuck rule included) for the rest; ``cost``
+    ``b`` first where ``forced`` (only where ``legal[b]``), then the rule's move
+    (:meth:`CellScores.scores` and the idleness planner's choice of a cell, ties and stuck rule
+    included) for the rest (every move, without ``forced``: a flight of the rule); ``cost``
     accumulates ``sum_c w_c I_c`` after every move, in index order as the NumPy loop sums it.
 
     The idle weight around each cell, ``N = K @ I`` with ``kernel_t = K.T``, is summed once from
@@ -180,7 +192,7 @@ def _scored_rollout_kernel(steps, legal, static, distance, arrive, left, horizon
             left_power[n] = float(n) ** left
     part = np.zeros(n_cells)  # a cell's score before the factor of the idle weight around it
     for k in range(steps):
-        if k:
+        if k or not forced:
             for b in range(n_envs):
                 pos, t = env_i[b, _POS], env_i[b, _T]
                 best, best_score = 0, -1.0

@@ -88,10 +88,7 @@ def fly_metrics(env: PatrolEnv, coefficients: Coefficients, starts: np.ndarray) 
     dynamics = PatrolDynamics(base.map, base.params, len(starts), base.relevance)
     dynamics.reset(np.arange(len(starts)), np.asarray(starts, dtype=np.int64))
     rule = CellScores(dynamics, coefficients)
-    total = np.zeros(len(starts))
-    for _ in range(base.params.max_steps):
-        dynamics.step(rule.moves(dynamics))
-        total += dynamics.idleness() @ rule.weight
+    total = rule.fly(dynamics, base.params.max_steps)  # one compiled call, the moves of rule.moves
     running = dynamics.running_metrics()
     return {"weighted_idleness": total / base.params.max_steps / rule.weight.sum(),
             "kappa": running[:, 0].copy(), "t_eff": running[:, 2].copy()}
