@@ -333,6 +333,42 @@ def test_export_flies_a_learned_planner_from_its_search_file(capsys, tmp_path):
     assert "use it with one of them" in capsys.readouterr().err
 
 
+def test_export_flies_the_rollout_over_learned_planners(capsys, tmp_path):
+    """--policy rollout-learned: the rollout over the searches' planners and the hand one, the goal
+    table's learned row, flown move for move as MultiBaseRollout flies it; its bad input in one line."""
+    import numpy as np
+
+    from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
+    from etnapatrol.classical.scored import Coefficients, ScoredRollout
+    from etnapatrol.field.export import patrol_path
+    from etnapatrol.runs.policy_search import SearchResult
+
+    coefficients = [Coefficients(distance=1.3, near=0.5), Coefficients(arrive=0.8, left=-0.7)]
+    files = [SearchResult(coefficients=c, maps=["etna"], seed=k, training_wi=1.0, hand_training_wi=2.0,
+                          n_starts=1, generations=1, evaluations=1, seconds=0.1).save(tmp_path / f"etna_seed{k}.json")
+             for k, c in enumerate(coefficients)]
+    out = tmp_path / "ensemble.geojson"
+    assert main(["export", "--policy", "rollout-learned", "--weights", *map(str, files), "--map", "etna",
+                 "--moves", "30", "-o", str(out)]) == 0
+    assert "rollout-learned (2 searches) on etna, 30 moves" in capsys.readouterr().out
+    flown = json.loads(out.read_text())
+    same = patrol_path(MultiBaseRollout([ScoredRollout(c) for c in coefficients] + [RolloutPlanner()]),
+                       "etna", moves=30)
+    points = [f["properties"] for f in flown["features"] if f["geometry"]["type"] == "Point"]
+    steps, cells = same.waypoints()  # cells: (row, col) a waypoint
+    assert [(p["step"], p["row"], p["col"]) for p in points] == [
+        (int(t), int(r), int(c)) for t, (r, c) in zip(steps, cells)]
+    assert len({tuple(c) for c in cells.tolist()}) > 10  # a patrol, not a drone parked on its start
+    for argv, message in [([], "give their files with --weights"),
+                          (["--weights", str(files[0]), str(tmp_path / "none.json")], "no such scored-planner file")]:
+        assert main(["export", "--policy", "rollout-learned", *argv, "-o", str(tmp_path / "x.plan")]) == 2
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and message in lines[0], lines
+    assert main(["export", "--policy", "planner-learned", "--weights", *map(str, files),
+                 "-o", str(tmp_path / "x.plan")]) == 2
+    assert "--weights names 2 files" in capsys.readouterr().err
+
+
 def test_export_errors_are_one_line(capsys, tmp_path, trained_runs):
     cases = [
         (["--policy", "tour", "-o", str(tmp_path / "x.kml")], "add --format"),

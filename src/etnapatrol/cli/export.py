@@ -4,6 +4,7 @@ WPL file or a PNG (:mod:`etnapatrol.field.export`).
     etnapatrol export RUN [--dir runs] [--which best|last] [--map MAP] ... -o patrol.plan
     etnapatrol export --policy tour --map etna --moves 300 --start 14,7 --altitude 60 -o tour.plan
     etnapatrol export --policy general --map my_area [--weights RUN_OR_AGENT_PT] -o patrol.plan
+    etnapatrol export --policy rollout-learned --map my_area --weights results/scorer/search/pooled_seed{0,1,2,3,4}.json -o patrol.plan
 """
 
 from __future__ import annotations
@@ -45,10 +46,13 @@ def register(subparsers) -> None:
                         "`etnapatrol baselines` knows; or general: a trained general agent (--weights, "
                         "else the latest finished general run under --dir) on any map that fits its window; "
                         "or planner-learned: the scored planner of a policy search (--weights FILE.json, "
-                        "e.g. results/scorer/search/pooled_seed0.json), on any map")
-    p.add_argument("--weights", type=Path, default=None, metavar="PATH",
+                        "e.g. results/scorer/search/pooled_seed0.json), on any map; or rollout-learned: the "
+                        "rollout over the scored planners of one or more policy searches and the idleness "
+                        "planner (--weights FILE.json ...; five searches: the goal table's learned row)")
+    p.add_argument("--weights", type=Path, nargs="+", default=None, metavar="PATH",
                    help="--policy general: a general run's folder, its agent.pt, or a kept policy file; "
-                        "--policy planner-learned: a policy search's file")
+                        "--policy planner-learned: a policy search's file; --policy rollout-learned: one "
+                        "or more policy searches' files")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
     p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
@@ -99,6 +103,8 @@ def _format(args) -> str:
 
 #: The --policy name of the scored planner whose coefficients a policy search learned.
 LEARNED_PLANNER = "planner-learned"
+#: The --policy name of the rollout over one or more learned planners and the idleness planner.
+LEARNED_ROLLOUT = "rollout-learned"
 
 
 def run_export(args) -> int:
@@ -123,9 +129,12 @@ def run_export(args) -> int:
     if args.start is not None and len(args.start) > 1:
         raise UserError(f"--start names {len(args.start)} cells for one drone; give one, or --drones {len(args.start)}")
     args.start = args.start[0] if args.start else None
-    if args.weights is not None and args.policy not in ("general", LEARNED_PLANNER):
-        raise UserError("--weights names a general agent's weights (--policy general) or a policy search's "
-                        f"file (--policy {LEARNED_PLANNER}); use it with one of them")
+    if args.weights is not None and args.policy not in ("general", LEARNED_PLANNER, LEARNED_ROLLOUT):
+        raise UserError("--weights names a general agent's weights (--policy general) or policy searches' "
+                        f"files (--policy {LEARNED_PLANNER}, --policy {LEARNED_ROLLOUT}); use it with one of them")
+    if args.weights is not None and len(args.weights) > 1 and args.policy != LEARNED_ROLLOUT:
+        raise UserError(f"--weights names {len(args.weights)} files; --policy {args.policy} flies one "
+                        f"(several searches make one policy only as --policy {LEARNED_ROLLOUT})")
     if args.policy == "general":
         path = _general_path(args)
     elif args.policy is not None:
@@ -133,7 +142,9 @@ def run_export(args) -> int:
 
         patrol_map = load_map(args.map or "etna")
         map_frame(patrol_map)   # a map without an anchor fails before any flying
-        policy = _learned_planner(args.weights) if args.policy == LEARNED_PLANNER else make_baseline(args.policy)
+        policy = (_learned_planner(args.weights) if args.policy == LEARNED_PLANNER
+                  else _learned_rollout(args.weights) if args.policy == LEARNED_ROLLOUT
+                  else make_baseline(args.policy))
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
         path = _run_path(args)
@@ -163,9 +174,30 @@ def _learned_planner(weights):
                         f"with --weights, e.g. --weights results/scorer/search/pooled_seed0.json "
                         f"(made by scripts/scorer_table.py --measure)")
     try:
-        return load_planner(weights)
+        return load_planner(weights[0])
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(f"--weights: {exc}") from None
+
+
+def _learned_rollout(weights):
+    """The rollout over the scored planners of saved policy searches and the idleness planner
+    (:class:`etnapatrol.classical.rollout.MultiBaseRollout`): one base a search, and the hand one."""
+    from ..classical.rollout import MultiBaseRollout, RolloutPlanner
+    from ..classical.scored import ScoredRollout
+    from ..runs.policy_search import SearchResult
+
+    if weights is None:
+        raise UserError(f"--policy {LEARNED_ROLLOUT} flies the rollout over the planners of policy searches: "
+                        f"give their files with --weights, e.g. --weights "
+                        f"results/scorer/search/pooled_seed0.json ... pooled_seed4.json "
+                        f"(made by scripts/scorer_table.py --measure)")
+    bases = []
+    for path in weights:
+        try:
+            bases.append(ScoredRollout(SearchResult.load(path).coefficients))
+        except (FileNotFoundError, ValueError) as exc:
+            raise UserError(f"--weights: {exc}") from None
+    return MultiBaseRollout(bases + [RolloutPlanner()], name=f"{LEARNED_ROLLOUT} ({len(bases)} searches)")
 
 
 def _masking(path) -> str:
@@ -247,7 +279,7 @@ def _general_path(args):
     """``--policy general``: fly a general agent (a run of the ``general`` preset) on ``--map``."""
     from ..runs.store import AGENT_FILE, CONFIG_FILE, Run
 
-    weights = args.weights
+    weights = args.weights[0] if args.weights else None
     if weights is None:
         runs_dir = Path(args.dir)
         folders = sorted((p.parent for p in runs_dir.glob(f"*/{CONFIG_FILE}") if (p.parent / AGENT_FILE).is_file()),
