@@ -70,15 +70,18 @@ def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
 
 
 def _ensemble(map_name: str, trained: str, where: str) -> tuple[str, dict] | None:
-    """The rollout over the five searched planners and the hand one (one policy: its interval over
-    its episodes), where results/scorer/ holds it (scripts/scorer_table.py --ensemble)."""
-    path = SCORER / f"{map_name}_{trained}_ensemble.json"
-    if not path.is_file():
+    """The rollout over five searched planners and the hand one (one policy a set of five
+    searches: its interval over the sets; one set: over its episodes), where results/scorer/
+    holds it (scripts/scorer_table.py --ensemble)."""
+    files = sorted(SCORER.glob(f"{map_name}_{trained}_ensemble_set*.json"),
+                   key=lambda p: int(p.stem.rsplit("_set", 1)[1]))
+    if not files:
         return None
-    record = json.loads(path.read_text())
-    return (f"rollout over the {len(record['seeds'])} `planner-learned` (seeds {record['seeds'][0]}-"
-            f"{record['seeds'][-1]}, {where}) and `planner-idleness`, one policy",
-            over_seeds([record["summary"]], METRICS))
+    records = [json.loads(f.read_text()) for f in files]
+    size, seeds = len(records[0]["seeds"]), sorted(s for r in records for s in r["seeds"])
+    return (f"rollout over {size} `planner-learned` ({where}) and `planner-idleness`, one policy a set of "
+            f"{size} searches ({len(records)} set{'s' * (len(records) > 1)}, seeds {seeds[0]}-{seeds[-1]})",
+            over_seeds([r["summary"] for r in records], METRICS))
 
 
 def _best_rollout(map_name: str) -> tuple[int | None, dict | None]:

@@ -5,7 +5,7 @@ planner it starts from and the rollout.
 
     python scripts/scorer_table.py --measure [--seeds 0 1 2 3 4] [--note "..."]
     python scripts/scorer_table.py --multi etna alps unseen [--seeds ...]   # the rollout over two bases
-    python scripts/scorer_table.py --ensemble etna alps unseen    # over the five learned and the hand one
+    python scripts/scorer_table.py --ensemble etna alps unseen [--sets 0 1 2 3 4]  # five learned + the hand one
     python scripts/scorer_table.py [--write]          # the table from results/scorer/
 
 Each seed searches three times: on Etna, on the Alps, and on both (``pooled``). Each search's
@@ -19,9 +19,11 @@ results/scorer/<map>_<trained>_seed<S>.json, with the seconds an episode took be
 and once a map its control, the rollout over three hand bases (planner-idleness at the distance
 exponents 1, 0.5 and 2), into results/rollout/<map>_multi-hand.json (a row of the rollout table too).
 
-``--ensemble`` flies one policy: the rollout over the five seeds' learned planners of a map and the
-hand one (six bases), into results/scorer/<map>_<trained>_ensemble.json (its interval: over its
-episodes), and once a map its control with as many bases, planner-idleness at six exponents, into
+``--ensemble`` flies one policy: the rollout over five learned planners of a map and the hand one
+(six bases), once for each of ``--sets`` independent sets of five searches (set k: seeds 5k to
+5k + 4, searched first where results/scorer/search/ lacks them), into
+results/scorer/<map>_<trained>_ensemble_set<k>.json (its interval: over the sets), and once a map
+its control with as many bases, planner-idleness at six exponents, into
 results/rollout/<map>_multi-hand6.json.
 """
 
@@ -59,25 +61,34 @@ SEEDS = (0, 1, 2, 3, 4)
 METRICS = ("kappa", "t_eff", "weighted_idleness")
 
 
+def _search(trained: str, seed: int, out: Path = RECORDS, n_starts: int = 16, generations: int = 15):
+    """The policy search of ``seed`` on ``trained``'s maps, from its file under ``out``/search/ or,
+    without one, searched now and saved there (a stopped measure resumes)."""
+    from etnapatrol.runs.policy_search import SearchResult, search_coefficients
+
+    path = out / "search" / f"{trained}_seed{seed}.json"
+    if path.is_file():
+        return SearchResult.load(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    result = search_coefficients([MAPS[m] for m in TRAINED[trained]], seed=seed, n_starts=n_starts,
+                                 generations=generations)
+    result.save(path)
+    print(f"{path.name}: training WI {result.training_wi:.1f} (idleness planner "
+          f"{result.hand_training_wi:.1f}), {result.seconds:.0f} s", flush=True)
+    return result
+
+
 def measure(seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
             generations: int = 15, n_starts: int = 16, rollout: bool = True) -> None:
     """Search each seed's coefficients and fly them, then (``rollout``) fly the rollout over them,
     seed by seed; a search or a record already saved is kept, so a stopped measure resumes."""
     from etnapatrol.classical.scored import ScoredRollout
     from etnapatrol.problem.env import PatrolEnv
-    from etnapatrol.runs.policy_search import SearchResult, search_coefficients
+    from etnapatrol.runs.policy_search import SearchResult
 
-    (out / "search").mkdir(parents=True, exist_ok=True)
     for seed in seeds:
-        for trained, maps in TRAINED.items():
-            path = out / "search" / f"{trained}_seed{seed}.json"
-            if path.is_file():
-                continue
-            result = search_coefficients([MAPS[m] for m in maps], seed=seed, n_starts=n_starts,
-                                         generations=generations)
-            result.save(path)
-            print(f"{path.name}: training WI {result.training_wi:.1f} (idleness planner "
-                  f"{result.hand_training_wi:.1f}), {result.seconds:.0f} s", flush=True)
+        for trained in TRAINED:
+            _search(trained, seed, out, n_starts=n_starts, generations=generations)
         flights = [(m, t, "") for m, t in FLIGHTS] + [(m, t, "_rollout") for m, t in ROLLOUT_FLIGHTS if rollout]
         for map_name, trained, kind in flights:
             path = out / f"{map_name}_{trained}{kind}_seed{seed}.json"
@@ -148,37 +159,53 @@ def measure_multi(maps, seeds=SEEDS, n_episodes: int = 20, note: str = "", out: 
 #: many bases: planner-idleness at six distance exponents, in results/rollout/<map>_multi-hand6.json
 ENSEMBLE_FLIGHTS = MULTI_FLIGHTS
 CONTROL6_EXPONENTS = (1.0, 0.5, 2.0, 0.0, 1.5, 3.0)
+#: the ensemble's independent sets of five searches (ensemble_seeds): its interval is over them
+ENSEMBLE_SETS = 5
 
 
-def measure_ensemble(maps, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
-                     rollout: Path = ROLLOUT, seeds=SEEDS) -> None:
-    """Fly the rollout over the ``seeds``' learned planners together with the hand planner on
-    ``maps`` (of ENSEMBLE_FLIGHTS) into <map>_<trained>_ensemble.json, and once per map its
-    control over six hand bases; a record already saved is kept."""
+def ensemble_seeds(k: int) -> tuple[int, ...]:
+    """The search seeds of the ensemble's set ``k``: set 0 the five of the per-seed rows (0-4), set
+    ``k`` the next five (``5k`` to ``5k + 4``), each set searched independently of the others."""
+    return tuple(range(len(SEEDS) * k, len(SEEDS) * (k + 1)))
+
+
+def ensemble_files(map_name: str, trained: str, folder: Path = RECORDS) -> list[Path]:
+    """The ensemble's records on a map, one a set of five searches, in set order."""
+    files = folder.glob(f"{map_name}_{trained}_ensemble_set*.json")
+    return sorted(files, key=lambda p: int(p.stem.rsplit("_set", 1)[1]))
+
+
+def measure_ensemble(maps, sets=range(ENSEMBLE_SETS), n_episodes: int = 20, note: str = "",
+                     out: Path = RECORDS, rollout: Path = ROLLOUT) -> None:
+    """Fly the rollout over each set's five learned planners together with the hand planner on
+    ``maps`` (of ENSEMBLE_FLIGHTS) into <map>_<trained>_ensemble_set<k>.json, searching a set's
+    planners first where results/scorer/search/ lacks them, and once per map its control over six
+    hand bases; a record already saved is kept, so a stopped measure resumes."""
     from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
     from etnapatrol.classical.scored import ScoredRollout
     from etnapatrol.problem.env import PatrolEnv
-    from etnapatrol.runs.policy_search import SearchResult
 
-    for map_name, trained in ENSEMBLE_FLIGHTS:
-        if map_name not in maps:
-            continue
-        env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
-        _fly_hand_control(env, map_name, "multi-hand6", CONTROL6_EXPONENTS, "rollout over planner-idleness at "
-                          "six exponents", 21, n_episodes, note, rollout)
-        path = out / f"{map_name}_{trained}_ensemble.json"
-        if path.is_file():
-            continue
-        results = [SearchResult.load(out / "search" / f"{trained}_seed{seed}.json") for seed in seeds]
-        policy = MultiBaseRollout([ScoredRollout(r.coefficients) for r in results] + [RolloutPlanner()],
-                                  name=f"rollout over {len(results)} planner-learned and planner-idleness")
-        record = record_flights(policy, env, n_episodes, path, note, map_key=map_name, trained=trained,
-                                trained_on=results[0].maps, seeds=list(seeds), kind="ensemble",
-                                coefficients=[r.coefficients.to_dict() for r in results], horizon=100)
-        s = record["summary"]
-        print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
-              f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {record['seconds_per_episode']:.1f} s/episode",
-              flush=True)
+    for k in sets:
+        seeds = ensemble_seeds(k)
+        for map_name, trained in ENSEMBLE_FLIGHTS:
+            if map_name not in maps:
+                continue
+            env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
+            _fly_hand_control(env, map_name, "multi-hand6", CONTROL6_EXPONENTS, "rollout over planner-idleness at "
+                              "six exponents", 21, n_episodes, note, rollout)
+            path = out / f"{map_name}_{trained}_ensemble_set{k}.json"
+            if path.is_file():
+                continue
+            results = [_search(trained, seed, out) for seed in seeds]
+            policy = MultiBaseRollout([ScoredRollout(r.coefficients) for r in results] + [RolloutPlanner()],
+                                      name=f"rollout over {len(results)} planner-learned and planner-idleness")
+            record = record_flights(policy, env, n_episodes, path, note, map_key=map_name, trained=trained,
+                                    trained_on=results[0].maps, seeds=list(seeds), set=k, kind="ensemble",
+                                    coefficients=[r.coefficients.to_dict() for r in results], horizon=100)
+            s = record["summary"]
+            print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
+                  f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {record['seconds_per_episode']:.1f} s/episode",
+                  flush=True)
 
 
 def _summary(path: Path) -> dict:
@@ -216,19 +243,37 @@ def paired_reading(map_name: str, trained: str, kind: str, folder: Path = RECORD
 
 def ensemble_reading(map_name: str, trained: str, folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
     """The ensemble row's weighted idleness against each hand control measured (three and six hand
-    bases), start by start: mean [95% interval over the starts] and what it reads as."""
-    runs = _episodes(folder / f"{map_name}_{trained}_ensemble.json")
+    bases), start by start: mean [95% interval over its sets of searches; one set: over the
+    starts] and what it reads as."""
+    runs = [_episodes(f) for f in ensemble_files(map_name, trained, folder)]
     parts = []
-    for slug, name in (("multi-hand", "three"), ("multi-hand6", "six")):
+    best = best_classical(map_name, rollout)
+    controls = [("multi-hand", "the three hand bases"), ("multi-hand6", "the six hand bases")]
+    if best is not None and best.stem.split("_", 1)[1] not in ("multi-hand", "multi-hand6"):
+        controls.append((best.stem.split("_", 1)[1], f"the lowest classical policy of the rollout table "
+                                                      f"({json.loads(best.read_text()).get('label', best.stem)})"))
+    for slug, name in controls:
         control = rollout / f"{map_name}_{slug}.json"
-        if not control.is_file():
+        if not control.is_file() or not runs:
             continue
         base = _episodes(control)
-        diff, low, high = paired_difference([runs], base)
+        diff, low, high = paired_difference(runs, base)
         reading = difference_reading(low, high)
-        parts.append(f"paired with the {name} hand bases from the same starts, {diff:+.2f} [{low:+.2f}, "
-                     f"{high:+.2f}] over its {base.size} starts, lower on {int(np.sum(runs < base))}: {reading}")
+        over = f"over its {len(runs)} sets" if len(runs) > 1 else f"over its {base.size} starts"
+        lower = sum(np.mean(run - base) < 0 for run in runs)
+        on = (f"lower in {lower} of the sets and on {int(sum(np.sum(run < base) for run in runs))} of their "
+              f"{len(runs) * base.size} flights" if len(runs) > 1 else f"lower on {int(np.sum(runs[0] < base))}")
+        parts.append(f"paired with {name} from the same starts, {diff:+.2f} [{low:+.2f}, "
+                     f"{high:+.2f}] {over}, {on}: {reading}")
     return "; ".join(parts)
+
+
+def best_classical(map_name: str, rollout: Path = ROLLOUT) -> Path | None:
+    """The record of the classical policy of least mean weighted idleness among the rollout
+    table's (results/rollout/<map>_*.json: the planners, the tour, the rollout at each horizon and
+    the hand controls, all from the same 20 seeded starts); None without one."""
+    records = sorted(rollout.glob(f"{map_name}_*.json"))
+    return min(records, key=lambda p: _summary(p)["weighted_idleness"]["mean"]) if records else None
 
 
 def _row(map_name: str, label: str, seeds, values: dict) -> str:
@@ -310,13 +355,14 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
                 if kind in ("_rollout", "_multi") and "multi-hand" in reference:
                     text += "; " + paired_reading(map_name, trained, kind, folder, rollout)
                 readings.append(text)
-            ensemble = folder / f"{map_name}_{trained}_ensemble.json"
-            if (map_name, trained) in ENSEMBLE_FLIGHTS and ensemble.is_file():
-                record = json.loads(ensemble.read_text())
-                label = (f"rollout over the {len(record['seeds'])} planner-learned ({where}, seeds "
-                         f"{record['seeds'][0]}-{record['seeds'][-1]}) and planner-idleness, one policy, horizon 100")
-                values = over_seeds([record["summary"]], METRICS)
-                lines.append(_row(map_name, label, f"{len(record['seeds'])} in one", values))
+            sets = ensemble_files(map_name, trained, folder) if (map_name, trained) in ENSEMBLE_FLIGHTS else []
+            if sets:
+                records = [json.loads(f.read_text()) for f in sets]
+                size = len(records[0]["seeds"])
+                label = (f"rollout over {size} planner-learned ({where}; one policy a set of {size} searches) "
+                         f"and planner-idleness, horizon 100")
+                values = over_seeds([r["summary"] for r in records], METRICS)
+                lines.append(_row(map_name, label, f"{len(records)} sets of {size}", values))
                 readings.append(f"{map_name.capitalize()}, {label}: {values['weighted_idleness'][0]:.1f}; "
                                 + ensemble_reading(map_name, trained, folder, rollout))
     return ("\n".join(lines) + "\n\nWeighted idleness (mean over seeds), from the records: "
@@ -336,6 +382,8 @@ def main(argv=None) -> int:
                         help="fly the rollout over the five learned planners and the hand one (and its control "
                              "over six hand bases) on these maps")
     parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    parser.add_argument("--sets", type=int, nargs="+", default=list(range(ENSEMBLE_SETS)),
+                        help="--ensemble: the sets of five searches to fly (set k: seeds 5k to 5k+4)")
     parser.add_argument("--note", default="", help="what ran beside the flights (kept in each record)")
     parser.add_argument("--write", action="store_true", help=f"rewrite the table in {DOC.relative_to(ROOT)}")
     args = parser.parse_args(argv)
@@ -344,7 +392,7 @@ def main(argv=None) -> int:
     if args.multi:
         measure_multi(args.multi, seeds=args.seeds, note=args.note)
     if args.ensemble:
-        measure_ensemble(args.ensemble, note=args.note, seeds=args.seeds)
+        measure_ensemble(args.ensemble, sets=args.sets, note=args.note)
     table = render()
     if args.write:
         write_between(DOC, START, END, table)

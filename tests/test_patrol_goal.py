@@ -112,9 +112,10 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
     # every map" (its mean within or below the learned row's interval); "over the learned and the
     # hand planner together the rollout ties the best classical policy on every map" (its interval
     # reaches the best classical mean); "on the unseen map the plain rollout at horizon 300 flies
-    # as low" (the best classical there); "over the five searched planners and the hand one, it
-    # flies below every classical policy on every map" (the only rows whose verdict meets
-    # WI); "no row meets T_eff".
+    # as low" (the best classical there); "over five searched planners and the hand one, it
+    # flies below every classical policy on Etna and the Alps" (the only rows whose verdict meets
+    # WI, by under 1%), "on the unseen map it ties the rollout at horizon 300" (its interval over
+    # the sets reaches the best classical mean, its mean below); "no row meets T_eff".
     rows = _rows()
     classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
     hand = patrol_goal.MULTI_HAND
@@ -131,7 +132,8 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
         assert classical[(map_name, hand)][0] <= over[0][2], (map_name, over, classical[(map_name, hand)])
     below = [(m, p) for m, p, wi, verdict in rows if verdict and "WI" not in verdict.split("; item 6")[0]]
-    assert [m for m, _ in below] == ["Etna", "Alps", "unseen"] and all(p.endswith("one policy") for _, p in below), below
+    assert [m for m, _ in below] == ["Etna", "Alps"] and all("one policy a set of 5 searches (5 sets" in p
+                                                           for _, p in below), below
     for map_name, policy in below:  # "the margin is under 1%"
         best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
         wi = next(wi for m, p, wi, _ in rows if (m, p) == (map_name, policy))
@@ -139,8 +141,11 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
     for map_name in ("Etna", "Alps", "unseen"):
         best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
         both = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
-                and "`planner-idleness`" in p and not p.endswith("one policy")]
+                and "`planner-idleness`" in p and "one policy" not in p]
         assert len(both) == 1 and both[0][1] <= best <= both[0][2], (map_name, both, best)  # a tie
+    ensemble = next(wi for m, p, wi, _ in rows if m == "unseen" and "one policy a set" in p)
+    best = min(wi[0] for (m, _), wi in classical.items() if m == "unseen")
+    assert ensemble[1] <= ensemble[0] < best <= ensemble[2], (ensemble, best)  # a tie, its mean below
     unseen = {p: wi[0] for (m, p), wi in classical.items() if m == "unseen"}
     assert min(unseen, key=unseen.get) == "rollout, horizon 300", unseen
     assert all("T_eff" in verdict for _, _, _, verdict in rows if verdict)

@@ -74,7 +74,7 @@ def test_ensemble_record_replays():
     from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
     from etnapatrol.classical.scored import ScoredRollout
 
-    record = json.loads((ROOT / "results" / "scorer" / "unseen_pooled_ensemble.json").read_text())
+    record = json.loads((ROOT / "results" / "scorer" / "unseen_pooled_ensemble_set0.json").read_text())
     assert len(record["coefficients"]) == 5
     policy = MultiBaseRollout([ScoredRollout(c) for c in record["coefficients"]] + [RolloutPlanner()])
     _replay(policy, UNSEEN, record, 1)

@@ -242,26 +242,35 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
         assert (multi[2] < control) == (m != "alps") == paired.endswith(": lower"), (m, multi, control, paired)
         if m != "alps":
             assert 0 < 1 - multi[0] / control < 0.01, (multi, control)
-    # six hand bases fly no differently from three (paired, start by start, on every map), and the
-    # rollout over the five searched planners and the hand one flies lower than both hand controls
-    # on every map (paired: lower), by under 1%, on most of the 20 starts; about 30 s an episode
-    # beside the study's runs, against about 1 s for the three hand bases
+    # six hand bases fly no differently from three (paired, start by start, on every map); the
+    # rollout over five searched planners and the hand one, one policy a set of five searches, five
+    # independent sets (seeds 0-24), flies lower than both hand controls on every map (paired over
+    # the sets: lower); on Etna and the Alps every set flies below every classical policy of the
+    # rollout table, by under 1%, and paired with the best of them it reads lower; on the unseen
+    # map it ties the best (the rollout at horizon 300), and the first set was the best of the five
     for m in ("etna", "alps", "unseen"):
         three, six = (np.asarray(json.loads((table.ROLLOUT / f"{m}_{slug}.json").read_text())["episodes"][
             "weighted_idleness"]) for slug in ("multi-hand", "multi-hand6"))
         mean, low, high = table.paired_difference([six], three)
         assert low <= 0 <= high, (m, mean, low, high)
     for m, trained in (("etna", "etna"), ("alps", "alps"), ("unseen", "pooled")):
+        sets = [json.loads(f.read_text()) for f in table.ensemble_files(m, trained)]
+        assert [r["seeds"] for r in sets] == [list(table.ensemble_seeds(k)) for k in range(5)]
+        assert all(r["n_episodes"] == 20 for r in sets)
         reading = table.ensemble_reading(m, trained)
-        assert reading.count(": lower") == 2 and "higher" not in reading, (m, reading)
-        ensemble = json.loads((table.RECORDS / f"{m}_{trained}_ensemble.json").read_text())
-        assert ensemble["seeds"] == [0, 1, 2, 3, 4] and ensemble["n_episodes"] == 20
-        six = json.loads((table.ROLLOUT / f"{m}_multi-hand6.json").read_text())["summary"]["weighted_idleness"]["mean"]
-        assert 0 < 1 - ensemble["summary"]["weighted_idleness"]["mean"] / six < 0.01, m
-        lower = [int(x) for x in re.findall(r"lower on (\d+)", reading)]
-        assert len(lower) == 2 and all(n > 10 for n in lower), (m, reading)
-        three = json.loads((table.ROLLOUT / f"{m}_multi-hand.json").read_text())["seconds_per_episode"]
-        assert 20 < ensemble["seconds_per_episode"] < 45 and three < 2, (m, ensemble["seconds_per_episode"], three)
+        hands = [part for part in reading.split("; ") if "hand bases" in part]
+        assert len(hands) == 2 and all(part.endswith(": lower") and "over its 5 sets" in part for part in hands), reading
+        best = json.loads(table.best_classical(m).read_text())
+        wi = [r["summary"]["weighted_idleness"]["mean"] for r in sets]
+        bar = best["summary"]["weighted_idleness"]["mean"]
+        if m != "unseen":
+            assert all(0 < 1 - w / bar < 0.01 for w in wi), (m, wi, bar)
+            assert reading.endswith(": lower") and "higher" not in reading, (m, reading)
+        else:
+            assert best["label"] == "rollout, horizon 300" and reading.endswith("no difference distinguishable"), reading
+            assert np.mean(wi) < bar and min(wi) == wi[0] and max(wi) > bar, (wi, bar)
+        # the first set flew the NumPy loops, the later ones the compiled kernels (same moves)
+        assert sets[0]["seconds_per_episode"] > 3 * max(r["seconds_per_episode"] for r in sets[1:]), m
 
 
 def test_docs_reading_of_the_t_eff_front_is_the_committed_records():
