@@ -124,19 +124,25 @@ def _fly_hand_control(env, map_name: str, slug: str, exponents, name: str, order
           f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
 
 
+def _flights_on(maps, flights):
+    """(map, search, env) of each of ``flights`` (map flown, search) whose map is one of ``maps``."""
+    from etnapatrol.problem.env import PatrolEnv
+
+    for map_name, trained in flights:
+        if map_name in maps:
+            yield map_name, trained, PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest",
+                                               max_steps=300)
+
+
 def measure_multi(maps, seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECORDS,
                   rollout: Path = ROLLOUT) -> None:
     """Fly the rollout over the learned and the hand planner on ``maps`` (of MULTI_FLIGHTS), seed by
     seed, and once per map its control over three hand bases; a record already saved is kept."""
     from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
     from etnapatrol.classical.scored import ScoredRollout
-    from etnapatrol.problem.env import PatrolEnv
     from etnapatrol.runs.policy_search import SearchResult
 
-    for map_name, trained in MULTI_FLIGHTS:
-        if map_name not in maps:
-            continue
-        env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
+    for map_name, trained, env in _flights_on(maps, MULTI_FLIGHTS):
         _fly_hand_control(env, map_name, "multi-hand", CONTROL_EXPONENTS, "rollout over planner-idleness at "
                           "exponents 1, 0.5, 2", 20, n_episodes, note, rollout)
         for seed in seeds:
@@ -183,14 +189,10 @@ def measure_ensemble(maps, sets=range(ENSEMBLE_SETS), n_episodes: int = 20, note
     hand bases; a record already saved is kept, so a stopped measure resumes."""
     from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
     from etnapatrol.classical.scored import ScoredRollout
-    from etnapatrol.problem.env import PatrolEnv
 
     for k in sets:
         seeds = ensemble_seeds(k)
-        for map_name, trained in ENSEMBLE_FLIGHTS:
-            if map_name not in maps:
-                continue
-            env = PatrolEnv(map=MAPS[map_name], obs="position", relevance="interest", max_steps=300)
+        for map_name, trained, env in _flights_on(maps, ENSEMBLE_FLIGHTS):
             _fly_hand_control(env, map_name, "multi-hand6", CONTROL6_EXPONENTS, "rollout over planner-idleness at "
                               "six exponents", 21, n_episodes, note, rollout)
             path = out / f"{map_name}_{trained}_ensemble_set{k}.json"

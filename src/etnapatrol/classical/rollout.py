@@ -91,6 +91,18 @@ class _IdlenessScores:
         return cost
 
 
+@njit(cache=True, inline="always")
+def _move_toward(best, best_score, pos, first_move, neighbours):
+    """The planners' move from ``pos``: the first move toward the best cell where it scores, else
+    (nothing scores: nothing else reachable) the first legal move, else 0; shared by the kernels."""
+    if best_score > 0:
+        return first_move[pos, best]
+    for a in range(neighbours.shape[1]):
+        if neighbours[pos, a] >= 0:
+            return a
+    return 0
+
+
 @njit(cache=True)
 def _idleness_rollout_kernel(steps, legal, weighted_discount, first_move, neighbours, max_steps,
                              cells_i, cells_f, env_i, env_f, rabs0, weight, metric, n_metric, p,
@@ -112,14 +124,7 @@ def _idleness_rollout_kernel(steps, legal, weighted_discount, first_move, neighb
                     score = weighted_discount[pos, c] * idle
                     if score > best_score:
                         best, best_score = c, score
-                if best_score > 0:
-                    moves[b] = first_move[pos, best]
-                else:  # nothing scores: the first legal move, else 0
-                    moves[b] = 0
-                    for a in range(neighbours.shape[1]):
-                        if neighbours[pos, a] >= 0:
-                            moves[b] = a
-                            break
+                moves[b] = _move_toward(best, best_score, pos, first_move, neighbours)
         _step_kernel(moves, legal, cells_i, cells_f, env_i, env_f, neighbours, rabs0, weight,
                      metric, n_metric, p, rewards, illegal)
         for b in range(n_envs):

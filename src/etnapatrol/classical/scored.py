@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from ..problem.dynamics import _LAST_VISIT, _POS, _T, _VISITS, N_ACTIONS, PatrolDynamics, _step_kernel
-from .rollout import IdlenessPlanner, RolloutPlanner, _IdlenessScores
+from .rollout import IdlenessPlanner, RolloutPlanner, _IdlenessScores, _move_toward
 from .routing import routing
 
 __all__ = ["Coefficients", "HAND", "CellScores", "ScoredPlanner", "ScoredRollout"]
@@ -226,14 +226,7 @@ def _scored_rollout_kernel(steps, legal, forced, static, distance, arrive, left,
                             score *= (1e-3 + around[b, c]) ** near
                         if score > best_score:
                             best, best_score = c, score
-                if best_score > 0:
-                    moves[b] = first_move[pos, best]
-                else:  # nothing scores: the first legal move, else 0
-                    moves[b] = 0
-                    for a in range(neighbours.shape[1]):
-                        if neighbours[pos, a] >= 0:
-                            moves[b] = a
-                            break
+                moves[b] = _move_toward(best, best_score, pos, first_move, neighbours)
         if use_near:  # the cell each env flies to, and what its idleness drops by
             for b in range(n_envs):
                 v = neighbours[env_i[b, _POS], moves[b]]
