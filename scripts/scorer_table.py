@@ -175,14 +175,19 @@ def ensemble_seeds(k: int) -> tuple[int, ...]:
     return tuple(range(len(SEEDS) * k, len(SEEDS) * (k + 1)))
 
 
-def ensemble_files(map_name: str, trained: str, folder: Path = RECORDS) -> list[Path]:
-    """The ensemble's records on a map, one a set of five searches, in set order."""
-    files = folder.glob(f"{map_name}_{trained}_ensemble_set*.json")
+def ensemble_slug(horizon: int = 100) -> str:
+    """The ensemble records' kind: ``ensemble`` at the rollout's default horizon, else ``ensemble_h<H>``."""
+    return "ensemble" if horizon == 100 else f"ensemble_h{horizon}"
+
+
+def ensemble_files(map_name: str, trained: str, folder: Path = RECORDS, horizon: int = 100) -> list[Path]:
+    """The ensemble's records on a map at ``horizon``, one a set of five searches, in set order."""
+    files = folder.glob(f"{map_name}_{trained}_{ensemble_slug(horizon)}_set*.json")
     return sorted(files, key=lambda p: int(p.stem.rsplit("_set", 1)[1]))
 
 
 def measure_ensemble(maps, sets=range(ENSEMBLE_SETS), n_episodes: int = 20, note: str = "",
-                     out: Path = RECORDS, rollout: Path = ROLLOUT) -> None:
+                     out: Path = RECORDS, rollout: Path = ROLLOUT, horizon: int = 100) -> None:
     """Fly the rollout over each set's five learned planners together with the hand planner on
     ``maps`` (of ENSEMBLE_FLIGHTS) into <map>_<trained>_ensemble_set<k>.json, searching a set's
     planners first where results/scorer/search/ lacks them, and once per map its control over six
@@ -195,15 +200,17 @@ def measure_ensemble(maps, sets=range(ENSEMBLE_SETS), n_episodes: int = 20, note
         for map_name, trained, env in _flights_on(maps, ENSEMBLE_FLIGHTS):
             _fly_hand_control(env, map_name, "multi-hand6", CONTROL6_EXPONENTS, "rollout over planner-idleness at "
                               "six exponents", 21, n_episodes, note, rollout)
-            path = out / f"{map_name}_{trained}_ensemble_set{k}.json"
+            path = out / f"{map_name}_{trained}_{ensemble_slug(horizon)}_set{k}.json"
             if path.is_file():
                 continue
             results = [_search(trained, seed, out) for seed in seeds]
-            policy = MultiBaseRollout([ScoredRollout(r.coefficients) for r in results] + [RolloutPlanner()],
+            policy = MultiBaseRollout([ScoredRollout(r.coefficients, horizon=horizon) for r in results]
+                                      + [RolloutPlanner(horizon=horizon)],
                                       name=f"rollout over {len(results)} planner-learned and planner-idleness")
             record = record_flights(policy, env, n_episodes, path, note, map_key=map_name, trained=trained,
-                                    trained_on=results[0].maps, seeds=list(seeds), set=k, kind="ensemble",
-                                    coefficients=[r.coefficients.to_dict() for r in results], horizon=100)
+                                    trained_on=results[0].maps, seeds=list(seeds), set=k,
+                                    kind=ensemble_slug(horizon),
+                                    coefficients=[r.coefficients.to_dict() for r in results], horizon=horizon)
             s = record["summary"]
             print(f"{path.name}: kappa {s['kappa']['mean']:.3f}, T_eff {s['t_eff']['mean']:.1f}, "
                   f"weighted idleness {s['weighted_idleness']['mean']:.1f}, {record['seconds_per_episode']:.1f} s/episode",
@@ -386,6 +393,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     parser.add_argument("--sets", type=int, nargs="+", default=list(range(ENSEMBLE_SETS)),
                         help="--ensemble: the sets of five searches to fly (set k: seeds 5k to 5k+4)")
+    parser.add_argument("--horizon", type=int, default=100,
+                        help="--ensemble: the rollouts' horizon (100; another goes to <map>_<trained>_ensemble_h<H>_set<k>.json)")
     parser.add_argument("--note", default="", help="what ran beside the flights (kept in each record)")
     parser.add_argument("--write", action="store_true", help=f"rewrite the table in {DOC.relative_to(ROOT)}")
     args = parser.parse_args(argv)
@@ -394,7 +403,7 @@ def main(argv=None) -> int:
     if args.multi:
         measure_multi(args.multi, seeds=args.seeds, note=args.note)
     if args.ensemble:
-        measure_ensemble(args.ensemble, sets=args.sets, note=args.note)
+        measure_ensemble(args.ensemble, sets=args.sets, note=args.note, horizon=args.horizon)
     table = render()
     if args.write:
         write_between(DOC, START, END, table)

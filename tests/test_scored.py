@@ -301,3 +301,23 @@ def test_docs_reading_of_the_t_eff_front_is_the_committed_records():
         assert heavy["t_eff"][0] < plain["t_eff"][0] and heavy["weighted_idleness"][0] > plain["weighted_idleness"][0]
         alone, patrol, late = (switched[("learned", k)]["t_eff"][0] for k in (300, 0, 250))
         assert (late - alone) / (patrol - alone) > 0.5, (map_name, alone, patrol, late)
+
+
+def test_the_ensembles_records_are_found_by_set_and_horizon(tmp_path):
+    # scripts/scorer_table.py --ensemble [--horizon H]: set k's record at the default horizon is
+    # <map>_<trained>_ensemble_set<k>.json, at another <map>_<trained>_ensemble_h<H>_set<k>.json;
+    # each horizon reads only its own, in set order (set 10 after set 2)
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("scorer_table", root / "scripts" / "scorer_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    for name in ("unseen_pooled_ensemble_set10", "unseen_pooled_ensemble_set2", "unseen_pooled_ensemble_h300_set0"):
+        (tmp_path / f"{name}.json").write_text("{}")
+    assert [p.stem for p in table.ensemble_files("unseen", "pooled", tmp_path)] == [
+        "unseen_pooled_ensemble_set2", "unseen_pooled_ensemble_set10"]
+    assert [p.stem for p in table.ensemble_files("unseen", "pooled", tmp_path, horizon=300)] == [
+        "unseen_pooled_ensemble_h300_set0"]
+    assert table.ensemble_seeds(2) == (10, 11, 12, 13, 14)
