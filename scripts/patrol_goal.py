@@ -66,22 +66,28 @@ def _classical(map_name: str, folder: Path = PATROL) -> dict[str, dict]:
         control = ROLLOUT / f"{map_name}_{slug}.json"
         if control.is_file():
             out[name] = _summary(control)
+        for other in sorted(ROLLOUT.glob(f"{map_name}_{slug}-h*.json")):  # at another horizon
+            out[f"{name}, horizon {other.stem.rsplit('-h', 1)[1]}"] = _summary(other)
     return out
 
 
-def _ensemble(map_name: str, trained: str, where: str) -> tuple[str, dict] | None:
+def _ensemble(map_name: str, trained: str, where: str) -> list[tuple[str, dict]]:
     """The rollout over five searched planners and the hand one (one policy a set of five
-    searches: its interval over the sets; one set: over its episodes), where results/scorer/
-    holds it (scripts/scorer_table.py --ensemble)."""
-    files = sorted(SCORER.glob(f"{map_name}_{trained}_ensemble_set*.json"),
-                   key=lambda p: int(p.stem.rsplit("_set", 1)[1]))
-    if not files:
-        return None
-    records = [json.loads(f.read_text()) for f in files]
-    size, seeds = len(records[0]["seeds"]), sorted(s for r in records for s in r["seeds"])
-    return (f"rollout over {size} `planner-learned` ({where}) and `planner-idleness`, one policy a set of "
-            f"{size} searches ({len(records)} set{'s' * (len(records) > 1)}, seeds {seeds[0]}-{seeds[-1]})",
-            over_seeds([r["summary"] for r in records], METRICS))
+    searches: its interval over the sets; one set: over its episodes), one row a horizon flown,
+    where results/scorer/ holds it (scripts/scorer_table.py --ensemble [--horizon H])."""
+    by_kind: dict[str, list[Path]] = {}
+    for f in SCORER.glob(f"{map_name}_{trained}_ensemble*_set*.json"):
+        by_kind.setdefault(f.stem.rsplit("_set", 1)[0], []).append(f)
+    rows = []
+    for kind, files in sorted(by_kind.items(), key=lambda item: (len(item[0]), item[0])):
+        records = [json.loads(f.read_text()) for f in sorted(files, key=lambda p: int(p.stem.rsplit("_set", 1)[1]))]
+        size, seeds = len(records[0]["seeds"]), sorted(s for r in records for s in r["seeds"])
+        horizon = records[0].get("horizon", 100)
+        rows.append((f"rollout over {size} `planner-learned` ({where}) and `planner-idleness`, one policy a set of "
+                     f"{size} searches ({len(records)} set{'s' * (len(records) > 1)}, seeds {seeds[0]}-{seeds[-1]})"
+                     + (f", horizon {horizon}" if horizon != 100 else ""),
+                     over_seeds([r["summary"] for r in records], METRICS)))
+    return rows
 
 
 def _best_rollout(map_name: str) -> tuple[int | None, dict | None]:
@@ -128,9 +134,7 @@ def _learned(map_name: str) -> list[tuple[str, dict[str, tuple[float, float, flo
         files = _seed_files(SCORER, f"{map_name}_{map_name}{kind}")
         if files:
             rows.append((f"{label} ({len(files)} seed{'s' * (len(files) > 1)})", _over_seeds(files)))
-    ensemble = _ensemble(map_name, map_name, "searched on this map")
-    if ensemble:
-        rows.append(ensemble)
+    rows += _ensemble(map_name, map_name, "searched on this map")
     return rows
 
 
@@ -208,8 +212,7 @@ def _unseen_rows() -> list[str]:
             values = _over_seeds(learned)
             rows.append((f"{policy} ({len(learned)} seed{'s' * (len(learned) > 1)})", values,
                          _verdict(values, classical) + "; " + _general_verdict(values, p_values)))
-    ensemble = _ensemble("unseen", "pooled", "searched on Etna and the Alps")
-    if ensemble:
+    for ensemble in _ensemble("unseen", "pooled", "searched on Etna and the Alps"):
         rows.append((*ensemble, _verdict(ensemble[1], classical) + "; " + _general_verdict(ensemble[1], p_values)))
     if p_values is not None:
         rows.append((f"`patrol` agent trained on this map ({len(per_map)} seed{'s' * (len(per_map) > 1)})", p_values,

@@ -106,20 +106,28 @@ def measure(seeds=SEEDS, n_episodes: int = 20, note: str = "", out: Path = RECOR
                   f"weighted idleness {s['weighted_idleness']['mean']:.1f}", flush=True)
 
 
+def hand_slug(slug: str, horizon: int = 100) -> str:
+    """A hand control's record name at ``horizon``: ``slug`` at the default 100, else ``slug-h<H>``."""
+    return slug if horizon == 100 else f"{slug}-h{horizon}"
+
+
 def _fly_hand_control(env, map_name: str, slug: str, exponents, name: str, order: int, n_episodes: int,
-                      note: str, rollout: Path) -> None:
-    """Fly a hand control, the rollout over planner-idleness at ``exponents`` (one base each), into
-    ``rollout``/<map>_<slug>.json unless it is recorded (a row of the rollout table too)."""
+                      note: str, rollout: Path, horizon: int = 100) -> None:
+    """Fly a hand control, the rollout over planner-idleness at ``exponents`` (one base each) and
+    ``horizon``, into ``rollout``/<map>_<slug>[-h<H>].json unless it is recorded (a row of the
+    rollout table too)."""
     from etnapatrol.classical.rollout import MultiBaseRollout, RolloutPlanner
 
-    control = rollout / f"{map_name}_{slug}.json"
+    control = rollout / f"{map_name}_{hand_slug(slug, horizon)}.json"
     if control.is_file():
         return
-    policy = MultiBaseRollout([RolloutPlanner(exponent=e) for e in exponents], name=name)
+    policy = MultiBaseRollout([RolloutPlanner(horizon=horizon, exponent=e) for e in exponents], name=name)
     listed = ", ".join(f"{e:g}" for e in exponents)
-    record_flights(policy, env, n_episodes, control, note, order=(list(MAPS).index(map_name), order),
+    record_flights(policy, env, n_episodes, control, note,
+                   order=(list(MAPS).index(map_name), order + (horizon != 100) * 0.5),
                    map_key=map_name, label=f"rollout over {len(exponents)} hand bases (planner-idleness at "
-                   f"exponents {listed}), horizon 100", horizon=100, kind=slug, exponents=list(exponents))
+                   f"exponents {listed}), horizon {horizon}", horizon=horizon, kind=hand_slug(slug, horizon),
+                   exponents=list(exponents))
     print(f"{control.name}: weighted idleness "
           f"{json.loads(control.read_text())['summary']['weighted_idleness']['mean']:.1f}", flush=True)
 
@@ -180,6 +188,13 @@ def ensemble_slug(horizon: int = 100) -> str:
     return "ensemble" if horizon == 100 else f"ensemble_h{horizon}"
 
 
+def ensemble_horizons(map_name: str, trained: str, folder: Path = RECORDS) -> list[int]:
+    """The horizons at which the ensemble has records on a map, in order."""
+    slugs = {f.stem.rsplit("_set", 1)[0].split("_ensemble", 1)[1] for f in
+             folder.glob(f"{map_name}_{trained}_ensemble*_set*.json")}
+    return sorted(int(slug[2:]) if slug else 100 for slug in slugs)
+
+
 def ensemble_files(map_name: str, trained: str, folder: Path = RECORDS, horizon: int = 100) -> list[Path]:
     """The ensemble's records on a map at ``horizon``, one a set of five searches, in set order."""
     files = folder.glob(f"{map_name}_{trained}_{ensemble_slug(horizon)}_set*.json")
@@ -199,7 +214,7 @@ def measure_ensemble(maps, sets=range(ENSEMBLE_SETS), n_episodes: int = 20, note
         seeds = ensemble_seeds(k)
         for map_name, trained, env in _flights_on(maps, ENSEMBLE_FLIGHTS):
             _fly_hand_control(env, map_name, "multi-hand6", CONTROL6_EXPONENTS, "rollout over planner-idleness at "
-                              "six exponents", 21, n_episodes, note, rollout)
+                              "six exponents", 21, n_episodes, note, rollout, horizon=horizon)
             path = out / f"{map_name}_{trained}_{ensemble_slug(horizon)}_set{k}.json"
             if path.is_file():
                 continue
@@ -250,15 +265,18 @@ def paired_reading(map_name: str, trained: str, kind: str, folder: Path = RECORD
             f"{min(map(np.sum, lower))} to {max(map(np.sum, lower))} of a seed's {base.size} starts: {reading}")
 
 
-def ensemble_reading(map_name: str, trained: str, folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
-    """The ensemble row's weighted idleness against each hand control measured (three and six hand
-    bases), start by start: mean [95% interval over its sets of searches; one set: over the
-    starts] and what it reads as."""
-    runs = [_episodes(f) for f in ensemble_files(map_name, trained, folder)]
+def ensemble_reading(map_name: str, trained: str, folder: Path = RECORDS, rollout: Path = ROLLOUT,
+                     horizon: int = 100) -> str:
+    """The ensemble row's (at ``horizon``) weighted idleness against each hand control measured
+    (three and six hand bases) and the rollout table's lowest classical policy, start by start:
+    mean [95% interval over its sets of searches; one set: over the starts] and what it reads as."""
+    runs = [_episodes(f) for f in ensemble_files(map_name, trained, folder, horizon)]
     parts = []
     best = best_classical(map_name, rollout)
-    controls = [("multi-hand", "the three hand bases"), ("multi-hand6", "the six hand bases")]
-    if best is not None and best.stem.split("_", 1)[1] not in ("multi-hand", "multi-hand6"):
+    at = "" if horizon == 100 else f" at horizon {horizon}"
+    controls = [(hand_slug("multi-hand", horizon), f"the three hand bases{at}"),
+                (hand_slug("multi-hand6", horizon), f"the six hand bases{at}")]
+    if best is not None and best.stem.split("_", 1)[1] not in [slug for slug, _ in controls]:
         controls.append((best.stem.split("_", 1)[1], f"the lowest classical policy of the rollout table "
                                                       f"({json.loads(best.read_text()).get('label', best.stem)})"))
     for slug, name in controls:
@@ -364,16 +382,16 @@ def render(folder: Path = RECORDS, rollout: Path = ROLLOUT) -> str:
                 if kind in ("_rollout", "_multi") and "multi-hand" in reference:
                     text += "; " + paired_reading(map_name, trained, kind, folder, rollout)
                 readings.append(text)
-            sets = ensemble_files(map_name, trained, folder) if (map_name, trained) in ENSEMBLE_FLIGHTS else []
-            if sets:
-                records = [json.loads(f.read_text()) for f in sets]
+            horizons = ensemble_horizons(map_name, trained, folder) if (map_name, trained) in ENSEMBLE_FLIGHTS else []
+            for horizon in horizons:
+                records = [json.loads(f.read_text()) for f in ensemble_files(map_name, trained, folder, horizon)]
                 size = len(records[0]["seeds"])
                 label = (f"rollout over {size} planner-learned ({where}; one policy a set of {size} searches) "
-                         f"and planner-idleness, horizon 100")
+                         f"and planner-idleness, horizon {horizon}")
                 values = over_seeds([r["summary"] for r in records], METRICS)
-                lines.append(_row(map_name, label, f"{len(records)} sets of {size}", values))
+                lines.append(_row(map_name, label, f"{len(records)} set{'s' * (len(records) > 1)} of {size}", values))
                 readings.append(f"{map_name.capitalize()}, {label}: {values['weighted_idleness'][0]:.1f}; "
-                                + ensemble_reading(map_name, trained, folder, rollout))
+                                + ensemble_reading(map_name, trained, folder, rollout, horizon))
     return ("\n".join(lines) + "\n\nWeighted idleness (mean over seeds), from the records: "
             + "; ".join(readings) + ".\n")
 

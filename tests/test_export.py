@@ -350,7 +350,7 @@ def test_export_flies_the_rollout_over_learned_planners(capsys, tmp_path):
     out = tmp_path / "ensemble.geojson"
     assert main(["export", "--policy", "rollout-learned", "--weights", *map(str, files), "--map", "etna",
                  "--moves", "30", "-o", str(out)]) == 0
-    assert "rollout-learned (2 searches) on etna, 30 moves" in capsys.readouterr().out
+    assert "rollout-learned (2 searches, horizon 100) on etna, 30 moves" in capsys.readouterr().out
     flown = json.loads(out.read_text())
     same = patrol_path(MultiBaseRollout([ScoredRollout(c) for c in coefficients] + [RolloutPlanner()]),
                        "etna", moves=30)
@@ -367,6 +367,12 @@ def test_export_flies_the_rollout_over_learned_planners(capsys, tmp_path):
     assert main(["export", "--policy", "planner-learned", "--weights", *map(str, files),
                  "-o", str(tmp_path / "x.plan")]) == 2
     assert "--weights names 2 files" in capsys.readouterr().err
+    assert main(["export", "--policy", "tour", "--horizon", "300", "-o", str(tmp_path / "x.plan")]) == 2
+    assert "--horizon is the rollout's" in capsys.readouterr().err
+    far = tmp_path / "far.geojson"
+    assert main(["export", "--policy", "rollout-learned", "--weights", *map(str, files), "--horizon", "300",
+                 "--moves", "30", "-o", str(far)]) == 0
+    assert "rollout-learned (2 searches, horizon 300) on etna" in capsys.readouterr().out
 
 
 def test_export_errors_are_one_line(capsys, tmp_path, trained_runs):

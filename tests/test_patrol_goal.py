@@ -113,9 +113,10 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
     # hand planner together the rollout ties the best classical policy on every map" (its interval
     # reaches the best classical mean); "on the unseen map the plain rollout at horizon 300 flies
     # as low" (the best classical there); "over five searched planners and the hand one, it
-    # flies below every classical policy on Etna and the Alps" (the only rows whose verdict meets
-    # WI, by under 1%), "on the unseen map it ties the rollout at horizon 300" (its interval over
-    # the sets reaches the best classical mean, its mean below); "no row meets T_eff".
+    # flies below every classical policy on Etna, the Alps and the unseen map" (the only rows whose
+    # verdict meets WI), 100 moves ahead on Etna and the Alps (by under 1%), 300 on the unseen map
+    # (by under 2%), "at 100 moves it ties the rollout at 300" there (its interval over the sets
+    # reaches the best classical mean, its mean below); "no row meets T_eff".
     rows = _rows()
     classical = {(m, p): wi for m, p, wi, verdict in rows if not verdict}
     hand = patrol_goal.MULTI_HAND
@@ -123,7 +124,7 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         learned = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("`planner-learned`")]
         assert len(learned) == 1, (map_name, learned)
         others = [wi[0] for (m, p), wi in classical.items()
-                  if m == map_name and p not in (hand, patrol_goal.MULTI_HAND6) and not p.startswith("rollout")]
+                  if m == map_name and not p.startswith(("hand ", "rollout"))]
         assert learned[0][0] < min(others), (map_name, learned, others)
         over = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
                 and "`planner-idleness`" not in p]
@@ -132,20 +133,27 @@ def test_the_readmes_reading_of_the_learned_planner_is_the_records():
         assert below == (map_name != "Etna"), (map_name, over, classical[(map_name, "rollout")])
         assert classical[(map_name, hand)][0] <= over[0][2], (map_name, over, classical[(map_name, hand)])
     below = [(m, p) for m, p, wi, verdict in rows if verdict and "WI" not in verdict.split("; item 6")[0]]
-    assert [m for m, _ in below] == ["Etna", "Alps"] and all("one policy a set of 5 searches (5 sets" in p
-                                                           for _, p in below), below
-    for map_name, policy in below:  # "the margin is under 1%"
+    assert [m for m, _ in below] == ["Etna", "Alps", "unseen"] and all("one policy a set of 5 searches (5 sets" in p
+                                                                     for _, p in below), below
+    assert [p.endswith("horizon 300") for _, p in below] == [False, False, True], below
+    for map_name, policy in below:  # "by under 1%" (horizon 100), "by under 2%" (300)
         best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
         wi = next(wi for m, p, wi, _ in rows if (m, p) == (map_name, policy))
-        assert 0 < 1 - wi[0] / best < 0.01, (map_name, wi, best)
+        assert 0 < 1 - wi[0] / best < (0.02 if policy.endswith("horizon 300") else 0.01), (map_name, wi, best)
     for map_name in ("Etna", "Alps", "unseen"):
         best = min(wi[0] for (m, _), wi in classical.items() if m == map_name)
         both = [wi for m, p, wi, _ in rows if m == map_name and p.startswith("rollout over")
                 and "`planner-idleness`" in p and "one policy" not in p]
-        assert len(both) == 1 and both[0][1] <= best <= both[0][2], (map_name, both, best)  # a tie
-    ensemble = next(wi for m, p, wi, _ in rows if m == "unseen" and "one policy a set" in p)
-    best = min(wi[0] for (m, _), wi in classical.items() if m == "unseen")
-    assert ensemble[1] <= ensemble[0] < best <= ensemble[2], (ensemble, best)  # a tie, its mean below
+        assert len(both) == 1, (map_name, both)
+        if map_name != "unseen":
+            assert both[0][1] <= best <= both[0][2], (map_name, both, best)  # a tie
+        else:  # "on the unseen map it ties the rollout at 300 moves and stays above six hand bases at 300"
+            assert both[0][1] <= classical[("unseen", "rollout, horizon 300")][0] <= both[0][2] and best < both[0][1]
+    ensemble = next(wi for m, p, wi, _ in rows if m == "unseen" and "one policy a set" in p
+                    and not p.endswith("horizon 300"))
+    at_300 = classical[("unseen", "rollout, horizon 300")][0]
+    assert ensemble[1] <= ensemble[0] < at_300 <= ensemble[2], (ensemble, at_300)  # a tie, its mean below
     unseen = {p: wi[0] for (m, p), wi in classical.items() if m == "unseen"}
-    assert min(unseen, key=unseen.get) == "rollout, horizon 300", unseen
+    assert min(unseen, key=unseen.get) == f"{patrol_goal.MULTI_HAND6}, horizon 300", unseen
+    assert unseen["rollout, horizon 300"] == min(v for p, v in unseen.items() if "hand" not in p), unseen
     assert all("T_eff" in verdict for _, _, _, verdict in rows if verdict)

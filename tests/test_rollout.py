@@ -171,7 +171,9 @@ def test_the_readings_of_docs_planners_hold_in_the_records():
         at = {h: wi[(m, f"rollout, horizon {h}")][0] for h in (10, 100, 200, 300)}
         assert at[10] < base and at[100] < at[10], m
         if m == "unseen":  # beyond 100 moves: pays on the unseen map only, the lowest of its table
-            assert at[300] < at[100] - 1.0 and at[300] == min(v[0] for (k, _), v in wi.items() if k == m), m
+            # but the rollouts over several hand bases (scripts/scorer_table.py's controls)
+            assert at[300] < at[100] - 1.0 and at[300] == min(
+                v[0] for (k, label), v in wi.items() if k == m and not label.startswith("rollout over")), m
         else:
             assert min(at[200], at[300]) >= at[100], m
         t_eff = wi[(m, "rollout, horizon 100")][1]

@@ -258,7 +258,8 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
         assert [r["seeds"] for r in sets] == [list(table.ensemble_seeds(k)) for k in range(5)]
         assert all(r["n_episodes"] == 20 for r in sets)
         reading = table.ensemble_reading(m, trained)
-        hands = [part for part in reading.split("; ") if "hand bases" in part]
+        hands = [part for part in reading.split("; ") if part.startswith(("paired with the three hand bases",
+                                                                          "paired with the six hand bases"))]
         assert len(hands) == 2 and all(part.endswith(": lower") and "over its 5 sets" in part for part in hands), reading
         best = json.loads(table.best_classical(m).read_text())
         wi = [r["summary"]["weighted_idleness"]["mean"] for r in sets]
@@ -266,11 +267,24 @@ def test_docs_reading_of_the_learned_planner_is_the_committed_records():
         if m != "unseen":
             assert all(0 < 1 - w / bar < 0.01 for w in wi), (m, wi, bar)
             assert reading.endswith(": lower") and "higher" not in reading, (m, reading)
-        else:
-            assert best["label"] == "rollout, horizon 300" and reading.endswith("no difference distinguishable"), reading
-            assert np.mean(wi) < bar and min(wi) == wi[0] and max(wi) > bar, (wi, bar)
+        else:  # the lowest classical policy there: six hand bases at 300 moves, a tie with it
+            assert best["kind"] == "multi-hand6-h300" and reading.endswith("no difference distinguishable"), reading
+            at_300 = json.loads((table.ROLLOUT / "unseen_rollout300.json").read_text())["summary"]
+            at_300 = at_300["weighted_idleness"]["mean"]
+            assert np.mean(wi) < at_300 and min(wi) == wi[0] and max(wi) > at_300, (wi, at_300)
         # the first set flew the NumPy loops, the later ones the compiled kernels (same moves)
         assert sets[0]["seconds_per_episode"] > 3 * max(r["seconds_per_episode"] for r in sets[1:]), m
+    # at horizon 300 on the unseen map: every set below every classical policy of the rollout
+    # table (six hand bases at 300 the lowest), by under 2%, and paired with that control lower
+    far = [json.loads(f.read_text()) for f in table.ensemble_files("unseen", "pooled", horizon=300)]
+    assert [r["seeds"] for r in far] == [list(table.ensemble_seeds(k)) for k in range(5)]
+    assert all(r["horizon"] == 300 for r in far)
+    best = json.loads(table.best_classical("unseen").read_text())
+    assert best["kind"] == "multi-hand6-h300", best["label"]
+    bar = best["summary"]["weighted_idleness"]["mean"]
+    assert all(0.01 < 1 - r["summary"]["weighted_idleness"]["mean"] / bar < 0.02 for r in far), bar
+    reading = table.ensemble_reading("unseen", "pooled", horizon=300)
+    assert "six hand bases at horizon 300" in reading and reading.endswith(": lower"), reading
 
 
 def test_docs_reading_of_the_t_eff_front_is_the_committed_records():

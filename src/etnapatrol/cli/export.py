@@ -4,7 +4,7 @@ WPL file or a PNG (:mod:`etnapatrol.field.export`).
     etnapatrol export RUN [--dir runs] [--which best|last] [--map MAP] ... -o patrol.plan
     etnapatrol export --policy tour --map etna --moves 300 --start 14,7 --altitude 60 -o tour.plan
     etnapatrol export --policy general --map my_area [--weights RUN_OR_AGENT_PT] -o patrol.plan
-    etnapatrol export --policy rollout-learned --map my_area --weights results/scorer/search/pooled_seed{0,1,2,3,4}.json -o patrol.plan
+    etnapatrol export --policy rollout-learned --map my_area --weights results/scorer/search/pooled_seed{0,1,2,3,4}.json [--horizon 300] -o patrol.plan
 """
 
 from __future__ import annotations
@@ -53,6 +53,9 @@ def register(subparsers) -> None:
                    help="--policy general: a general run's folder, its agent.pt, or a kept policy file; "
                         "--policy planner-learned: a policy search's file; --policy rollout-learned: one "
                         "or more policy searches' files")
+    p.add_argument("--horizon", type=int_at_least(1), default=None, metavar="H",
+                   help=f"--policy {LEARNED_ROLLOUT}: the moves each rollout flies (default 100; 300 flies "
+                        f"lower on the unseen map, at about twice the time)")
     p.add_argument("--dir", default="runs", help="folder of the run folders (default: runs)")
     p.add_argument("--which", choices=("best", "last"), default="best", help="a run's weights (default: best)")
     p.add_argument("--lookahead", type=int_at_least(1), default=None, metavar="D",
@@ -132,6 +135,9 @@ def run_export(args) -> int:
     if args.weights is not None and args.policy not in ("general", LEARNED_PLANNER, LEARNED_ROLLOUT):
         raise UserError("--weights names a general agent's weights (--policy general) or policy searches' "
                         f"files (--policy {LEARNED_PLANNER}, --policy {LEARNED_ROLLOUT}); use it with one of them")
+    if args.horizon is not None and args.policy != LEARNED_ROLLOUT:
+        raise UserError(f"--horizon is the rollout's, for --policy {LEARNED_ROLLOUT}; leave it out for "
+                        f"{'a trained RUN' if args.policy is None else '--policy ' + args.policy}")
     if args.weights is not None and len(args.weights) > 1 and args.policy != LEARNED_ROLLOUT:
         raise UserError(f"--weights names {len(args.weights)} files; --policy {args.policy} flies one "
                         f"(several searches make one policy only as --policy {LEARNED_ROLLOUT})")
@@ -143,7 +149,7 @@ def run_export(args) -> int:
         patrol_map = load_map(args.map or "etna")
         map_frame(patrol_map)   # a map without an anchor fails before any flying
         policy = (_learned_planner(args.weights) if args.policy == LEARNED_PLANNER
-                  else _learned_rollout(args.weights) if args.policy == LEARNED_ROLLOUT
+                  else _learned_rollout(args.weights, args.horizon or 100) if args.policy == LEARNED_ROLLOUT
                   else make_baseline(args.policy))
         path = patrol_path(policy, patrol_map, moves=args.moves, start=args.start, seed=args.seed)
     else:
@@ -179,7 +185,7 @@ def _learned_planner(weights):
         raise UserError(f"--weights: {exc}") from None
 
 
-def _learned_rollout(weights):
+def _learned_rollout(weights, horizon: int = 100):
     """The rollout over the scored planners of saved policy searches and the idleness planner
     (:class:`etnapatrol.classical.rollout.MultiBaseRollout`): one base a search, and the hand one."""
     from ..classical.rollout import MultiBaseRollout, RolloutPlanner
@@ -194,10 +200,11 @@ def _learned_rollout(weights):
     bases = []
     for path in weights:
         try:
-            bases.append(ScoredRollout(SearchResult.load(path).coefficients))
+            bases.append(ScoredRollout(SearchResult.load(path).coefficients, horizon=horizon))
         except (FileNotFoundError, ValueError) as exc:
             raise UserError(f"--weights: {exc}") from None
-    return MultiBaseRollout(bases + [RolloutPlanner()], name=f"{LEARNED_ROLLOUT} ({len(bases)} searches)")
+    return MultiBaseRollout(bases + [RolloutPlanner(horizon=horizon)],
+                            name=f"{LEARNED_ROLLOUT} ({len(bases)} searches, horizon {horizon})")
 
 
 def _masking(path) -> str:
