@@ -25,7 +25,10 @@ are cores, share what is left and none sits idle behind a long shard while anoth
 ``--until HH:MM`` (UTC, the next such time) starts a run only if its estimated time left (the mean wall time of
 the recorded runs of its cost class, ``etnapatrol.study.costs``, less what its checkpoint has
 done, with a 10% margin) ends before then: a session that will end takes the shard's next run
-that fits instead of one it would lose, and stops when none fits.
+that fits instead of one it would lose, and stops when none fits. With ``--fill`` it then trains
+the run with the least time left anyway, until the session ends: on a machine that keeps the runs
+folder the next session resumes it from its checkpoint (every 10 episodes), so runs longer than a
+session finish over several; on a fresh machine the cores it used had nothing else to do.
 """
 
 from __future__ import annotations
@@ -123,6 +126,19 @@ def fitting(configs: list, deadline: dt.datetime | None, runs_dir: Path, results
     return None
 
 
+def filler(configs: list, runs_dir: Path, results: Path, budget: str):
+    """``--fill``: of the runs that do not fit, the one with the least estimated time left (the
+    furthest along, or the cheapest), to train until the session ends; None with nothing to go by."""
+    from etnapatrol.runs.budgets import get_budget
+    from etnapatrol.study.costs import measured_loads, measured_times
+
+    measured = measured_times(results, get_budget(budget))
+    loads = measured_loads(results, get_budget(budget))
+    left = [(seconds_left(c, runs_dir, measured, loads), i) for i, c in enumerate(configs)]
+    left = [(seconds, i) for seconds, i in left if seconds is not None]
+    return configs[min(left)[1]] if left else None
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", default="study")
@@ -136,6 +152,9 @@ def main(argv=None) -> int:
                         help="seed: every arm's seed 0 first, then seed 1, ... (default); plan: the plan's order")
     parser.add_argument("--until", type=parse_until, default=None, metavar="HH:MM",
                         help="start only runs estimated to end before the next HH:MM UTC (the session's end)")
+    parser.add_argument("--fill", action="store_true",
+                        help="with --until: once no run fits, train the one with the least time left anyway, "
+                             "until the session ends (it checkpoints, and resumes where the runs folder is kept)")
     parser.add_argument("--dry-run", action="store_true", help="list this shard's runs and stop")
     args = parser.parse_args(argv)
 
@@ -146,6 +165,8 @@ def main(argv=None) -> int:
 
     if args.queue and args.shard != (0, 1):
         parser.error("--queue takes the whole plan: leave --shard out")
+    if args.fill and args.until is None:
+        parser.error("--fill fills the time after the last run that fits before --until HH:MM: give --until")
     if args.queue:
         configs = queue_configs(args.budget, args.only, args.results_dir, args.runs_dir, order=args.order)
     else:
@@ -163,6 +184,12 @@ def main(argv=None) -> int:
         if not configs:
             break
         config = fitting(configs, args.until, args.runs_dir, args.results_dir, args.budget)
+        if config is None and args.fill:
+            config = filler(configs, args.runs_dir, args.results_dir, args.budget)
+            if config is not None:
+                print(f"no run of the {len(configs)} left fits before {args.until:%H:%M} UTC: --fill trains "
+                      f"{config.run_hash()} ({config.describe()}) until the session ends; it resumes from its "
+                      f"checkpoint where {args.runs_dir} is kept", flush=True)
         if config is None:
             print(f"no run of the {len(configs)} left fits before {args.until:%H:%M} UTC: stopping", flush=True)
             break

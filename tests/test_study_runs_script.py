@@ -85,6 +85,25 @@ def test_until_takes_the_next_run_that_fits_and_counts_what_its_checkpoint_did(t
     assert study_runs.fitting([long, short], in_an_hour, runs, results, "study") is long
 
 
+def test_fill_takes_the_run_with_the_least_time_left_and_needs_until(tmp_path, capsys):
+    from etnapatrol.runs.config import RunConfig
+
+    results, runs = tmp_path / "results", tmp_path / "runs"
+    long = RunConfig.create(map="etna", preset="dqn", obs="rgb", budget="study", seed=0)
+    short = RunConfig.create(map="etna", preset="tuned", obs="rgb", budget="study", seed=0)
+    _record(results, long.replace(seed=9), 7200.0)
+    _record(results, short.replace(seed=9), 2400.0)
+    assert study_runs.filler([long, short], runs, results, "study") is short
+    folder = runs / long.run_hash()  # the long run nine tenths done: 12 of its 120 minutes left
+    folder.mkdir(parents=True)
+    (folder / "episodes.csv").write_text("\n".join(["episode,reward"] + [f"{i},0" for i in range(1, 541)]) + "\n")
+    assert study_runs.filler([short, long], runs, results, "study") is long
+    assert study_runs.filler([], runs, results, "study") is None
+    with pytest.raises(SystemExit):
+        study_runs.main(["--queue", "--fill", "--results-dir", str(results), "--runs-dir", str(runs)])
+    assert "--fill fills the time after the last run that fits before --until" in capsys.readouterr().err
+
+
 def test_until_with_no_record_to_go_by_starts_nothing(tmp_path):
     import datetime as dt
 
