@@ -109,15 +109,19 @@ def seconds_left(config, runs_dir: Path, measured, loads=None) -> float | None:
     return estimate[0] * max(0.0, 1.0 - done / config.budget.episodes)
 
 
+def _measured(results: Path, budget: str):
+    """(recorded wall times, step loads) of the budget's cost classes: what the estimates go by."""
+    from etnapatrol.runs.budgets import get_budget
+    from etnapatrol.study.costs import measured_loads, measured_times
+
+    return measured_times(results, get_budget(budget)), measured_loads(results, get_budget(budget))
+
+
 def fitting(configs: list, deadline: dt.datetime | None, runs_dir: Path, results: Path, budget: str):
     """The first config whose estimated time left ends before ``deadline`` (10% margin), or None."""
     if deadline is None:
         return configs[0] if configs else None
-    from etnapatrol.runs.budgets import get_budget
-    from etnapatrol.study.costs import measured_loads, measured_times
-
-    measured = measured_times(results, get_budget(budget))
-    loads = measured_loads(results, get_budget(budget))
+    measured, loads = _measured(results, budget)
     left = (deadline - dt.datetime.now(dt.timezone.utc)).total_seconds()
     for config in configs:
         seconds = seconds_left(config, runs_dir, measured, loads)
@@ -129,11 +133,7 @@ def fitting(configs: list, deadline: dt.datetime | None, runs_dir: Path, results
 def filler(configs: list, runs_dir: Path, results: Path, budget: str):
     """``--fill``: of the runs that do not fit, the one with the least estimated time left (the
     furthest along, or the cheapest), to train until the session ends; None with nothing to go by."""
-    from etnapatrol.runs.budgets import get_budget
-    from etnapatrol.study.costs import measured_loads, measured_times
-
-    measured = measured_times(results, get_budget(budget))
-    loads = measured_loads(results, get_budget(budget))
+    measured, loads = _measured(results, budget)
     left = [(seconds_left(c, runs_dir, measured, loads), i) for i, c in enumerate(configs)]
     left = [(seconds, i) for seconds, i in left if seconds is not None]
     return configs[min(left)[1]] if left else None
